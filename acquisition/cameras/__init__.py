@@ -1,0 +1,1 @@
+"""GenICam driver layer: one camera protocol, several backends (harvesters, Aravis, simulated)."""

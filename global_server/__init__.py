@@ -1,0 +1,1 @@
+"""Global server: the session controller, sync health and the ``oms`` command line."""

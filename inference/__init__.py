@@ -1,0 +1,1 @@
+"""Pose inference: geometry and triangulation, the CPM model, live pose, training data, behaviour."""

@@ -1,0 +1,9 @@
+"""Geometry: camera model, rig and calibration files, triangulation, refinement, skeleton.
+
+Layer 1 of DESIGN.md: imports nothing else of the appliance.
+"""
+
+from inference.geometry.camera import Camera, matrix_to_rodrigues, rodrigues_to_matrix
+from inference.geometry.rig import Rig
+
+__all__ = ["Camera", "Rig", "matrix_to_rodrigues", "rodrigues_to_matrix"]

@@ -1,0 +1,1 @@
+"""Trigger generators: the TTL pulse train that opens every shutter in the studio."""
