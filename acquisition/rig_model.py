@@ -1,0 +1,148 @@
+"""The typed contents of a rig file: what :func:`acquisition.rigfile.load_rig_file` returns.
+
+Frozen dataclasses and enums, with two small helpers (``resolve_cti``, ``backend_counts``);
+parsing and validation live in ``acquisition.rigfile``.
+"""
+
+from __future__ import annotations
+
+import enum
+import os
+import pathlib
+from collections import Counter
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+from acquisition.cameras.protocol import CameraSettings
+from acquisition.config_schema import ConfigError
+from trigger.protocol import TriggerConfig
+
+GENTL_PATH_VARIABLE = "GENICAM_GENTL64_PATH"
+
+
+class CameraBackendKind(enum.Enum):
+    HARVESTERS = "harvesters"  # any GenTL producer (.cti)
+    ARAVIS = "aravis"  # GigE Vision / USB3 Vision through Aravis
+    SIM = "sim"  # the simulated studio
+
+
+class TriggerDevice(enum.Enum):
+    AGILENT_33120A = "agilent33120a"  # SCPI over RS-232
+    TRIGGERBOX = "triggerbox"  # the microcontroller box (serial)
+    SIM = "sim"  # the simulated trigger bus
+
+
+class StorageMode(enum.Enum):
+    RECORD = "record"  # never overwrite a frame that has not been archived
+    RING = "ring"  # keep the newest frames, overwrite the oldest
+
+
+class Encoding(enum.Enum):
+    RAW = "raw"
+    JPEG = "jpeg"
+
+
+@dataclass(frozen=True)
+class RigCamera:
+    name: str  # the camera's name in the calibration file
+    serial: str  # device serial number or user id, as the backend opens it
+    host: str  # the [[host]] whose local server runs it
+    backend: CameraBackendKind
+    settings: CameraSettings
+    cti: pathlib.Path | None = None  # harvesters: GenTL producer; None: the host's GENICAM_GENTL64_PATH
+    address: str | None = None  # aravis: the device's IP address, where discovery should not decide
+
+
+@dataclass(frozen=True)
+class RigHost:
+    name: str
+    address: str  # IP address or host name of its local server
+
+
+@dataclass(frozen=True)
+class TriggerSettings:
+    device: TriggerDevice
+    host: str  # the [[host]] that owns the port
+    port: str | None  # serial device or pyserial URL; None only for the sim device
+    config: TriggerConfig
+
+
+@dataclass(frozen=True)
+class StorageSettings:
+    volume: pathlib.Path  # ring-buffer folder on each host's NVMe volume
+    mode: StorageMode
+    encoding: Encoding
+    jpeg_quality: int
+
+
+@dataclass(frozen=True)
+class Endpoints:
+    control: str  # the global server's control socket
+    telemetry: str  # where local servers send telemetry and sync records
+    pose_stream: str  # ZeroMQ PUB of the 3D poses
+
+
+@dataclass(frozen=True)
+class RigFile:
+    path: pathlib.Path
+    cameras: tuple[RigCamera, ...]  # file order
+    hosts: tuple[RigHost, ...]
+    trigger: TriggerSettings
+    storage: StorageSettings
+    endpoints: Endpoints
+    calibration: pathlib.Path | None  # resolved against the rig file's folder
+
+    @property
+    def camera_names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+    def camera(self, name: str) -> RigCamera:
+        for cam in self.cameras:
+            if cam.name == name:
+                return cam
+        raise KeyError(f"{self.path}: no camera named {name!r}")
+
+    def cameras_on(self, host: str) -> tuple[RigCamera, ...]:
+        return tuple(c for c in self.cameras if c.host == host)
+
+    def check_calibration_names(self, calibration_names: Iterable[str], source: str) -> None:
+        """Raise ``ConfigError`` unless the rig and the calibration name the same cameras."""
+        calibration = list(calibration_names)
+        in_calibration, in_rig = set(calibration), set(self.camera_names)
+        missing = [n for n in self.camera_names if n not in in_calibration]
+        extra = [n for n in calibration if n not in in_rig]
+        problems = []
+        if missing:
+            problems.append(f"not in the calibration: {_some_names(missing)}")
+        if extra:
+            problems.append(f"not in the rig: {_some_names(extra)}")
+        if problems:
+            raise ConfigError(f"{self.path}: camera names differ from {source}: {'; '.join(problems)}")
+
+
+def _some_names(names: list[str], shown: int = 6) -> str:
+    """Up to ``shown`` quoted names, then how many there are in all (one-line errors)."""
+    text = ", ".join(map(repr, names[:shown]))
+    return text if len(names) <= shown else f"{text}, ... ({len(names)} in all)"
+
+
+def resolve_cti(camera: RigCamera, environ: Mapping[str, str] | None = None) -> pathlib.Path:
+    """The GenTL producer of a harvesters camera: its ``cti``, else the first ``.cti`` on
+    ``GENICAM_GENTL64_PATH`` (checked on the host that opens the camera, not at load)."""
+    if camera.cti is not None:
+        return camera.cti
+    environ = os.environ if environ is None else environ
+    folders = [f for f in environ.get(GENTL_PATH_VARIABLE, "").split(os.pathsep) if f]
+    for folder in folders:
+        found = sorted(pathlib.Path(folder).glob("*.cti"))
+        if found:
+            return found[0]
+    raise ConfigError(
+        f"camera {camera.name!r}: no 'cti' in the rig file and no .cti file on "
+        f"{GENTL_PATH_VARIABLE}={environ.get(GENTL_PATH_VARIABLE, '')!r}"
+    )
+
+
+def backend_counts(rig: RigFile) -> Counter[CameraBackendKind]:
+    """How many cameras use each backend."""
+    return Counter(c.backend for c in rig.cameras)
