@@ -1,16 +1,192 @@
-"""``oms trigger``: drive the trigger generator."""
+"""``oms trigger``: drive the trigger generator, or serve an emulator of one.
+
+``identify``, ``start``, ``stop`` and ``status`` open the generator, act and close it;
+a serial generator keeps running after ``start`` returns, until ``stop``. The ``sim``
+bus lives in this process, so its ``start`` runs in the foreground until the burst ends
+or Ctrl-C (which stops it). ``emulate`` serves an emulated instrument on a pseudo-
+terminal and prints the port to use, one line, until interrupted.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import signal
+import threading
+from collections.abc import Callable
+from types import FrameType
+from typing import Any
 
-from global_server.cli.errors import NotYetAvailable
+from global_server.cli.errors import CommandError
+from trigger.factory import GENERATORS, known_devices, open_generator
+from trigger.protocol import TriggerConfig, TriggerError, TriggerGenerator, TriggerStatus
+
+EMULATORS = {
+    "agilent33120a": "trigger.emulators.agilent33120a:Agilent33120AEmulator",
+    "triggerbox": "trigger.emulators.triggerbox:TriggerBoxEmulator",
+}
+TIMEOUT_OPTION = {
+    "agilent33120a": "timeout_s",
+    "triggerbox": "reply_timeout_s",
+}  # --timeout, by device
+_SIM_POLL_S = 0.05
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("trigger", help="drive the trigger generator", description="drive the trigger generator.")
+    parser = subparsers.add_parser(
+        "trigger",
+        help="drive the trigger generator",
+        description="drive the trigger generator (or serve an emulator of one).",
+    )
+    actions = parser.add_subparsers(dest="action", metavar="ACTION")
+    actions.required = True
+    for name, text in (
+        ("identify", "print the generator's identity"),
+        ("start", "configure and start the pulse train (serial devices keep running)"),
+        ("stop", "stop the pulse train"),
+        ("status", "print what the generator is doing"),
+    ):
+        action = actions.add_parser(name, help=text, description=text + ".")
+        action.add_argument("--device", required=True, choices=known_devices())
+        action.add_argument("--port", help="serial port (not for sim), e.g. /dev/ttyUSB0")
+        action.add_argument(
+            "--timeout",
+            type=float,
+            default=2.0,
+            help="seconds to wait for a reply (serial devices)",
+        )
+        if name == "start":
+            action.add_argument(
+                "--rate", type=float, default=30.0, help="pulse rate in Hz (default 30)"
+            )
+            action.add_argument(
+                "--pulses", type=int, help="exact number of pulses (default: free-running)"
+            )
+            action.add_argument(
+                "--duty", type=float, default=0.5, help="fraction of the period high (default 0.5)"
+            )
+    emulate = actions.add_parser(
+        "emulate",
+        help="serve an emulated generator on a pseudo-terminal",
+        description="serve an emulated generator on a pseudo-terminal; prints the port, serves until interrupted.",
+    )
+    emulate.add_argument("--device", required=True, choices=sorted(EMULATORS))
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    raise NotYetAvailable("oms trigger", "trigger generators")
+    try:
+        if args.action == "emulate":
+            return _emulate(args.device)
+        return _ACTIONS[args.action](args)
+    except TriggerError as exc:
+        raise CommandError(str(exc)) from exc
+
+
+def _open(args: argparse.Namespace) -> TriggerGenerator:
+    options: dict[str, Any] = {}
+    if args.device in TIMEOUT_OPTION:
+        options[TIMEOUT_OPTION[args.device]] = args.timeout
+    return open_generator(args.device, args.port, **options)
+
+
+def _describe(status: TriggerStatus) -> str:
+    rate = f"{status.rate_hz:g} Hz" if status.rate_hz is not None else "rate unset"
+    requested = (
+        "free-running"
+        if status.pulses_requested is None
+        else f"{status.pulses_requested} pulses requested"
+    )
+    emitted = f"{status.pulses_emitted} emitted" if status.counts_pulses else "no pulse counter"
+    errors = f"; errors: {'; '.join(status.errors)}" if status.errors else ""
+    detail = f"; {status.detail}" if status.detail else ""
+    return f"{status.state.value}: {rate}, {requested}, {emitted}{errors}{detail}"
+
+
+def _identify(args: argparse.Namespace) -> int:
+    generator = _open(args)
+    try:
+        print(generator.identify())
+    finally:
+        generator.close()
+    return 0
+
+
+def _start(args: argparse.Namespace) -> int:
+    config = TriggerConfig(rate_hz=args.rate, duty_cycle=args.duty)
+    generator = _open(args)
+    try:
+        generator.configure(config)
+        generator.arm()
+        generator.start(args.pulses)
+        print(f"started {args.device}: " + _describe(generator.status()), flush=True)
+        if not GENERATORS[args.device].needs_port:
+            _run_in_foreground(generator)
+    finally:
+        generator.close()
+    return 0
+
+
+def _run_in_foreground(generator: TriggerGenerator) -> None:
+    """The in-process bus: wait for the burst to end, or for Ctrl-C, then stop it."""
+    try:
+        while generator.status().running:
+            threading.Event().wait(_SIM_POLL_S)
+    except KeyboardInterrupt:
+        generator.stop()
+        print("stopped: " + _describe(generator.status()), flush=True)
+        raise
+    generator.stop()
+    print("done: " + _describe(generator.status()), flush=True)
+
+
+def _stop(args: argparse.Namespace) -> int:
+    generator = _open(args)
+    try:
+        generator.stop()
+        print("stopped: " + _describe(generator.status()))
+    finally:
+        generator.close()
+    return 0
+
+
+def _status(args: argparse.Namespace) -> int:
+    generator = _open(args)
+    try:
+        print(_describe(generator.status()))
+    finally:
+        generator.close()
+    return 0
+
+
+_ACTIONS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "identify": _identify,
+    "start": _start,
+    "stop": _stop,
+    "status": _status,
+}
+
+
+def _emulate(device: str) -> int:
+    module_name, _, class_name = EMULATORS[device].partition(":")
+    try:
+        emulator_class = getattr(importlib.import_module(module_name), class_name)
+    except (ImportError, AttributeError) as exc:
+        raise CommandError(
+            f"no emulator for {device!r} yet: cannot load {EMULATORS[device]} ({exc})"
+        ) from exc
+    done = threading.Event()
+
+    def on_terminate(signum: int, frame: FrameType | None) -> None:
+        done.set()
+
+    previous = signal.signal(signal.SIGTERM, on_terminate)
+    try:
+        with emulator_class() as emulator:  # entering starts serving
+            print(emulator.port, flush=True)
+            done.wait()
+    except KeyboardInterrupt:
+        pass  # Ctrl-C is how an operator ends the emulator: a normal exit
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    return 0
