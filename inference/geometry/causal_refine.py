@@ -1,0 +1,235 @@
+"""Causal, fixed-lag refinement: the sequence objective over a sliding window, live.
+
+Each :meth:`CausalRefiner.push` adds one frame, re-solves the objective of
+:mod:`inference.geometry.refine_problem` over the newest ``window_frames`` frames (warm
+started from the previous solve) and returns the frame ``lag_frames`` back, which has
+then seen ``lag_frames`` frames of future evidence. Frames that leave the window are
+final; the last two of them stay in the smoothness term as fixed values, so the
+estimate runs on smoothly across the window's start. Limb lengths are the running
+median of the per-frame input's limb lengths over a bounded history.
+
+Per-frame cost is bounded: the window, the solver's iterations per frame
+(``iterations_per_frame``; the warm start leaves little to do) and the limb history
+are all of fixed size.
+
+Missing data: a landmark not seen (triangulated, or in two views) at a frame is carried
+by the limb and smoothness terms for up to ``max_gap_frames`` frames after its last
+sighting, and is NaN after that until it is seen again.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from inference.geometry.lens_batch import RigLenses
+from inference.geometry.limbs import RunningLimbLengths
+from inference.geometry.refine import DEFAULT_MAX_GAP_FRAMES, check_confidence, check_inliers
+from inference.geometry.refine_problem import (
+    DEFAULT_WEIGHTS,
+    MAX_PREFIX_FRAMES,
+    FrameEvidence,
+    RefinementWeights,
+    SequenceProblem,
+    frame_evidence,
+    observation_weights,
+)
+from inference.geometry.rig import Rig
+from inference.geometry.skeleton import MACAQUE, Skeleton
+
+DEFAULT_LAG_FRAMES = 5
+DEFAULT_WINDOW_FRAMES = 15
+DEFAULT_ITERATIONS_PER_FRAME = 3
+MIN_WINDOW_FRAMES = 3  # the smallest window with one second difference
+
+
+def _is_count(value: object) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
+class CausalRefiner:
+    """Refine a live pose stream one frame at a time, ``lag_frames`` behind the input."""
+
+    def __init__(
+        self,
+        rig: Rig,
+        *,
+        lag_frames: int = DEFAULT_LAG_FRAMES,
+        window_frames: int = DEFAULT_WINDOW_FRAMES,
+        weights: RefinementWeights = DEFAULT_WEIGHTS,
+        skeleton: Skeleton = MACAQUE,
+        max_gap_frames: int = DEFAULT_MAX_GAP_FRAMES,
+        limb_history_frames: int = 900,
+        iterations_per_frame: int = DEFAULT_ITERATIONS_PER_FRAME,
+    ) -> None:
+        if not isinstance(rig, Rig):
+            raise TypeError(f"rig must be a Rig, got {type(rig).__name__}")
+        if not _is_count(lag_frames) or lag_frames < 0:
+            raise ValueError(f"lag_frames must be an integer >= 0, got {lag_frames!r}")
+        smallest = max(MIN_WINDOW_FRAMES, lag_frames + 1)
+        if not _is_count(window_frames) or window_frames < smallest:
+            raise ValueError(
+                f"window_frames must be an integer >= max({MIN_WINDOW_FRAMES}, lag_frames + 1) = "
+                f"{smallest}, got {window_frames!r}"
+            )
+        if not _is_count(max_gap_frames) or max_gap_frames < 0:
+            raise ValueError(f"max_gap_frames must be an integer >= 0, got {max_gap_frames!r}")
+        if not _is_count(iterations_per_frame) or iterations_per_frame < 1:
+            raise ValueError(f"iterations_per_frame must be an integer >= 1, got {iterations_per_frame!r}")
+        self._rig = rig
+        self._lenses = RigLenses(rig)
+        self._lag = int(lag_frames)
+        self._window = int(window_frames)
+        self._weights = weights
+        self._skeleton = skeleton
+        self._max_gap = int(max_gap_frames)
+        self._iterations = int(iterations_per_frame)
+        self._limbs = RunningLimbLengths(skeleton, history_frames=limb_history_frames)
+        self._reset_window()
+
+    def _reset_window(self) -> None:
+        self._evidence: deque[FrameEvidence] = deque()
+        self._anchors: deque[np.ndarray] = deque()  # (J, 3) starting estimate per frame
+        self._estimates: deque[np.ndarray] = deque()  # (J, 3) latest solution per frame
+        self._prefix: deque[np.ndarray] = deque(maxlen=MAX_PREFIX_FRAMES)  # final frames
+        # Sightings of the frames an output may look back or ahead to.
+        self._sightings: deque[np.ndarray] = deque(maxlen=self._max_gap + self._lag + 1)
+        self._frames_pushed = 0
+        self._frames_returned = 0
+
+    # -- properties -----------------------------------------------------------------------
+
+    @property
+    def lag_frames(self) -> int:
+        return self._lag
+
+    @property
+    def window_frames(self) -> int:
+        return self._window
+
+    @property
+    def limb_lengths(self) -> np.ndarray:
+        """(E,) the running median limb lengths in use, metres (NaN: not yet seen)."""
+        return self._limbs.lengths
+
+    # -- the stream -----------------------------------------------------------------------
+
+    def push(
+        self,
+        points2d: Any,
+        initial_points3d: Any,
+        confidence: Any = None,
+        inliers: Any = None,
+    ) -> np.ndarray | None:
+        """Add one frame; return the refined (J, 3) frame ``lag_frames`` back, or None
+        while the first ``lag_frames`` frames fill the lag.
+
+        ``points2d`` (V, J, 2) distorted pixels (NaN = missing); ``initial_points3d``
+        (J, 3) the frame's triangulation (NaN = missing); ``confidence`` (V, J) >= 0 and
+        ``inliers`` (V, J) bool (RANSAC's view mask) weigh the observations. Pass the
+        detections as the triangulation fitted them (``result.relabel(points2d)`` where
+        it resolved left/right swaps), so that they match its inlier mask.
+        """
+        n_views, n_landmarks = len(self._rig), self._skeleton.n_landmarks
+        points2d = self._check_frame_points2d(points2d, n_views, n_landmarks)
+        initial = np.asarray(initial_points3d, dtype=np.float64)
+        if initial.shape != (n_landmarks, 3):
+            raise ValueError(f"initial_points3d must have shape ({n_landmarks}, 3), got {initial.shape}")
+        shape = (n_views, n_landmarks)
+        confidence = check_confidence(confidence, shape)
+        inliers = check_inliers(inliers, shape, "inliers")
+        weight = observation_weights(
+            points2d[None],
+            None if confidence is None else confidence[None],
+            None if inliers is None else inliers[None],
+            self._weights.outlier_weight,
+        )
+        evidence = frame_evidence(self._lenses, points2d[None], weight)
+        triangulated = np.isfinite(initial).all(axis=-1)
+        self._sightings.append(triangulated | (evidence.n_views[0] >= 2))
+        self._limbs.update(initial)
+
+        start = self._fill_start(initial, triangulated)
+        self._evidence.append(evidence)
+        self._anchors.append(start)
+        self._estimates.append(start)
+        if len(self._estimates) > self._window:
+            self._prefix.append(self._estimates.popleft())
+            self._anchors.popleft()
+            self._evidence.popleft()
+        self._frames_pushed += 1
+        self._solve_window()
+
+        if self._frames_pushed <= self._lag:
+            return None
+        return self._take(1)[0]
+
+    def flush(self) -> np.ndarray:
+        """(n, J, 3) the frames pushed but not yet returned (n <= lag_frames), refined with
+        all the evidence there is; then start a new sequence (limb history kept)."""
+        remaining = self._frames_pushed - self._frames_returned
+        out = self._take(remaining) if remaining else np.zeros((0, self._skeleton.n_landmarks, 3))
+        self._reset_window()
+        return out
+
+    # -- internals ------------------------------------------------------------------------
+
+    @staticmethod
+    def _check_frame_points2d(points2d: Any, n_views: int, n_landmarks: int) -> np.ndarray:
+        points2d = np.asarray(points2d, dtype=np.float64)
+        if points2d.ndim != 3 or points2d.shape[-1] != 2:
+            raise ValueError(f"points2d must have shape (V, J, 2), got {points2d.shape}")
+        if points2d.shape[0] != n_views:
+            raise ValueError(f"points2d has {points2d.shape[0]} views, the rig has {n_views} cameras")
+        if points2d.shape[1] != n_landmarks:
+            raise ValueError(f"points2d has {points2d.shape[1]} landmarks, the skeleton has {n_landmarks}")
+        return points2d
+
+    def _fill_start(self, initial: np.ndarray, triangulated: np.ndarray) -> np.ndarray:
+        """A finite start for the new frame: the input where finite, else the landmark's
+        latest estimate, else the centroid of what is there (the solver needs numbers)."""
+        if triangulated.all():
+            return initial.copy()
+        if self._estimates:
+            previous = self._estimates[-1]
+        elif self._prefix:
+            previous = self._prefix[-1]
+        else:
+            centroid = initial[triangulated].mean(axis=0) if triangulated.any() else np.zeros(3)
+            previous = np.broadcast_to(centroid, initial.shape)
+        return np.where(triangulated[:, None], initial, previous)
+
+    def _solve_window(self) -> None:
+        evidence = FrameEvidence(
+            np.concatenate([e.normalised for e in self._evidence]),
+            np.concatenate([e.lens for e in self._evidence]),
+            np.concatenate([e.weight for e in self._evidence]),
+        )
+        prefix = np.stack(self._prefix) if self._prefix else None
+        problem = SequenceProblem(
+            self._rig,
+            evidence,
+            self._skeleton,
+            self._limbs.lengths,
+            np.stack(self._anchors),
+            self._weights,
+            prefix=prefix,
+        )
+        solution = problem.solve(np.stack(self._estimates), self._iterations)
+        self._estimates = deque(solution)
+
+    def _take(self, count: int) -> np.ndarray:
+        """The next ``count`` unreturned frames, NaN where a landmark has gone unseen too long."""
+        frames = []
+        for _ in range(count):
+            behind = self._frames_pushed - 1 - self._frames_returned  # frames after it
+            estimate = self._estimates[len(self._estimates) - 1 - behind]
+            # Sightings at or before this frame, newest last, within max_gap_frames.
+            end = len(self._sightings) - behind
+            recent = list(self._sightings)[max(0, end - self._max_gap - 1) : end]
+            seen = np.any(recent, axis=0)
+            frames.append(np.where(seen[:, None], estimate, np.nan))
+            self._frames_returned += 1
+        return np.stack(frames)

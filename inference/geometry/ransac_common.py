@@ -1,0 +1,179 @@
+"""What both triangulation backends share: per-rig packed arrays and the hypothesis pairs.
+
+Both backends (``ransac_numba`` and ``ransac_numpy``) run the same algorithm on the same
+inputs, so they agree to rounding:
+
+1. undistort every detection to normalised coordinates;
+2. per landmark, take two-view hypotheses (the midpoint of the two undistorted rays) from
+   the rig's fixed pair list (:func:`hypothesis_pairs`), skipping pairs with a missing
+   view, until an adaptive budget is spent (``required_hypotheses``);
+3. score each hypothesis by MSAC (truncated squared reprojection error, float32, weighted
+   by confidence), keep the best;
+4. local optimisation: inliers of the best hypothesis -> weighted linear least squares
+   -> inliers -> least squares -> final inliers (fewer than 2: NaN, not valid);
+5. left/right swaps (:mod:`inference.geometry.swaps`): per symmetric pair and view, keep
+   or exchange the labels, whichever fits the two fitted points better; where anything
+   was exchanged, redo step 4 for both landmarks of the pair from their fitted points;
+6. the reprojection error: mean over the inlier views, in distorted pixels.
+
+Modules: ``lens_numba``/``lens_numpy`` (undistortion, projection), ``fit_numba`` (steps
+2-4 per landmark), ``ransac_numba`` (the kernel over frames), ``ransac_numpy`` (all of
+it vectorised over (frame, landmark) problems).
+
+Detections more than ``IMAGE_MARGIN_FRACTION`` of the image size outside the image count
+as missing. Inlier tests measure the reprojection error in the undistorted image (normalised
+residual times the camera's mean focal length, so ``threshold_px`` is in pixels); the
+reported ``reprojection_error`` is measured in the image's own, distorted pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from inference.geometry.rig import Rig
+
+# Columns of the packed per-view camera array (float64, (V, N_CAMERA_COLUMNS)).
+COL_R = 0  # 9 entries, R row-major
+COL_T = 9  # 3 entries
+COL_FX, COL_FY, COL_CX, COL_CY, COL_SKEW = 12, 13, 14, 15, 16
+COL_DIST = 17  # 5 entries: pinhole k1 k2 p1 p2 k3, or fisheye k1 k2 k3 k4 0
+COL_FISHEYE = 22
+COL_FOCAL = 23  # mean focal length, px
+COL_CENTER = 24  # 3 entries, optical centre in world coordinates
+COL_WIDTH, COL_HEIGHT = 27, 28  # image size, px
+N_CAMERA_COLUMNS = 29
+# Detections farther outside the image than this fraction of its size count as missing:
+# the lens model is calibrated inside the image only, and outside it is not invertible.
+IMAGE_MARGIN_FRACTION = 0.25
+
+# Rows of the float32 scoring array (12 + 1, V): R row-major, t, focal squared.
+ROW_FOCAL_SQ = 12
+N_SCORING_ROWS = 13
+
+# RANSAC constants, identical in both backends.
+SUCCESS_PROBABILITY = 0.999  # adaptive budget: chance that one all-inlier pair was drawn
+MIN_HYPOTHESES = 3
+DEFAULT_MAX_HYPOTHESES = 40
+# A two-view hypothesis whose rays meet at less than ~2 degrees is too ill-conditioned.
+MIN_RAY_SIN_SQ = math.sin(math.radians(2.0)) ** 2
+# Least-squares refit: reject a normal matrix whose determinant, relative to the cube of
+# its mean eigenvalue, says the rays are (nearly) parallel: ~ sin^2 of the ray angle.
+MIN_RELATIVE_DETERMINANT = 1e-7
+LOCAL_OPTIMISATION_ROUNDS = 2
+# Farther than this from the origin (metres), a two-view hypothesis is rays that barely meet.
+MAX_HYPOTHESIS_NORM_M = 1.0e4
+UNDISTORT_MAX_ITERATIONS = 20
+UNDISTORT_TOLERANCE = 1e-14  # normalised units, squared step
+# Pairs whose rays to the rig's look-at point meet within this band count as well
+# separated and are tried first.
+WELL_SEPARATED_DEGREES = (35.0, 145.0)
+PAIR_ORDER_SEED = 20200101
+
+
+@dataclass(frozen=True, eq=False)
+class RigArrays:
+    """Everything the kernels need about a rig (or an ordered subset of its cameras)."""
+
+    cameras: np.ndarray  # (V, N_CAMERA_COLUMNS) float64
+    columns: np.ndarray  # the same transposed, (N_CAMERA_COLUMNS, V): per-view loops vectorise
+    scoring: np.ndarray  # (N_SCORING_ROWS, V) float32, structure of arrays
+    pairs: np.ndarray  # (P, 2) int64, the order in which hypotheses are drawn
+    names: tuple[str, ...]  # camera names, in view order
+
+    @property
+    def n_views(self) -> int:
+        return int(self.cameras.shape[0])
+
+
+def pack_cameras(rig: Rig, indices: np.ndarray) -> RigArrays:
+    """Pack the cameras ``rig[indices]`` (in that order) for the kernels."""
+    cams = [rig[int(i)] for i in indices]
+    packed = np.zeros((len(cams), N_CAMERA_COLUMNS), dtype=np.float64)
+    for row, cam in zip(packed, cams, strict=True):
+        row[COL_R : COL_R + 9] = cam.rotation.reshape(9)
+        row[COL_T : COL_T + 3] = cam.tvec
+        k = cam.matrix
+        row[[COL_FX, COL_FY, COL_CX, COL_CY, COL_SKEW]] = (
+            k[0, 0],
+            k[1, 1],
+            k[0, 2],
+            k[1, 2],
+            k[0, 1],
+        )
+        row[COL_DIST : COL_DIST + cam.distortion.size] = cam.distortion
+        row[COL_FISHEYE] = 1.0 if cam.fisheye else 0.0
+        row[COL_FOCAL] = cam.focal
+        row[COL_CENTER : COL_CENTER + 3] = cam.center
+        row[[COL_WIDTH, COL_HEIGHT]] = cam.size
+    scoring = np.empty((N_SCORING_ROWS, len(cams)), dtype=np.float32)
+    scoring[:12] = packed[:, :12].T
+    scoring[ROW_FOCAL_SQ] = packed[:, COL_FOCAL] ** 2
+    for array in (packed, scoring):
+        array.setflags(write=False)
+    pairs = hypothesis_pairs(packed)
+    pairs.setflags(write=False)
+    columns = np.ascontiguousarray(packed.T)
+    columns.setflags(write=False)
+    return RigArrays(
+        cameras=packed,
+        columns=columns,
+        scoring=np.ascontiguousarray(scoring),
+        pairs=pairs,
+        names=tuple(cam.name for cam in cams),
+    )
+
+
+def _look_at_point(centers: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Least-squares point nearest every optical axis (where the rig looks)."""
+    projectors = np.eye(3)[None] - axes[:, :, None] * axes[:, None, :]
+    lhs = projectors.sum(axis=0)
+    rhs = np.einsum("vij,vj->i", projectors, centers)
+    if np.linalg.cond(lhs) > 1e8:  # all axes parallel: look one metre ahead of the mean
+        return centers.mean(axis=0) + axes.mean(axis=0)
+    return np.linalg.solve(lhs, rhs)
+
+
+def hypothesis_pairs(cameras: np.ndarray) -> np.ndarray:
+    """(P, 2) every view pair, well-separated ones first (shuffled), then the rest.
+
+    "Well separated" means the rays from both centres to the rig's look-at point meet at
+    35-145 degrees; the rest follow, best conditioned (closest to 90 degrees) first. The
+    order is fixed per rig (seeded), so results are reproducible and both backends draw
+    the same hypotheses.
+    """
+    n_views = cameras.shape[0]
+    first, second = np.triu_indices(n_views, k=1)
+    if first.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    centers = cameras[:, COL_CENTER : COL_CENTER + 3]
+    axes = cameras[:, COL_R + 6 : COL_R + 9]  # third row of R: the optical axis in world
+    target = _look_at_point(centers, axes)
+    rays = target[None] - centers
+    norms = np.linalg.norm(rays, axis=1, keepdims=True)
+    rays = rays / np.where(norms > 0, norms, 1.0)
+    cos_angle = np.abs(np.sum(rays[first] * rays[second], axis=1))
+    low, high = WELL_SEPARATED_DEGREES
+    well = cos_angle <= math.cos(math.radians(min(low, 180.0 - high)))
+    rng = np.random.default_rng(PAIR_ORDER_SEED)
+    good = rng.permutation(np.flatnonzero(well))
+    rest = np.flatnonzero(~well)
+    rest = rest[np.argsort(cos_angle[rest], kind="stable")]
+    order = np.concatenate([good, rest])
+    return np.stack([first[order], second[order]], axis=1).astype(np.int64)
+
+
+def required_hypotheses(n_inliers: int, n_valid: int, max_hypotheses: int) -> int:
+    """Adaptive RANSAC budget after a best hypothesis with ``n_inliers`` of ``n_valid``."""
+    if n_valid <= 0:
+        return max_hypotheses
+    ratio = n_inliers / n_valid
+    good_pair = ratio * ratio
+    if good_pair >= 1.0:
+        return MIN_HYPOTHESES
+    if good_pair <= 0.0:
+        return max_hypotheses
+    needed = math.ceil(math.log(1.0 - SUCCESS_PROBABILITY) / math.log(1.0 - good_pair))
+    return max(MIN_HYPOTHESES, min(max_hypotheses, needed))
