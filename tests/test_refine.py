@@ -1,7 +1,8 @@
 """Sequence refinement (offline and causal) on small synthetic sequences of a known skeleton.
 
-The tests build their own rig and a plain per-frame DLT, so they depend on nothing but
-the camera model, the rig and the skeleton.
+The tests build their own rig and a plain per-frame DLT (the motion and its detections
+come from ``triangulation_synthetic``), so most depend on nothing but the camera model,
+the rig and the skeleton.
 """
 
 from __future__ import annotations
@@ -15,30 +16,23 @@ import pytest
 
 from inference.geometry.camera import Camera
 from inference.geometry.causal_refine import CausalRefiner
-from inference.geometry.lens_batch import RigLenses
 from inference.geometry.limbs import (
     RunningLimbLengths,
     limb_length_spread,
     limb_lengths_per_frame,
     median_limb_lengths,
 )
+from inference.geometry.packed_cameras import pack_camera_array
 from inference.geometry.refine import RefinementWeights, refine_sequence
 from inference.geometry.refine_problem import SequenceProblem, frame_evidence, observation_weights
 from inference.geometry.rig import Rig
 from inference.geometry.skeleton import MACAQUE
+from inference.geometry.triangulation_synthetic import MOTION_BONE_LENGTHS_M as BONE_LENGTHS
+from inference.geometry.triangulation_synthetic import macaque_motion, observe_motion
 
 SEED = 11
 N_VIEWS = 6
 J = MACAQUE.n_landmarks
-# Bone lengths (metres) in MACAQUE.edges order, and rest directions of each child.
-BONE_LENGTHS = np.array([0.10, 0.07, 0.08, 0.30, 0.08, 0.30, 0.35, 0.25, 0.25, 0.25, 0.25, 0.40])
-REST_DIRECTIONS = {
-    1: (0.6, 0.0, 0.8), 0: (1.0, 0.0, -0.3), 3: (0.0, -1.0, -0.3), 4: (0.2, 0.0, -1.0),
-    5: (0.0, 1.0, -0.3), 6: (0.2, 0.0, -1.0), 7: (-1.0, 0.0, 0.0), 8: (0.1, -0.3, -1.0),
-    9: (-0.1, 0.0, -1.0), 10: (0.1, 0.3, -1.0), 11: (-0.1, 0.0, -1.0), 12: (-1.0, 0.0, 0.3),
-}  # fmt: skip
-
-
 # -- synthetic data ------------------------------------------------------------------------
 
 
@@ -56,40 +50,6 @@ def small_rig() -> Rig:
             )
         )  # fmt: skip
     return Rig(cameras)
-
-
-def smooth_noise(rng: np.random.Generator, n: int, dim: int, sigma_frames: float) -> np.ndarray:
-    """(n, dim) unit-variance noise, Gaussian-smoothed over time."""
-    half = int(3 * sigma_frames)
-    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_frames) ** 2)
-    kernel /= np.sqrt(np.sum(kernel**2))
-    white = rng.normal(size=(n + 2 * half, dim))
-    return np.stack([np.convolve(white[:, d], kernel, mode="valid") for d in range(dim)], axis=1)
-
-
-def macaque_motion(rng: np.random.Generator, n_frames: int) -> np.ndarray:
-    """(F, J, 3) a smooth random walk of the skeleton with fixed bone lengths."""
-    points = np.zeros((n_frames, J, 3))
-    points[:, MACAQUE.root] = [0.0, 0.0, 0.75] + smooth_noise(rng, n_frames, 3, 12) * [0.2, 0.2, 0.04]
-    yaw = np.cumsum(smooth_noise(rng, n_frames, 1, 8)[:, 0]) * 0.02
-    for (parent, child), length in zip(MACAQUE.edges, BONE_LENGTHS, strict=True):
-        rest = np.array(REST_DIRECTIONS[child]) / np.linalg.norm(REST_DIRECTIONS[child])
-        d = rest + 0.25 * smooth_noise(rng, n_frames, 3, 6)
-        c, s = np.cos(yaw), np.sin(yaw)
-        d = np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
-        points[:, child] = points[:, parent] + length * d / np.linalg.norm(d, axis=1, keepdims=True)
-    return points
-
-
-def observe(rig: Rig, truth: np.ndarray, rng: np.random.Generator, noise_px: float, outlier_fraction: float):
-    """(F, V, J, 2) noisy distorted pixels and the (F, V, J) mask of the outliers."""
-    points2d = np.moveaxis(rig.project(truth), 0, 1)
-    points2d = points2d + rng.normal(scale=noise_px, size=points2d.shape)
-    outliers = rng.random(points2d.shape[:3]) < outlier_fraction
-    angle = rng.uniform(0, 2 * np.pi, outliers.sum())
-    radius = rng.uniform(30, 150, outliers.sum())
-    points2d[outliers] += np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
-    return points2d, outliers
 
 
 def dlt(rig: Rig, points2d: np.ndarray, use: np.ndarray | None = None) -> np.ndarray:
@@ -128,7 +88,7 @@ def scene():
     rng = np.random.default_rng(SEED)
     rig = small_rig()
     truth = macaque_motion(rng, 40)
-    points2d, outliers = observe(rig, truth, rng, noise_px=3.0, outlier_fraction=0.1)
+    points2d, outliers = observe_motion(rig, truth, rng, noise_px=3.0, outlier_fraction=0.1)
     initial = ransac_like(rig, points2d)
     return SimpleNamespace(rig=rig, truth=truth, points2d=points2d, outliers=outliers, initial=initial)
 
@@ -177,7 +137,7 @@ def test_running_limb_lengths_keep_a_bounded_history() -> None:
 def test_sequence_jacobian_matches_finite_differences(scene) -> None:
     points2d = scene.points2d[:5]
     initial = dlt(scene.rig, points2d)
-    evidence = frame_evidence(RigLenses(scene.rig), points2d, observation_weights(points2d, None, None, 0.0))
+    evidence = frame_evidence(pack_camera_array(scene.rig), points2d, observation_weights(points2d, None, None, 0.0))
     prefix = scene.truth[5:7] + 0.01  # any fixed frames joined to the smoothness term
     problem = SequenceProblem(
         scene.rig, evidence, MACAQUE, BONE_LENGTHS, initial, RefinementWeights(), prefix=prefix
@@ -210,7 +170,7 @@ def test_refinement_cuts_error_and_limb_length_spread(scene) -> None:
 
 def test_limb_lengths_are_estimated_to_a_millimetre_or_two_from_clean_views(scene) -> None:
     rng = np.random.default_rng(SEED + 1)
-    points2d, _ = observe(scene.rig, scene.truth, rng, noise_px=1.0, outlier_fraction=0.0)
+    points2d, _ = observe_motion(scene.rig, scene.truth, rng, noise_px=1.0, outlier_fraction=0.0)
     refined = refine_sequence(points2d, scene.rig, ransac_like(scene.rig, points2d))
     np.testing.assert_allclose(refined.limb_lengths, BONE_LENGTHS, atol=0.002)
 
@@ -294,7 +254,10 @@ def test_nothing_triangulated_gives_nan_not_an_error(scene) -> None:
     assert np.all(np.isnan(refined.points3d)) and np.all(np.isnan(refined.limb_lengths))
 
 
-def test_refines_the_real_triangulation_on_its_relabelled_detections(scene) -> None:
+@pytest.fixture(scope="module")
+def swapped_scene(scene):
+    """The scene with the hands' labels exchanged in view 0 for 20 frames, triangulated
+    (per-frame results too, as a live loop gets them), and a confidence per detection."""
     from inference.geometry.triangulation import triangulate
 
     swapped = scene.points2d.copy()
@@ -302,15 +265,59 @@ def test_refines_the_real_triangulation_on_its_relabelled_detections(scene) -> N
     swapped[:20, 0, [right_hand, left_hand]] = scene.points2d[:20, 0, [left_hand, right_hand]]
     initial = triangulate(swapped, scene.rig)
     assert initial.swapped[:20, 0, right_hand].mean() > 0.5  # triangulation undid most swaps
-    refined = refine_sequence(initial.relabel(swapped), scene.rig, initial)
+    per_frame = [triangulate(frame, scene.rig) for frame in swapped]
+    confidence = np.random.default_rng(SEED + 2).uniform(0.3, 1.0, swapped.shape[:3])
+    return SimpleNamespace(points2d=swapped, initial=initial, per_frame=per_frame, confidence=confidence)
+
+
+def without_swaps(result) -> SimpleNamespace:
+    """A triangulation result that does not say which labels it exchanged."""
+    return SimpleNamespace(points3d=result.points3d, inliers=result.inliers, camera_names=result.camera_names)
+
+
+def test_refines_the_real_triangulation_from_raw_detections(scene, swapped_scene) -> None:
+    from inference.geometry.triangulation import triangulate
+
+    initial, swapped = swapped_scene.initial, swapped_scene.points2d
+    refined = refine_sequence(swapped, scene.rig, initial)
     assert np.median(error_m(refined.points3d, scene.truth)) < 0.8 * np.median(error_m(initial.points3d, scene.truth))
     assert np.max(limb_length_spread(refined.points3d)) < 0.02
     # Scored against the detections as triangulation fitted them, the hands reproject well.
-    assert np.median(refined.reprojection_error[:20, [right_hand, left_hand]]) < 6.0
+    assert np.median(refined.reprojection_error[:20, [4, 6]]) < 6.0
     subset = triangulate(swapped[:, :5], scene.rig, camera_names=["c0", "c1", "c2", "c3", "c4"])
     message = "initial was triangulated from cameras c0, c1, c2, c3, c4; the rig has c0, c1, c2, c3, c4, c5"
     with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
         refine_sequence(swapped, scene.rig, SimpleNamespace(points3d=subset.points3d, camera_names=subset.camera_names))
+
+
+def test_raw_detections_refine_as_the_relabelled_call_did(scene, swapped_scene) -> None:
+    initial, raw, confidence = swapped_scene.initial, swapped_scene.points2d, swapped_scene.confidence
+    natural = refine_sequence(raw, scene.rig, initial, confidence=confidence)
+    relabelled = refine_sequence(
+        initial.relabel(raw), scene.rig, without_swaps(initial), confidence=initial.relabel(confidence)
+    )
+    for field in ("points3d", "reprojection_error", "limb_lengths", "n_views"):
+        np.testing.assert_array_equal(getattr(natural, field), getattr(relabelled, field))
+    # Raw detections against the relabelled inlier masks would be a different problem.
+    ignored = refine_sequence(raw, scene.rig, without_swaps(initial), confidence=confidence)
+    assert not np.allclose(ignored.points3d[:20, [4, 6]], natural.points3d[:20, [4, 6]], atol=1e-4)
+
+
+def test_causal_refiner_relabels_raw_detections_of_a_result(scene, swapped_scene) -> None:
+    raw, confidence, per_frame = swapped_scene.points2d, swapped_scene.confidence, swapped_scene.per_frame
+    assert any(result.swapped.any() for result in per_frame)
+    natural, relabelled = (CausalRefiner(scene.rig, lag_frames=2, window_frames=6) for _ in range(2))
+    for f, result in enumerate(per_frame):
+        a = natural.push(raw[f], result, confidence[f])
+        b = relabelled.push(
+            result.relabel(raw[f]), result.points3d, result.relabel(confidence[f]), inliers=result.inliers
+        )
+        assert (a is None) == (b is None)
+        if a is not None:
+            np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(natural.flush(), relabelled.flush())
+    with pytest.raises(ValueError, match=r"^inliers given twice: as an argument and in initial; pass one$"):
+        natural.push(raw[0], per_frame[0], inliers=per_frame[0].inliers)
 
 
 # -- causal refinement ---------------------------------------------------------------------
@@ -381,6 +388,8 @@ def test_refine_sequence_rejects_bad_input_with_exact_messages(scene) -> None:
          "initial.points3d must have shape (F, 13, 3), got (40, 13, 2)"),
         (points2d, SimpleNamespace(points3d=initial.points3d, inliers=initial.inliers[:, :3]),
          "initial.inliers must be a bool array of shape (40, 6, 13), got bool (40, 3, 13)"),
+        (points2d, SimpleNamespace(points3d=initial.points3d, swapped=np.zeros((40, 6, 13), dtype=int)),
+         "initial.swapped must be a bool array of shape (40, 6, 13), got int64 (40, 6, 13)"),
     ]  # fmt: skip
     for bad_points, bad_initial, message in cases:
         with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
@@ -412,7 +421,7 @@ def test_causal_refiner_rejects_bad_input_with_exact_messages(scene) -> None:
         ((scene.points2d[:2], start), "points2d must have shape (V, J, 2), got (2, 6, 13, 2)"),
         ((frame[:5], start), "points2d has 5 views, the rig has 6 cameras"),
         ((frame[:, :3], start), "points2d has 3 landmarks, the skeleton has 13"),
-        ((frame, start[:3]), "initial_points3d must have shape (13, 3), got (3, 3)"),
+        ((frame, start[:3]), "initial must have shape (13, 3), got (3, 3)"),
     ]
     for args, message in cases:
         with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):

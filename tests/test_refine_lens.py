@@ -1,4 +1,5 @@
-"""The batched lens models of the refinement agree with Camera, view by view."""
+"""The batched NumPy lens maths (refinement and the NumPy triangulation path) agree with
+Camera, view by view, on a rig mixing every lens kind."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import numpy as np
 import pytest
 
 from inference.geometry.camera import Camera
-from inference.geometry.lens_batch import RigLenses
+from inference.geometry.lens_numpy import pixel_jacobian, undistort
+from inference.geometry.packed_cameras import pack_camera_array
 from inference.geometry.rig import Rig
 
 SEED = 5
@@ -35,7 +37,19 @@ def test_undistort_matches_each_camera() -> None:
     rig = mixed_rig(rng)
     pixels = rng.uniform([0, 0], [1280, 1024], size=(len(rig), 7, 13, 2))
     expected = np.stack([camera.undistort(p) for camera, p in zip(rig, pixels, strict=True)])
-    np.testing.assert_allclose(RigLenses(rig).undistort(pixels), expected, atol=1e-12)
+    x, y = undistort(pack_camera_array(rig), *np.moveaxis(pixels, (0, -1), (-1, 0)))
+    got = np.moveaxis(np.stack([x, y]), (0, -1), (-1, 0))
+
+    def round_trips(normalised: np.ndarray) -> np.ndarray:
+        back = np.stack([c.distort(n) for c, n in zip(rig, normalised, strict=True)])
+        return np.linalg.norm(back - pixels, axis=-1) < 1e-6
+
+    # A few corners of the wide fisheye views map past 90 degrees, where the lens has no
+    # inverse: there neither Newton iteration finds one. Everywhere else they agree.
+    invertible = round_trips(expected)
+    assert invertible.mean() > 0.99
+    np.testing.assert_array_equal(round_trips(got), invertible)
+    np.testing.assert_allclose(got[invertible], expected[invertible], atol=1e-12)
 
 
 def test_pixel_jacobian_matches_finite_differences_of_distort() -> None:
@@ -51,10 +65,16 @@ def test_pixel_jacobian_matches_finite_differences_of_distort() -> None:
         plus = np.stack([c.distort(p + delta) for c, p in zip(rig, normalised, strict=True)])
         minus = np.stack([c.distort(p - delta) for c, p in zip(rig, normalised, strict=True)])
         numeric[..., axis] = (plus - minus) / (2 * step)
-    np.testing.assert_allclose(RigLenses(rig).pixel_jacobian(normalised), numeric, atol=1e-4)
+    x, y = np.moveaxis(normalised, (0, -1), (-1, 0))  # (2, N, V)
+    analytic = np.moveaxis(pixel_jacobian(pack_camera_array(rig), x, y), 1, 0)
+    np.testing.assert_allclose(analytic, numeric, atol=1e-4)
 
 
 def test_wrong_view_count_is_rejected() -> None:
-    lenses = RigLenses(mixed_rig(np.random.default_rng(SEED)))
-    with pytest.raises(ValueError, match=f"^{re.escape('pixels must have shape (5, ..., 2), got (4, 3, 2)')}$"):
-        lenses.undistort(np.zeros((4, 3, 2)))
+    cameras = pack_camera_array(mixed_rig(np.random.default_rng(SEED)))
+    message = "pixels must have the 5 views on their last axis, got shape (3, 4)"
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        undistort(cameras, np.zeros((3, 4)), np.zeros((3, 4)))
+    message = "normalised points must have the 5 views on their last axis, got shape (4,)"
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        pixel_jacobian(cameras, np.zeros(4), np.zeros(4))

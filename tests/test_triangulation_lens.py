@@ -9,7 +9,8 @@ import pytest
 from inference.geometry import Camera, Rig, studio_rig
 from inference.geometry.lens_numba import undistort_row
 from inference.geometry.lens_numpy import project, undistort
-from inference.geometry.ransac_common import COL_DIST, COL_FISHEYE, pack_cameras
+from inference.geometry.packed_cameras import COL_DIST, COL_FISHEYE
+from inference.geometry.ransac_common import pack_cameras
 
 SIZE = (1280, 1024)
 MATRIX = np.array([[800.0, 0.5, 630.0], [0.0, 790.0, 520.0], [0.0, 0.0, 1.0]])

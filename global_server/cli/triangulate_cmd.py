@@ -13,7 +13,6 @@ temporary file) and never over an input file.
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import pathlib
 import sys
@@ -27,7 +26,6 @@ from inference.geometry import Rig, TriangulationResult, triangulate
 from inference.geometry.triangulation import DEFAULT_THRESHOLD_PX
 
 DETECTION_KEYS = ("points2d", "confidence", "camera_names")
-REFINE_MODULE = "inference.geometry.refine"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -123,19 +121,11 @@ def _load_detections(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None,
 def _refine(
     points2d: np.ndarray, rig: Rig, result: TriangulationResult, confidence: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    try:
-        refine = importlib.import_module(REFINE_MODULE)
-    except ModuleNotFoundError:
-        raise CommandError(
-            "--refine is not yet available (sequence refinement has not landed)"
-        ) from None
-    # Refine on the labels triangulation settled on (left/right swaps resolved).
-    refined = refine.refine_sequence(
-        result.relabel(points2d),
-        rig,
-        result,
-        confidence=None if confidence is None else result.relabel(confidence),
-    )
+    # Imported here: refinement loads scipy.sparse, which plain triangulation does not need.
+    from inference.geometry import refine_sequence
+
+    # The raw detections: refine_sequence applies the result's left/right swaps itself.
+    refined = refine_sequence(points2d, rig, result, confidence=confidence)
     return refined.points3d, refined.reprojection_error
 
 

@@ -24,9 +24,15 @@ from typing import Any
 
 import numpy as np
 
-from inference.geometry.lens_batch import RigLenses
 from inference.geometry.limbs import RunningLimbLengths
-from inference.geometry.refine import DEFAULT_MAX_GAP_FRAMES, check_confidence, check_inliers
+from inference.geometry.packed_cameras import pack_camera_array
+from inference.geometry.refine import (
+    DEFAULT_MAX_GAP_FRAMES,
+    check_camera_names,
+    check_confidence,
+    check_inliers,
+    relabel_as_fitted,
+)
 from inference.geometry.refine_problem import (
     DEFAULT_WEIGHTS,
     MAX_PREFIX_FRAMES,
@@ -79,7 +85,7 @@ class CausalRefiner:
         if not _is_count(iterations_per_frame) or iterations_per_frame < 1:
             raise ValueError(f"iterations_per_frame must be an integer >= 1, got {iterations_per_frame!r}")
         self._rig = rig
-        self._lenses = RigLenses(rig)
+        self._cameras = pack_camera_array(rig)
         self._lag = int(lag_frames)
         self._window = int(window_frames)
         self._weights = weights
@@ -119,39 +125,53 @@ class CausalRefiner:
     def push(
         self,
         points2d: Any,
-        initial_points3d: Any,
+        initial: Any,
         confidence: Any = None,
         inliers: Any = None,
     ) -> np.ndarray | None:
         """Add one frame; return the refined (J, 3) frame ``lag_frames`` back, or None
         while the first ``lag_frames`` frames fill the lag.
 
-        ``points2d`` (V, J, 2) distorted pixels (NaN = missing); ``initial_points3d``
-        (J, 3) the frame's triangulation (NaN = missing); ``confidence`` (V, J) >= 0 and
-        ``inliers`` (V, J) bool (RANSAC's view mask) weigh the observations. Pass the
-        detections as the triangulation fitted them (``result.relabel(points2d)`` where
-        it resolved left/right swaps), so that they match its inlier mask.
+        ``points2d`` (V, J, 2) distorted pixels (NaN = missing) and ``confidence`` (V, J)
+        >= 0 are the frame's raw detections, as given to ``triangulate``. ``initial`` is
+        the frame's triangulation: its single-frame ``TriangulationResult`` (anything
+        with ``points3d`` (J, 3) and optionally ``inliers``, ``swapped`` (V, J) bool and
+        ``camera_names``), whose left/right relabelling is applied to the detections
+        here; or a plain (J, 3) array of points (NaN = missing) with, optionally,
+        RANSAC's view mask as ``inliers`` (V, J) bool.
         """
         n_views, n_landmarks = len(self._rig), self._skeleton.n_landmarks
         points2d = self._check_frame_points2d(points2d, n_views, n_landmarks)
-        initial = np.asarray(initial_points3d, dtype=np.float64)
-        if initial.shape != (n_landmarks, 3):
-            raise ValueError(f"initial_points3d must have shape ({n_landmarks}, 3), got {initial.shape}")
         shape = (n_views, n_landmarks)
+        swapped = None
+        from_result = hasattr(initial, "points3d")
+        if from_result:
+            if inliers is not None:
+                raise ValueError("inliers given twice: as an argument and in initial; pass one")
+            check_camera_names(initial, self._rig)
+            inliers = getattr(initial, "inliers", None)
+            swapped = check_inliers(getattr(initial, "swapped", None), shape, "initial.swapped")
+            initial_points3d, what = initial.points3d, "initial.points3d"
+        else:
+            initial_points3d, what = initial, "initial"
+        initial_points3d = np.asarray(initial_points3d, dtype=np.float64)
+        if initial_points3d.shape != (n_landmarks, 3):
+            raise ValueError(f"{what} must have shape ({n_landmarks}, 3), got {initial_points3d.shape}")
         confidence = check_confidence(confidence, shape)
-        inliers = check_inliers(inliers, shape, "inliers")
+        inliers = check_inliers(inliers, shape, "initial.inliers" if from_result else "inliers")
+        points2d, confidence = relabel_as_fitted(swapped, points2d, confidence)
         weight = observation_weights(
             points2d[None],
             None if confidence is None else confidence[None],
             None if inliers is None else inliers[None],
             self._weights.outlier_weight,
         )
-        evidence = frame_evidence(self._lenses, points2d[None], weight)
-        triangulated = np.isfinite(initial).all(axis=-1)
+        evidence = frame_evidence(self._cameras, points2d[None], weight)
+        triangulated = np.isfinite(initial_points3d).all(axis=-1)
         self._sightings.append(triangulated | (evidence.n_views[0] >= 2))
-        self._limbs.update(initial)
+        self._limbs.update(initial_points3d)
 
-        start = self._fill_start(initial, triangulated)
+        start = self._fill_start(initial_points3d, triangulated)
         self._evidence.append(evidence)
         self._anchors.append(start)
         self._estimates.append(start)

@@ -15,10 +15,8 @@ import numba as nb
 import numpy as np
 
 from inference.geometry.lens_numba import SIMD
+from inference.geometry.packed_cameras import COL_CENTER, COL_FOCAL, COL_T
 from inference.geometry.ransac_common import (
-    COL_CENTER,
-    COL_FOCAL,
-    COL_T,
     LOCAL_OPTIMISATION_ROUNDS,
     MAX_HYPOTHESIS_NORM_M,
     MIN_RAY_SIN_SQ,

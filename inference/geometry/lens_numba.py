@@ -2,8 +2,10 @@
 
 The same equations as :class:`inference.geometry.camera.Camera` (OpenCV pinhole with
 k1 k2 p1 p2 [k3], and fisheye k1..k4), on the packed per-view arrays of
-:mod:`inference.geometry.ransac_common`, written for speed: per landmark, all views are
-undistorted at once so that the Newton steps run as SIMD lanes.
+:mod:`inference.geometry.packed_cameras` (whose Newton constants it shares with the NumPy
+twin, :mod:`inference.geometry.lens_numpy`), written for speed: per landmark, all views
+are undistorted at once so that the Newton steps run as SIMD lanes. Kept apart from the
+NumPy module because numba compiles it.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import math
 import numba as nb
 import numpy as np
 
-from inference.geometry.ransac_common import (
+from inference.geometry.packed_cameras import (
     COL_CX,
     COL_CY,
     COL_DIST,

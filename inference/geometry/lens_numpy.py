@@ -1,15 +1,20 @@
-"""NumPy lens maths for the pure-NumPy triangulation path (the equations of ``Camera``).
+"""Batched NumPy lens maths: the equations of ``Camera`` over every view at once.
 
-Vectorised over every view at once on the packed camera array of
-:mod:`inference.geometry.ransac_common`; Newton iterations run only on the points not yet
-converged. Mirrors :mod:`inference.geometry.lens_numba`.
+:class:`~inference.geometry.camera.Camera` is the authority on the lens model (OpenCV
+pinhole k1 k2 p1 p2 [k3], fisheye k1..k4); this is the one NumPy implementation of it
+over many views, on the packed camera array of :mod:`inference.geometry.packed_cameras`
+(views on the last axis of every input), used by the NumPy triangulation path and by
+sequence refinement. Newton iterations run only on the points not yet converged, with the
+constants :mod:`inference.geometry.lens_numba` (the compiled twin) also uses. Tests hold
+both to ``Camera.undistort``, ``Camera.project`` and finite differences of
+``Camera.distort``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from inference.geometry.ransac_common import (
+from inference.geometry.packed_cameras import (
     COL_CX,
     COL_CY,
     COL_DIST,
@@ -28,6 +33,7 @@ def undistort(cam: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray
 
     Newton iterations run on the still-unconverged points only (NaN stays NaN).
     """
+    _check_views(cam, u, "pixels")
     yd = (v - cam[:, COL_CY]) / cam[:, COL_FY]
     xd = (u - cam[:, COL_CX] - cam[:, COL_SKEW] * yd) / cam[:, COL_FX]
     shape = xd.shape
@@ -132,6 +138,13 @@ def _undistort_fisheye(
     return xd * scale, yd * scale
 
 
+def _check_views(cam: np.ndarray, values: np.ndarray, what: str) -> None:
+    if values.ndim < 1 or values.shape[-1] != cam.shape[0]:
+        raise ValueError(
+            f"{what} must have the {cam.shape[0]} views on their last axis, got shape {values.shape}"
+        )
+
+
 def project(cam: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(..., 3) world points -> (..., V, 2) distorted pixels in every view."""
     p = to_camera(cam, points[..., None, :])
@@ -162,3 +175,43 @@ def to_camera(cam: np.ndarray, points: np.ndarray) -> np.ndarray:
     p1 = cam[:, 3] * x0 + cam[:, 4] * x1 + cam[:, 5] * x2 + cam[:, COL_T + 1]
     p2 = cam[:, 6] * x0 + cam[:, 7] * x1 + cam[:, 8] * x2 + cam[:, COL_T + 2]
     return np.stack([p0, p1, p2], axis=-1)
+
+
+def pixel_jacobian(cam: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(..., V) undistorted normalised x, y -> (..., V, 2, 2) d(distorted px)/d(x, y).
+
+    The Jacobian of ``Camera.distort`` at each point, every view at once.
+    """
+    _check_views(cam, x, "normalised points")
+    d0, d1, d2, d3, d4 = (cam[:, COL_DIST + i] for i in range(5))
+    # Pinhole: x_d = x radial(r2) + tangential terms.
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (d0 + r2 * (d1 + r2 * d4))
+    d_radial = d0 + r2 * (2.0 * d1 + 3.0 * d4 * r2)  # d(radial)/d(r2)
+    j11 = radial + 2.0 * x * x * d_radial + 2.0 * d2 * y + 6.0 * d3 * x
+    j12 = 2.0 * x * y * d_radial + 2.0 * d2 * x + 2.0 * d3 * y
+    j22 = radial + 2.0 * y * y * d_radial + 6.0 * d2 * y + 2.0 * d3 * x
+    fisheye = cam[:, COL_FISHEYE] != 0.0
+    if fisheye.any():
+        # Fisheye: x_d = xy s(r) with s = theta_d / r, so d/dxy = s I + s'(r) xy xy^T / r.
+        r = np.hypot(x, y)
+        theta = np.arctan(r)
+        t2 = theta * theta
+        theta_d = theta * (1.0 + t2 * (d0 + t2 * (d1 + t2 * (d2 + t2 * d3))))
+        d_theta_d = 1.0 + t2 * (3.0 * d0 + t2 * (5.0 * d1 + t2 * (7.0 * d2 + t2 * 9.0 * d3)))
+        near_axis = r < 1e-9
+        safe_r = np.where(near_axis, 1.0, r)
+        scale = np.where(near_axis, 1.0, theta_d / safe_r)
+        d_scale = np.where(near_axis, 0.0, (d_theta_d / (1.0 + r * r) - scale) / safe_r)
+        w = d_scale / safe_r
+        j11 = np.where(fisheye, scale + w * x * x, j11)
+        j12 = np.where(fisheye, w * x * y, j12)
+        j22 = np.where(fisheye, scale + w * y * y, j22)
+    # Pixels = [[fx, skew], [0, fy]] @ distorted + centre.
+    fx, fy, skew = cam[:, COL_FX], cam[:, COL_FY], cam[:, COL_SKEW]
+    out = np.empty((*x.shape, 2, 2))
+    out[..., 0, 0] = fx * j11 + skew * j12
+    out[..., 0, 1] = fx * j12 + skew * j22
+    out[..., 1, 0] = fy * j12
+    out[..., 1, 1] = fy * j22
+    return out

@@ -16,7 +16,8 @@ inputs, so they agree to rounding:
    was exchanged, redo step 4 for both landmarks of the pair from their fitted points;
 6. the reprojection error: mean over the inlier views, in distorted pixels.
 
-Modules: ``lens_numba``/``lens_numpy`` (undistortion, projection), ``fit_numba`` (steps
+Modules: ``packed_cameras`` (the per-view camera array and the undistortion constants),
+``lens_numba``/``lens_numpy`` (undistortion, projection), ``fit_numba`` (steps
 2-4 per landmark), ``ransac_numba`` (the kernel over frames), ``ransac_numpy`` (all of
 it vectorised over (frame, landmark) problems).
 
@@ -33,18 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from inference.geometry.packed_cameras import COL_CENTER, COL_FOCAL, COL_R, pack_camera_array
 from inference.geometry.rig import Rig
 
-# Columns of the packed per-view camera array (float64, (V, N_CAMERA_COLUMNS)).
-COL_R = 0  # 9 entries, R row-major
-COL_T = 9  # 3 entries
-COL_FX, COL_FY, COL_CX, COL_CY, COL_SKEW = 12, 13, 14, 15, 16
-COL_DIST = 17  # 5 entries: pinhole k1 k2 p1 p2 k3, or fisheye k1 k2 k3 k4 0
-COL_FISHEYE = 22
-COL_FOCAL = 23  # mean focal length, px
-COL_CENTER = 24  # 3 entries, optical centre in world coordinates
-COL_WIDTH, COL_HEIGHT = 27, 28  # image size, px
-N_CAMERA_COLUMNS = 29
 # Detections farther outside the image than this fraction of its size count as missing:
 # the lens model is calibrated inside the image only, and outside it is not invertible.
 IMAGE_MARGIN_FRACTION = 0.25
@@ -65,8 +57,6 @@ MIN_RELATIVE_DETERMINANT = 1e-7
 LOCAL_OPTIMISATION_ROUNDS = 2
 # Farther than this from the origin (metres), a two-view hypothesis is rays that barely meet.
 MAX_HYPOTHESIS_NORM_M = 1.0e4
-UNDISTORT_MAX_ITERATIONS = 20
-UNDISTORT_TOLERANCE = 1e-14  # normalised units, squared step
 # Pairs whose rays to the rig's look-at point meet within this band count as well
 # separated and are tried first.
 WELL_SEPARATED_DEGREES = (35.0, 145.0)
@@ -91,28 +81,11 @@ class RigArrays:
 def pack_cameras(rig: Rig, indices: np.ndarray) -> RigArrays:
     """Pack the cameras ``rig[indices]`` (in that order) for the kernels."""
     cams = [rig[int(i)] for i in indices]
-    packed = np.zeros((len(cams), N_CAMERA_COLUMNS), dtype=np.float64)
-    for row, cam in zip(packed, cams, strict=True):
-        row[COL_R : COL_R + 9] = cam.rotation.reshape(9)
-        row[COL_T : COL_T + 3] = cam.tvec
-        k = cam.matrix
-        row[[COL_FX, COL_FY, COL_CX, COL_CY, COL_SKEW]] = (
-            k[0, 0],
-            k[1, 1],
-            k[0, 2],
-            k[1, 2],
-            k[0, 1],
-        )
-        row[COL_DIST : COL_DIST + cam.distortion.size] = cam.distortion
-        row[COL_FISHEYE] = 1.0 if cam.fisheye else 0.0
-        row[COL_FOCAL] = cam.focal
-        row[COL_CENTER : COL_CENTER + 3] = cam.center
-        row[[COL_WIDTH, COL_HEIGHT]] = cam.size
+    packed = pack_camera_array(cams)
     scoring = np.empty((N_SCORING_ROWS, len(cams)), dtype=np.float32)
     scoring[:12] = packed[:, :12].T
     scoring[ROW_FOCAL_SQ] = packed[:, COL_FOCAL] ** 2
-    for array in (packed, scoring):
-        array.setflags(write=False)
+    scoring.setflags(write=False)
     pairs = hypothesis_pairs(packed)
     pairs.setflags(write=False)
     columns = np.ascontiguousarray(packed.T)

@@ -15,15 +15,15 @@ import numpy as np
 
 from inference.geometry.fit_numba import local_optimise, ransac
 from inference.geometry.lens_numba import SIMD, pixel_error_sum, undistort_row
-from inference.geometry.ransac_common import (
+from inference.geometry.packed_cameras import (
     COL_DIST,
     COL_FISHEYE,
     COL_FOCAL,
     COL_HEIGHT,
     COL_T,
     COL_WIDTH,
-    IMAGE_MARGIN_FRACTION,
 )
+from inference.geometry.ransac_common import IMAGE_MARGIN_FRACTION
 
 
 @nb.njit(cache=True, fastmath=SIMD, error_model="numpy")

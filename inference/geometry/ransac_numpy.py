@@ -13,12 +13,8 @@ import math
 import numpy as np
 
 from inference.geometry.lens_numpy import project, to_camera, undistort
+from inference.geometry.packed_cameras import COL_CENTER, COL_FOCAL, COL_HEIGHT, COL_T, COL_WIDTH
 from inference.geometry.ransac_common import (
-    COL_CENTER,
-    COL_FOCAL,
-    COL_HEIGHT,
-    COL_T,
-    COL_WIDTH,
     IMAGE_MARGIN_FRACTION,
     LOCAL_OPTIMISATION_ROUNDS,
     MAX_HYPOTHESIS_NORM_M,

@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from inference.geometry.lens_batch import RigLenses
 from inference.geometry.limbs import median_limb_lengths
+from inference.geometry.packed_cameras import pack_camera_array
 from inference.geometry.refine_problem import (
     DEFAULT_WEIGHTS,
     MAX_PREFIX_FRAMES,
@@ -33,6 +33,7 @@ from inference.geometry.refine_problem import (
 )
 from inference.geometry.rig import Rig
 from inference.geometry.skeleton import MACAQUE, Skeleton
+from inference.geometry.swaps import apply_swaps
 
 __all__ = [
     "DEFAULT_MAX_GAP_FRAMES",
@@ -92,12 +93,33 @@ def check_confidence(confidence: Any, shape: tuple[int, ...]) -> np.ndarray | No
 
 
 def check_inliers(inliers: Any, shape: tuple[int, ...], what: str) -> np.ndarray | None:
+    """A per-view bool mask (inliers, swaps) of ``shape``, or None; ``what`` names it."""
     if inliers is None:
         return None
     inliers = np.asarray(inliers)
     if inliers.shape != shape or inliers.dtype != np.bool_:
         raise ValueError(f"{what} must be a bool array of shape {shape}, got {inliers.dtype} {inliers.shape}")
     return inliers
+
+
+def check_camera_names(initial: Any, rig: Rig) -> None:
+    """The cameras ``initial`` was triangulated from (if it says) must be the rig's."""
+    names = getattr(initial, "camera_names", None)
+    if names is not None and tuple(names) != tuple(rig.names):
+        raise ValueError(
+            f"initial was triangulated from cameras {', '.join(names)}; the rig has {', '.join(rig.names)}"
+        )
+
+
+def relabel_as_fitted(
+    swapped: np.ndarray | None, points2d: np.ndarray, confidence: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Raw detections (and confidence) with the left/right labels exchanged where the
+    triangulation's ``swapped`` mask says, so that they match its inlier masks."""
+    if swapped is None or not swapped.any():
+        return points2d, confidence
+    # apply_swaps defaults to the MACAQUE pairs, the ones triangulate resolves.
+    return apply_swaps(points2d, swapped), None if confidence is None else apply_swaps(confidence, swapped)
 
 
 # -- helpers ---------------------------------------------------------------------------
@@ -154,7 +176,8 @@ def reprojection_errors(
 def _checked_inputs(
     points2d: Any, rig: Rig, initial: Any, confidence: Any, skeleton: Skeleton
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """(points2d, initial points3d, confidence, inliers), checked."""
+    """(points2d, initial points3d, confidence, inliers), checked; the observations
+    relabelled as the triangulation fitted them where ``initial`` has ``swapped``."""
     if not isinstance(rig, Rig):
         raise TypeError(f"rig must be a Rig, got {type(rig).__name__}")
     if not hasattr(initial, "points3d"):
@@ -172,11 +195,9 @@ def _checked_inputs(
     observation_shape = points2d.shape[:3]
     confidence = check_confidence(confidence, observation_shape)
     inliers = check_inliers(getattr(initial, "inliers", None), observation_shape, "initial.inliers")
-    names = getattr(initial, "camera_names", None)
-    if names is not None and tuple(names) != tuple(rig.names):
-        raise ValueError(
-            f"initial was triangulated from cameras {', '.join(names)}; the rig has {', '.join(rig.names)}"
-        )
+    swapped = check_inliers(getattr(initial, "swapped", None), observation_shape, "initial.swapped")
+    check_camera_names(initial, rig)
+    points2d, confidence = relabel_as_fitted(swapped, points2d, confidence)
     return points2d, start, confidence, inliers
 
 
@@ -196,11 +217,13 @@ def refine_sequence(
     """Refine a per-frame triangulation over the whole sequence.
 
     ``points2d`` (F, V, J, 2) distorted pixels, NaN = missing, and ``confidence``
-    (F, V, J) >= 0 (weighs each observation) as the triangulation fitted them: where it
-    resolved left/right swaps, pass ``initial.relabel(points2d)`` and
-    ``initial.relabel(confidence)``, so that they match its inlier masks. ``initial`` is
-    anything with ``points3d`` (F, J, 3) and optionally ``inliers`` (F, V, J) bool and
-    ``camera_names`` (which must be the rig's): a ``TriangulationResult``.
+    (F, V, J) >= 0 (weighs each observation): the raw detections, as given to
+    ``triangulate``. ``initial`` is anything with ``points3d`` (F, J, 3) and optionally
+    ``inliers`` (F, V, J) bool, ``swapped`` (F, V, J) bool and ``camera_names`` (which
+    must be the rig's): a ``TriangulationResult``. Where ``swapped`` says triangulation
+    exchanged a view's left/right labels, the detections and confidence are relabelled
+    the same way here (its ``inliers`` refer to them relabelled), and the result's
+    ``reprojection_error`` is measured against them so relabelled.
     ``limb_rounds`` solves alternate with re-estimating the limb lengths (over the whole
     sequence); each solve takes at most ``max_iterations`` Gauss-Newton steps over
     ``chunk_frames`` frames at a time.
@@ -229,7 +252,7 @@ def refine_sequence(
             n_views,
         )
 
-    lenses = RigLenses(rig)
+    cameras = pack_camera_array(rig)
     anchor = fill_over_time(start)
     limb_lengths = median_limb_lengths(start, skeleton)
     points = anchor
@@ -241,7 +264,7 @@ def refine_sequence(
             span = slice(first, end)
             problem = SequenceProblem(
                 rig,
-                frame_evidence(lenses, points2d[span], weight[span]),
+                frame_evidence(cameras, points2d[span], weight[span]),
                 skeleton,
                 limb_lengths,
                 anchor[span],

@@ -29,7 +29,7 @@ import numpy as np
 from scipy import sparse
 
 from inference.geometry.gauss_newton import solve_robust_least_squares
-from inference.geometry.lens_batch import RigLenses
+from inference.geometry.lens_numpy import pixel_jacobian, undistort
 from inference.geometry.limbs import edge_arrays
 from inference.geometry.rig import Rig
 from inference.geometry.skeleton import Skeleton
@@ -109,12 +109,18 @@ def observation_weights(
     return np.where(finite, weight, 0.0)
 
 
-def frame_evidence(lenses: RigLenses, points2d: np.ndarray, weight: np.ndarray) -> FrameEvidence:
-    """The solver's view of (F, V, J, 2) observations with their (F, V, J) weights."""
+def frame_evidence(cameras: np.ndarray, points2d: np.ndarray, weight: np.ndarray) -> FrameEvidence:
+    """The solver's view of (F, V, J, 2) observations with their (F, V, J) weights.
+
+    ``cameras`` is the rig's packed camera array
+    (:func:`inference.geometry.packed_cameras.pack_camera_array`).
+    """
     finite = np.isfinite(points2d).all(axis=-1)
-    normalised_by_view = lenses.undistort(np.moveaxis(points2d, 1, 0))
-    normalised = np.moveaxis(normalised_by_view, 0, 1)
-    lens = np.moveaxis(lenses.pixel_jacobian(normalised_by_view), 0, 1)
+    # The lens maths takes views on the last axis: (F, V, J) -> (F, J, V) and back.
+    u, v = (np.moveaxis(points2d[..., i], 1, -1) for i in range(2))
+    x, y = undistort(cameras, u, v)
+    normalised = np.moveaxis(np.stack([x, y], axis=-1), 2, 1)
+    lens = np.moveaxis(pixel_jacobian(cameras, x, y), 2, 1)
     lens = np.where(finite[..., None, None], lens, 0.0)
     return FrameEvidence(np.where(finite[..., None], normalised, 0.0), lens, weight)
 

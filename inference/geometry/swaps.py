@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from inference.geometry.ransac_common import COL_FOCAL, COL_T
+from inference.geometry.lens_numpy import to_camera
+from inference.geometry.packed_cameras import COL_FOCAL
 from inference.geometry.skeleton import MACAQUE, Skeleton
 
 NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
@@ -57,10 +58,7 @@ def truncated_residual(
     t2: float,
 ) -> np.ndarray:
     """(F, V) squared undistorted-pixel residual of (F, 3) points, truncated at ``t2``."""
-    x0, x1, x2 = points[:, 0:1], points[:, 1:2], points[:, 2:3]
-    p0 = cam[:, 0] * x0 + cam[:, 1] * x1 + cam[:, 2] * x2 + cam[:, COL_T]
-    p1 = cam[:, 3] * x0 + cam[:, 4] * x1 + cam[:, 5] * x2 + cam[:, COL_T + 1]
-    p2 = cam[:, 6] * x0 + cam[:, 7] * x1 + cam[:, 8] * x2 + cam[:, COL_T + 2]
+    p0, p1, p2 = np.moveaxis(to_camera(cam, points[:, None, :]), -1, 0)  # each (F, V)
     with np.errstate(divide="ignore", invalid="ignore"):
         ex = p0 / p2 - xs
         ey = p1 / p2 - ys

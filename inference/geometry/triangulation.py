@@ -52,6 +52,8 @@ class TriangulationResult:
     where not valid; ``inliers`` (..., V, J) which views support each point; ``valid``
     (..., J) at least two views agree; ``swapped`` (..., V, J) True on both landmarks of a
     symmetric pair whose labels were exchanged in that view (see :meth:`relabel`).
+    ``inliers`` refers to the detections so relabelled; ``refine_sequence`` and
+    ``CausalRefiner.push`` take the raw detections with the result and relabel them.
     """
 
     points3d: np.ndarray

@@ -1,10 +1,14 @@
-"""Synthetic macaque poses and their 2D detections, for testing and benchmarking triangulation.
+"""Synthetic macaque poses, motion and their 2D detections, for tests and benchmarks.
 
-A rigid quadruped template of the 13 MACAQUE landmarks (left and right limbs ~15 cm
-apart), jittered per landmark, turned to a random heading and placed at random inside the
-enclosure, then projected through a rig. Detections off the image are missing (NaN), as a
-detector would report them; noise, outliers (uniform in the image), missing views and
-left/right swaps are added on request. Deterministic given the generator.
+Independent poses (triangulation): a rigid quadruped template of the 13 MACAQUE landmarks
+(left and right limbs ~15 cm apart), jittered per landmark, turned to a random heading
+and placed at random inside the enclosure, then projected through a rig. Detections off
+the image are missing (NaN), as a detector would report them; noise, outliers (uniform
+in the image), missing views and left/right swaps are added on request.
+
+Motion (refinement): :func:`macaque_motion` is a smooth random walk of a skeleton with
+fixed bone lengths (``MOTION_BONE_LENGTHS_M``), and :func:`observe_motion` its noisy
+detections with outliers displaced a bounded distance. Deterministic given the generator.
 """
 
 from __future__ import annotations
@@ -38,6 +42,19 @@ POSE_JITTER_M = 0.02
 # Where the animal's body frame origin may be (x, y, z): the floor, and climbing.
 PLACEMENT_LOW_M = (-0.8, -0.8, 0.0)
 PLACEMENT_HIGH_M = (0.8, 0.8, 1.3)
+
+
+# Motion: bone lengths (metres) in MACAQUE.edges order, and each child's rest direction
+# (animal facing +x, on all fours).
+MOTION_BONE_LENGTHS_M = np.array(
+    [0.10, 0.07, 0.08, 0.30, 0.08, 0.30, 0.35, 0.25, 0.25, 0.25, 0.25, 0.40]
+)
+MOTION_REST_DIRECTIONS = {
+    1: (0.6, 0.0, 0.8), 0: (1.0, 0.0, -0.3), 3: (0.0, -1.0, -0.3), 4: (0.2, 0.0, -1.0),
+    5: (0.0, 1.0, -0.3), 6: (0.2, 0.0, -1.0), 7: (-1.0, 0.0, 0.0), 8: (0.1, -0.3, -1.0),
+    9: (-0.1, 0.0, -1.0), 10: (0.1, 0.3, -1.0), 11: (-0.1, 0.0, -1.0), 12: (-1.0, 0.0, 0.3),
+}  # fmt: skip
+MOTION_ROOT_M = (0.0, 0.0, 0.75)  # mean position of the root (neck)
 
 
 @dataclass(frozen=True)
@@ -116,3 +133,60 @@ def synthetic_detections(
             swapped_views[..., None, None], noisy[:, :, MACAQUE.swap_permutation], noisy
         )
     return SyntheticDetections(truth, noisy, clean, outliers, swapped_views)
+
+
+def smooth_noise(rng: np.random.Generator, n: int, dim: int, sigma_frames: float) -> np.ndarray:
+    """(n, dim) unit-variance noise, Gaussian-smoothed over time."""
+    half = int(3 * sigma_frames)
+    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_frames) ** 2)
+    kernel /= np.sqrt(np.sum(kernel**2))
+    white = rng.normal(size=(n + 2 * half, dim))
+    return np.stack([np.convolve(white[:, d], kernel, mode="valid") for d in range(dim)], axis=1)
+
+
+def macaque_motion(
+    rng: np.random.Generator,
+    n_frames: int,
+    *,
+    wander_m: tuple[float, float, float] = (0.2, 0.2, 0.04),
+    wander_sigma_frames: float = 12.0,
+) -> np.ndarray:
+    """(F, J, 3) a smooth random walk of the skeleton with fixed bone lengths, metres.
+
+    The root wanders about ``MOTION_ROOT_M`` by ``wander_m`` (standard deviation per
+    axis), smoothed over ``wander_sigma_frames``; the heading drifts and every limb
+    wobbles about its rest direction.
+    """
+    points = np.zeros((n_frames, MACAQUE.n_landmarks, 3))
+    wander = smooth_noise(rng, n_frames, 3, wander_sigma_frames) * np.asarray(wander_m)
+    points[:, MACAQUE.root] = np.asarray(MOTION_ROOT_M) + wander
+    yaw = np.cumsum(smooth_noise(rng, n_frames, 1, 8)[:, 0]) * 0.02
+    c, s = np.cos(yaw), np.sin(yaw)
+    for (parent, child), length in zip(MACAQUE.edges, MOTION_BONE_LENGTHS_M, strict=True):
+        rest = np.array(MOTION_REST_DIRECTIONS[child])
+        rest /= np.linalg.norm(rest)
+        d = rest + 0.25 * smooth_noise(rng, n_frames, 3, 6)
+        d = np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1], d[:, 2]], axis=1)
+        points[:, child] = points[:, parent] + length * d / np.linalg.norm(d, axis=1, keepdims=True)
+    return points
+
+
+def observe_motion(
+    rig: Rig,
+    truth: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    noise_px: float,
+    outlier_fraction: float,
+    outlier_offset_px: tuple[float, float] = (30.0, 150.0),
+) -> tuple[np.ndarray, np.ndarray]:
+    """(F, V, J, 2) noisy distorted-pixel detections of (F, J, 3) ``truth``, and the
+    (F, V, J) mask of the outliers: detections moved ``outlier_offset_px`` (low, high)
+    in a random direction (a near miss, a neighbouring limb, or far off)."""
+    points2d = np.moveaxis(rig.project(truth), 0, 1)
+    points2d = points2d + rng.normal(scale=noise_px, size=points2d.shape)
+    outliers = rng.random(points2d.shape[:3]) < outlier_fraction
+    angle = rng.uniform(0.0, 2.0 * np.pi, outliers.sum())
+    radius = rng.uniform(*outlier_offset_px, outliers.sum())
+    points2d[outliers] += np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+    return points2d, outliers
