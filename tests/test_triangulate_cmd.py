@@ -134,6 +134,10 @@ def _error_line(capsys: pytest.CaptureFixture[str]) -> str:
             {"points2d": np.zeros((2, 8, 13, 2)), "confidences": np.ones((2, 8, 13))},
             r"unknown array\(s\) 'confidences'; expected points2d, confidence, camera_names",
         ),
+        (
+            {"points2d": np.zeros((2, 8, 13, 2)), "camera_name": np.array(["cam_1"] * 8)},
+            r"unknown array\(s\) 'camera_name'; expected points2d, confidence, camera_names",
+        ),
     ],
 )
 def test_bad_detections_exit_2_with_one_line(

@@ -4,7 +4,9 @@
 
 DETECTIONS.npz holds ``points2d`` (F, V, J, 2) distorted pixels (NaN = missing), and
 optionally ``confidence`` (F, V, J) and ``camera_names`` (V): the calibration camera of
-each view, in view order (default: the calibration's cameras in file order). OUT.npz
+each view, in view order (default: the calibration's cameras in file order). Other
+arrays are ignored, so ``oms sim render``'s ground_truth.npz is read as it is; a name
+close to one of the three (``confidences``) is refused as a typo. OUT.npz
 gets ``points3d`` (F, J, 3) metres, ``n_inliers`` (F, J), ``reprojection_error`` (F, J)
 px, ``valid`` (F, J) and ``camera_names`` (V). The output is written whole (through a
 temporary file) and never over an input file.
@@ -13,6 +15,7 @@ temporary file) and never over an input file.
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
 import pathlib
 import sys
@@ -89,10 +92,16 @@ def _load_detections(path: pathlib.Path) -> tuple[np.ndarray, np.ndarray | None,
         raise CommandError(
             f"{path}: no points2d array; it has {', '.join(sorted(arrays)) or 'none'}"
         )
-    unknown = sorted(set(arrays) - set(DETECTION_KEYS))
-    if unknown:
+    # Other arrays ride along (the simulated studio's ground_truth.npz adds visible,
+    # points3d, actions, ...), but a near-miss of a known name is a typo that would
+    # silently drop the confidences or the view order: refuse it. (points2d is required,
+    # so its misspelling already fails; points3d is a legitimate neighbour of it.)
+    extra = sorted(set(arrays) - set(DETECTION_KEYS))
+    optional = DETECTION_KEYS[1:]
+    misspelt = [k for k in extra if difflib.get_close_matches(k, optional, n=1, cutoff=0.8)]
+    if misspelt:
         raise CommandError(
-            f"{path}: unknown array(s) {', '.join(map(repr, unknown))}; expected {', '.join(DETECTION_KEYS)}"
+            f"{path}: unknown array(s) {', '.join(map(repr, misspelt))}; expected {', '.join(DETECTION_KEYS)}"
         )
     points2d = arrays["points2d"]
     if (
