@@ -12,9 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from inference.geometry.studio_rig import ENCLOSURE_SIZE_M
+from inference.geometry.studio_rig import ENCLOSURE_SIZE_M, HALF_WIDTH_M
 
-HALF_WIDTH_M = ENCLOSURE_SIZE_M[0] / 2.0
 HEIGHT_M = ENCLOSURE_SIZE_M[2]
 
 

@@ -31,6 +31,7 @@ from inference.geometry.refine import (
     check_camera_names,
     check_confidence,
     check_inliers,
+    check_points2d,
     relabel_as_fitted,
 )
 from inference.geometry.refine_problem import (
@@ -141,7 +142,7 @@ class CausalRefiner:
         RANSAC's view mask as ``inliers`` (V, J) bool.
         """
         n_views, n_landmarks = len(self._rig), self._skeleton.n_landmarks
-        points2d = self._check_frame_points2d(points2d, n_views, n_landmarks)
+        points2d = check_points2d(points2d, n_views, n_landmarks, single_frame=True)
         shape = (n_views, n_landmarks)
         swapped = None
         from_result = hasattr(initial, "points3d")
@@ -195,17 +196,6 @@ class CausalRefiner:
         return out
 
     # -- internals ------------------------------------------------------------------------
-
-    @staticmethod
-    def _check_frame_points2d(points2d: Any, n_views: int, n_landmarks: int) -> np.ndarray:
-        points2d = np.asarray(points2d, dtype=np.float64)
-        if points2d.ndim != 3 or points2d.shape[-1] != 2:
-            raise ValueError(f"points2d must have shape (V, J, 2), got {points2d.shape}")
-        if points2d.shape[0] != n_views:
-            raise ValueError(f"points2d has {points2d.shape[0]} views, the rig has {n_views} cameras")
-        if points2d.shape[1] != n_landmarks:
-            raise ValueError(f"points2d has {points2d.shape[1]} landmarks, the skeleton has {n_landmarks}")
-        return points2d
 
     def _fill_start(self, initial: np.ndarray, triangulated: np.ndarray) -> np.ndarray:
         """A finite start for the new frame: the input where finite, else the landmark's

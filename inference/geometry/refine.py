@@ -68,15 +68,19 @@ class RefinedSequence:
 # -- input checks (shared with the causal refiner) -------------------------------------
 
 
-def check_points2d(points2d: Any, n_views: int, n_landmarks: int) -> np.ndarray:
-    """(F, V, J, 2) float array, or ValueError naming the shape found and the one expected."""
+def check_points2d(
+    points2d: Any, n_views: int, n_landmarks: int, *, single_frame: bool = False
+) -> np.ndarray:
+    """(F, V, J, 2) float array — (V, J, 2) with ``single_frame`` — or ValueError naming
+    the shape found and the one expected."""
     points2d = np.asarray(points2d, dtype=np.float64)
-    if points2d.ndim != 4 or points2d.shape[-1] != 2:
-        raise ValueError(f"points2d must have shape (F, V, J, 2), got {points2d.shape}")
-    if points2d.shape[1] != n_views:
-        raise ValueError(f"points2d has {points2d.shape[1]} views, the rig has {n_views} cameras")
-    if points2d.shape[2] != n_landmarks:
-        raise ValueError(f"points2d has {points2d.shape[2]} landmarks, the skeleton has {n_landmarks}")
+    layout, ndim = ("(V, J, 2)", 3) if single_frame else ("(F, V, J, 2)", 4)
+    if points2d.ndim != ndim or points2d.shape[-1] != 2:
+        raise ValueError(f"points2d must have shape {layout}, got {points2d.shape}")
+    if points2d.shape[-3] != n_views:
+        raise ValueError(f"points2d has {points2d.shape[-3]} views, the rig has {n_views} cameras")
+    if points2d.shape[-2] != n_landmarks:
+        raise ValueError(f"points2d has {points2d.shape[-2]} landmarks, the skeleton has {n_landmarks}")
     return points2d
 
 
