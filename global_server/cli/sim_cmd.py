@@ -5,10 +5,6 @@ from __future__ import annotations
 import argparse
 import pathlib
 
-from acquisition.studio.enclosure import Enclosure, WallFinish
-from acquisition.studio.export import export_scene, prepare_output_folder
-from acquisition.studio.render import parse_pixel_format, scaled_rig
-from acquisition.studio.scene import simulate_scene
 from inference.geometry.studio_rig import studio_rig
 
 DOWNSCALE_FACTORS = (1, 2, 4, 8)
@@ -64,6 +60,13 @@ def _integer(value: str, option: str, minimum: int) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    # The renderer pulls in scipy.spatial (~0.2 s): load it for this command only, not
+    # at the start-up of every oms command.
+    from acquisition.studio.enclosure import Enclosure, WallFinish
+    from acquisition.studio.export import export_scene, prepare_output_folder
+    from acquisition.studio.render import parse_pixel_format, scaled_rig
+    from acquisition.studio.scene import simulate_scene
+
     cameras = _integer(args.cameras, "--cameras", 2)
     frames = _integer(args.frames, "--frames", 1)
     seed = _integer(args.seed, "--seed", 0)
