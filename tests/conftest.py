@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import pathlib
 
 import pytest
@@ -15,3 +16,31 @@ def shared_data() -> pathlib.Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"reference data folder {SHARED_DATA} is absent")
     return SHARED_DATA
+
+
+# --- CI: a missing transport must not pass as a green run --------------------------------
+# Tests of real transports (Aravis fake cameras, viky.cti, avr-gcc/simavr, loopback
+# addresses) skip with a reason when their stack is absent, which is right on a
+# developer's laptop but would hide lost coverage in CI. With OMS_REQUIRE_TRANSPORTS=1
+# (.ci/run sets it) any skip except those of features a test device lacks by design
+# fails the session.
+INTRINSIC_SKIPS = (
+    "has no user-defined name",  # viky devices carry no DeviceUserID
+    "test device cannot be disconnected",  # viky cannot be unplugged
+)
+_environment_skips: list[str] = []
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    if report.skipped and os.environ.get("OMS_REQUIRE_TRANSPORTS") == "1":
+        reason = str(report.longrepr[-1]) if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        if not any(marker in reason for marker in INTRINSIC_SKIPS):
+            _environment_skips.append(f"{report.nodeid}: {reason}")
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    if _environment_skips:
+        print("\nOMS_REQUIRE_TRANSPORTS=1 but tests skipped for want of their environment:")
+        for line in _environment_skips:
+            print(f"  {line}")
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
