@@ -22,6 +22,7 @@ from acquisition.cameras.frame_source import PatternSource
 from acquisition.cameras.protocol import CameraSettings, PixelFormat
 from acquisition.cameras.sim import SimBackend, SimCamera
 from acquisition.cameras.sim_device import SimDeviceModel
+from trigger.observe import Pulse
 from trigger.protocol import TriggerConfig
 from trigger.sim_bus import SimulatedTriggerBus
 
@@ -115,7 +116,7 @@ def realtime_pull(n_cameras: int, rate_hz: float, seconds: float) -> tuple[float
                 frames += 1
     elapsed = time.perf_counter() - start
     bus.wait_until_stopped(5.0)
-    lost = sum(c.counters().lost_no_buffer + c.counters().missed_pulses for c in cameras)
+    lost = sum(c.device_counters().lost_no_buffer + c.device_counters().missed_pulses for c in cameras)
     _close(cameras, bus)
     return frames / elapsed, frames, lost
 
@@ -128,9 +129,9 @@ def bus_accuracy(rate_hz: float, seconds: float) -> dict[str, float]:
     scheduled = np.zeros(n_pulses, dtype=np.int64)
     first = threading.Event()
 
-    def record(index: int, pulse_time_ns: int) -> None:
-        actual[index] = time.monotonic_ns()
-        scheduled[index] = pulse_time_ns
+    def record(pulse: Pulse) -> None:
+        actual[pulse.index] = time.monotonic_ns()
+        scheduled[pulse.index] = pulse.edge_time_ns
         first.set()
 
     bus.subscribe(record)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trigger.factory import open_generator
+from trigger.observe import Pulse
 from trigger.protocol import TriggerConfig, TriggerGenerator
 
 DEVICES = ("agilent33120a", "triggerbox", "sim")
@@ -37,7 +38,7 @@ class Observed:
     times_ns: list[int]
     first: threading.Event
 
-    def __call__(self, index: int, time_ns: int) -> None:
+    def __call__(self, pulse: Pulse) -> None:
         self.times_ns.append(time.monotonic_ns())
         self.first.set()
 
@@ -62,7 +63,7 @@ def rig(device: str, observer: Observed) -> Iterator[TriggerGenerator]:
         "triggerbox": ("trigger.emulators.triggerbox", "TriggerBoxEmulator"),
     }[device]
     with getattr(importlib.import_module(module), cls)() as emulator:
-        emulator.add_pulse_listener(observer)
+        emulator.subscribe(observer)
         generator = open_generator(device, emulator.port)
         try:
             yield generator

@@ -205,14 +205,16 @@ def test_frames_the_host_could_not_take_show_as_an_id_gap(
             held = [camera.fetch(5.0), camera.fetch(5.0)]  # both buffers held: the stream underruns
             while pulses.count < 12:
                 pulses._stop.wait(0.01)
-            underruns = camera.stream_statistics()["n_underruns"]
             last_held = held[-1].frame_id
             for frame in held:
                 frame.release()
             with camera.fetch(5.0) as frame:
                 after = frame.frame_id
-        assert underruns > 0  # Aravis saw frames arrive with no buffer to take them
+        health = camera.health()
         assert frames_lost_between(last_held, after) > 0
+        # the health snapshot counts exactly that gap: every other frame came
+        assert health.frames_lost == frames_lost_between(last_held, after)
+        assert health.frames_delivered == 3 and health.last_frame_id == after
     finally:
         camera.close()
 

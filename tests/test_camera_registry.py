@@ -34,6 +34,9 @@ def scratch_registry(monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[str, str]
         def open(self, serial_or_user_id: str) -> object:
             raise NotImplementedError
 
+        def close(self) -> None:
+            pass
+
     class Misnamed(GoodBackend):
         name = "other"
 
@@ -43,9 +46,22 @@ def scratch_registry(monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[str, str]
         def discover(self) -> list[DeviceInfo]:
             return []
 
+        def close(self) -> None:
+            pass
+
+    class NoClose:
+        name = "noclose"
+
+        def discover(self) -> list[DeviceInfo]:
+            return []
+
+        def open(self, serial_or_user_id: str) -> object:
+            raise NotImplementedError
+
     module.GoodBackend = GoodBackend  # type: ignore[attr-defined]
     module.Misnamed = Misnamed  # type: ignore[attr-defined]
     module.NoOpen = NoOpen  # type: ignore[attr-defined]
+    module.NoClose = NoClose  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "oms_test_backends", module)
     yield backends
 
@@ -78,6 +94,12 @@ def test_a_backend_without_open_is_refused(scratch_registry: dict[str, str]) -> 
     register_backend("noopen", "oms_test_backends:NoOpen")
     with pytest.raises(TypeError, match=r"^camera backend 'noopen' \(test_camera_registry\.scratch_registry\.<locals>\.NoOpen\) lacks open$"):
         load_backend_class("noopen")
+
+
+def test_a_backend_without_close_is_refused(scratch_registry: dict[str, str]) -> None:
+    register_backend("noclose", "oms_test_backends:NoClose")
+    with pytest.raises(TypeError, match=r"^camera backend 'noclose' \(test_camera_registry\.scratch_registry\.<locals>\.NoClose\) lacks close$"):
+        load_backend_class("noclose")
 
 
 def test_a_missing_stack_is_unavailable_with_the_reason(scratch_registry: dict[str, str]) -> None:

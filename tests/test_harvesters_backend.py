@@ -149,8 +149,8 @@ def test_producer_path_from_environment(
     assert producers_from_environment() == [VIKY]
     monkeypatch.setenv(GENTL_PATH_VARIABLE, str(tmp_path))
     with pytest.raises(CameraError, match=(
-        r"^harvesters backend: no GenTL producer: name \.cti files in the rig's settings "
-        r"or list their folders in GENICAM_GENTL64_PATH$"
+        r"^harvesters backend: no GenTL producer: none given \(\.cti files\), and none in "
+        r"the folders of GENICAM_GENTL64_PATH$"
     )):
         HarvestersBackend()
 

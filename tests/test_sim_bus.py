@@ -7,6 +7,7 @@ import threading
 
 import pytest
 
+from trigger.observe import Pulse, Subscription
 from trigger.protocol import (
     TriggerConfig,
     TriggerConfigurationError,
@@ -24,8 +25,8 @@ class Recorder:
     def __init__(self) -> None:
         self.pulses: list[tuple[int, int]] = []
 
-    def __call__(self, pulse_index: int, pulse_time_ns: int) -> None:
-        self.pulses.append((pulse_index, pulse_time_ns))
+    def __call__(self, pulse: Pulse) -> None:
+        self.pulses.append((pulse.index, pulse.edge_time_ns))
 
 
 @pytest.fixture
@@ -52,7 +53,10 @@ def test_conforms_to_the_trigger_generator_protocol(bus: SimulatedTriggerBus) ->
 def test_arm_before_configure_is_refused(bus: SimulatedTriggerBus) -> None:
     with pytest.raises(
         TriggerError,
-        match=r"^simulated trigger bus: cannot arm in state 'idle' \(configure first\)$",
+        match=(
+            r"^simulated trigger bus: cannot arm in state 'idle' \(configure first\); "
+            r"arm is legal in: armed, configured$"
+        ),
     ):
         bus.arm()
 
@@ -119,11 +123,14 @@ def test_start_while_running_and_configure_while_running_are_refused(
     configured(bus)
     bus.start()
     with pytest.raises(
-        TriggerError, match=r"^simulated trigger bus: cannot start in state 'running'$"
+        TriggerError, match=r"^simulated trigger bus: cannot start in state 'running'; start is legal in: armed, configured$"
     ):
         bus.start()
     with pytest.raises(
-        TriggerError, match=r"^simulated trigger bus: cannot configure in state 'running'$"
+        TriggerError, match=(
+            r"^simulated trigger bus: cannot configure in state 'running'; "
+            r"configure is legal in: armed, configured, fault, idle$"
+        )
     ):
         bus.configure(TriggerConfig(rate_hz=10.0))
 
@@ -133,7 +140,10 @@ def test_bad_burst_length_is_refused(bus: SimulatedTriggerBus, pulses: object) -
     configured(bus)
     with pytest.raises(
         TriggerConfigurationError,
-        match=rf"^simulated trigger bus: pulses must be None \(free-running\) or an integer >= 1, got {pulses!r}$",
+        match=(
+            r"^simulated trigger bus: the number of pulses must be a whole number >= 1 "
+            rf"\(leave it out to free-run\), got {pulses!r}$"
+        ),
     ):
         bus.start(pulses=pulses)  # type: ignore[arg-type]
     assert bus.status().state is TriggerState.ARMED
@@ -142,42 +152,50 @@ def test_bad_burst_length_is_refused(bus: SimulatedTriggerBus, pulses: object) -
 def test_failing_subscriber_is_recorded_and_the_line_keeps_pulsing(
     bus: SimulatedTriggerBus, caplog: pytest.LogCaptureFixture
 ) -> None:
-    def broken(pulse_index: int, pulse_time_ns: int) -> None:
-        raise RuntimeError(f"camera fault at {pulse_index}")
+    def broken(pulse: Pulse) -> None:
+        raise RuntimeError(f"camera fault at {pulse.index}")
 
     bus.subscribe(broken)
     recorder = configured(bus)
     bus.start()
-    with caplog.at_level(logging.ERROR, logger="trigger.sim_bus"):
+    with caplog.at_level(logging.ERROR, logger="trigger.observe"):
         assert bus.advance(2) == 2
     assert len(recorder.pulses) == 2
     errors = bus.status().errors
     assert len(errors) == 2 and "RuntimeError('camera fault at 1')" in errors[1]
-    assert "subscriber" in caplog.text and "failed on pulse 0" in caplog.text
+    assert "simulated trigger bus: listener" in caplog.text and "Pulse(index=0" in caplog.text
 
 
-def test_unsubscribe_stops_delivery_and_unknown_callback_is_an_error(
-    bus: SimulatedTriggerBus,
-) -> None:
-    recorder = configured(bus)
+def test_closing_the_subscription_stops_delivery(bus: SimulatedTriggerBus) -> None:
+    recorder = Recorder()
+    subscription = bus.subscribe(recorder)
+    assert isinstance(subscription, Subscription)
+    bus.configure(TriggerConfig(rate_hz=30.0))
+    bus.arm()
     bus.start()
     bus.advance(1)
-    bus.unsubscribe(recorder)
+    subscription.close()
     bus.advance(1)
     assert len(recorder.pulses) == 1
-    with pytest.raises(ValueError, match=r"^trigger bus: callback .* is not subscribed$"):
-        bus.unsubscribe(recorder)
+    subscription.close()  # closing twice is harmless
+    assert not subscription.active
 
 
 def test_closed_bus_refuses_work(bus: SimulatedTriggerBus) -> None:
     bus.close()
     assert bus.status().state is TriggerState.CLOSED
     with pytest.raises(
-        TriggerError, match=r"^simulated trigger bus: cannot identify: the bus is closed$"
+        TriggerError, match=(
+            r"^simulated trigger bus: cannot identify in state 'closed'; "
+            r"identify is legal in: armed, configured, fault, idle, running$"
+        )
     ):
         bus.identify()
     with pytest.raises(
-        TriggerError, match=r"^simulated trigger bus: cannot configure in state 'closed'$"
+        TriggerError, match=(
+            r"^simulated trigger bus: cannot configure in state 'closed'; "
+            r"configure is legal in: armed, configured, fault, idle$"
+        )
     ):
         bus.configure(TriggerConfig())
     bus.close()
@@ -246,7 +264,7 @@ def test_realtime_burst_counts_exactly_and_joins_its_thread() -> None:
         bus.arm()
         bus.start()
         third = threading.Event()
-        bus.subscribe(lambda index, _t: third.set() if index >= 2 else None)
+        bus.subscribe(lambda pulse: third.set() if pulse.index >= 2 else None)
         assert third.wait(10.0)
         bus.stop()
         assert bus.status().pulses_emitted == len(recorder.pulses) - 20 >= 3
@@ -260,9 +278,9 @@ def test_a_subscriber_may_stop_the_realtime_bus_from_its_callback() -> None:
     bus = SimulatedTriggerBus()
     seen: list[int] = []
 
-    def stop_at_third(index: int, _time_ns: int) -> None:
-        seen.append(index)
-        if index == 2:
+    def stop_at_third(pulse: Pulse) -> None:
+        seen.append(pulse.index)
+        if pulse.index == 2:
             bus.stop()
 
     bus.subscribe(stop_at_third)

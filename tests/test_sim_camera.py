@@ -35,6 +35,7 @@ from acquisition.cameras.protocol import (
     TriggerSource,
 )
 from acquisition.cameras.sim import SimBackend
+from acquisition.cameras.sim_camera import UNWIRED_LINE0
 from acquisition.cameras.sim_device import SimCameraSpec, SimDeviceModel, studio_camera_specs
 from acquisition.cameras.sim_faults import FaultPlan
 
@@ -221,7 +222,7 @@ def test_bounded_queue_loses_frames_once_every_buffer_is_taken() -> None:
         bus.advance(6)
         bus.advance_time_ns(SETTLE_NS)
         assert [r.frame_id for r in drain(camera, 0)] == [3, 4]  # 5..8 found no buffer
-        assert camera.counters().lost_no_buffer == 4
+        assert camera.device_counters().lost_no_buffer == 4
         for frame in held:
             frame.release()
         bus.advance(1)
@@ -241,7 +242,7 @@ def test_released_buffers_are_reused() -> None:
             bus.advance_time_ns(SETTLE_NS)
             ids += [r.frame_id for r in drain(camera, 0)]
         assert ids == list(range(1, 11))
-        assert camera.counters().lost_no_buffer == 0
+        assert camera.device_counters().lost_no_buffer == 0
         camera.close()
 
 
@@ -254,7 +255,7 @@ def test_camera_busy_with_a_long_exposure_misses_every_other_pulse() -> None:
         bus.advance_time_ns(SETTLE_NS)
         records = drain(camera, 0)
         assert [(r.frame_id, r.exposure_index) for r in records] == [(1, 0), (2, 2), (3, 4)]
-        assert camera.counters().missed_pulses == 3
+        assert camera.device_counters().missed_pulses == 3
         assert camera.preflight(RATE_HZ).problems[0].startswith("exposure plus readout (37000 µs)")
         camera.close()
 
@@ -379,14 +380,12 @@ def test_preflight_judges_timing_wiring_and_link() -> None:
         )
         camera.configure(dataclasses.replace(SETTINGS, trigger_source=TriggerSource.LINE1))
         assert camera.preflight(RATE_HZ).problems == (
-            "TriggerSource Line1 is not wired: the simulated trigger bus drives Line0",
+            "TriggerSource Line1 is not wired: the simulated trigger drives Line0",
         )
         camera.close()
     unwired = SimBackend(1, model=SMALL_MODEL).open("cam_1")
     unwired.configure(SETTINGS)
-    assert unwired.preflight(RATE_HZ).problems == (
-        "TriggerSource Line0 is not wired to a trigger bus",
-    )
+    assert unwired.preflight(RATE_HZ).problems == (UNWIRED_LINE0,)
     unwired.close()
     full_size = SimBackend(1).open("cam_1")
     full_size.configure(CameraSettings(pixel_format=PixelFormat.RGB8))
@@ -425,8 +424,8 @@ def test_pattern_of_the_backend_is_shared_between_cameras() -> None:
         (lambda: SimDeviceModel(readout_us=-1.0), r"sim device readout_us must be >= 0, got -1\.0"),
         (lambda: SimBackend(0), r"sim studio n_cameras must be an integer >= 1, got 0"),
         (
-            lambda: SimBackend(cameras=[SimCameraSpec("A", "x", 0), SimCameraSpec("B", "x", 1)]),
-            r"sim backend cameras must have unique serials and user ids, repeated: \['x'\]",
+            lambda: SimBackend(cameras=[SimCameraSpec("A", "x", 0), SimCameraSpec("A", "y", 1)]),
+            r"sim backend cameras must have unique serials, repeated: \['A'\]",
         ),
         (
             lambda: studio_camera_specs(2, faults={"SIM-0001": FaultPlan(), "cam_1": FaultPlan()}),

@@ -127,7 +127,7 @@ def test_stall_backlog_into_a_small_queue_while_fetching_shows_a_gap() -> None:
             bus.advance(1)
             bus.advance_time_ns(PERIOD_NS - 1)
             records += drain(camera, 0)
-        lost = camera.counters().lost_no_buffer
+        lost = camera.device_counters().lost_no_buffer
         camera.close()
     assert lost == 4
     assert sum(lost_between(records)) == 4 and max(lost_between(records)) == 4
@@ -343,9 +343,9 @@ def test_counters_account_for_every_fault() -> None:
             statuses.count(FrameStatus.COMPLETE) == 4
             and statuses.count(FrameStatus.INCOMPLETE) == 1
         )
-        counters = camera.counters()
+        counters = camera.device_counters()
         camera.disconnect()
-        assert camera.counters() == counters  # kept after the device is lost
+        assert camera.device_counters() == counters  # kept after the device is lost
         camera.close()
     assert counters == SimCameraCounters(
         exposures=5, missed_pulses=1, lost_in_transport=1, duplicated=1, incomplete=1, delivered=5

@@ -105,7 +105,7 @@ def test_rate_is_quantised_like_the_firmware_timer(box: TriggerBox) -> None:
 
 def test_arm_then_an_exact_burst(box: TriggerBox, emulator: TriggerBoxEmulator) -> None:
     seen: list[int] = []
-    emulator.add_pulse_listener(lambda index, _time_ns: seen.append(index))
+    emulator.subscribe(lambda pulse: seen.append(pulse.index))
     box.configure(TriggerConfig(rate_hz=500.0))
     box.arm()
     assert box.status().state is TriggerState.ARMED

@@ -1,7 +1,7 @@
-"""The simulated trigger bus: a TriggerGenerator whose TTL line is a list of callbacks.
+"""The simulated trigger bus: a TriggerGenerator whose TTL line is a list of listeners.
 
-Simulated cameras subscribe a callback ``(pulse_index, pulse_time_ns)``; the bus calls
-every subscriber once per pulse. Pulse ``k`` of a run is scheduled at
+Simulated cameras ``subscribe(listener)`` (``trigger.observe``); the bus calls every
+listener with a ``Pulse`` once per pulse. Pulse ``k`` of a run is scheduled at
 ``t0 + round(k · period)`` on absolute deadlines, so lateness never accumulates into
 drift, and the time handed to subscribers is that scheduled time (the edge of the
 simulated hardware), not the moment a loaded host got round to calling back.
@@ -22,9 +22,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
 from typing import Literal
 
+from trigger.observe import Listeners, Pulse, PulseListener, Subscription
 from trigger.protocol import (
     TriggerConfig,
     TriggerConfigurationError,
@@ -33,28 +33,27 @@ from trigger.protocol import (
     TriggerStatus,
 )
 from trigger.sim_clock import ManualClock, MonotonicClock, SimClock
+from trigger.transitions import Transition, TransitionTable
 
 logger = logging.getLogger(__name__)
-
-PulseCallback = Callable[[int, int], None]  # (pulse_index, pulse_time_ns)
 
 IDENTITY = "OpenMonkeyStudio,SimulatedTriggerBus,SIM-TRIG-0001,1.0"
 MAX_REALTIME_RATE_HZ = 10_000.0  # a thread cannot honour deadlines much finer than 100 µs
 DEFAULT_SPIN_NS = 200_000  # busy-wait the last 200 µs before a deadline: Event.wait overshoots
-MAX_ERRORS_KEPT = 20
 
 # Which states each verb may be called from, and where it leads. stop and close are legal
 # everywhere; a burst that ends returns RUNNING to CONFIGURED by itself.
-_TRANSITIONS: dict[str, tuple[frozenset[TriggerState], TriggerState]] = {
-    "configure": (
-        frozenset(
-            {TriggerState.IDLE, TriggerState.CONFIGURED, TriggerState.ARMED, TriggerState.FAULT}
-        ),
+_OPEN = frozenset(set(TriggerState) - {TriggerState.CLOSED})
+TRANSITIONS = TransitionTable({
+    "identify": Transition(_OPEN, None),
+    "configure": Transition(
+        frozenset({TriggerState.IDLE, TriggerState.CONFIGURED, TriggerState.ARMED, TriggerState.FAULT}),
         TriggerState.CONFIGURED,
     ),
-    "arm": (frozenset({TriggerState.CONFIGURED, TriggerState.ARMED}), TriggerState.ARMED),
-    "start": (frozenset({TriggerState.CONFIGURED, TriggerState.ARMED}), TriggerState.RUNNING),
-}
+    "arm": Transition(frozenset({TriggerState.CONFIGURED, TriggerState.ARMED}), TriggerState.ARMED),
+    "start": Transition(frozenset({TriggerState.CONFIGURED, TriggerState.ARMED}), TriggerState.RUNNING),
+})
+DEVICE = "simulated trigger bus"
 
 
 class SimulatedTriggerBus:
@@ -78,34 +77,28 @@ class SimulatedTriggerBus:
         self._spin_ns = spin_ns
         self._lock = threading.Lock()
         self._done = threading.Condition(self._lock)
-        self._subscribers: list[PulseCallback] = []
+        self._listeners: Listeners[Pulse] = Listeners(DEVICE)
         self._state = TriggerState.IDLE
         self._config: TriggerConfig | None = None
         self._pulses_requested: int | None = None
         self._emitted = 0
         self._t0_ns = 0
-        self._errors: list[str] = []
         self._max_lateness_ns = 0
         self._stop_event = threading.Event()
         self._thread: threading.Thread | None = None
 
     # --- wiring -------------------------------------------------------------------------
 
-    def subscribe(self, callback: PulseCallback) -> None:
-        """Wire a camera input to the bus: ``callback(pulse_index, pulse_time_ns)`` per pulse.
+    def subscribe(self, listener: PulseListener) -> Subscription:
+        """Wire a camera input to the bus: ``listener(Pulse)`` per pulse, until the
+        returned subscription is closed.
 
-        Callbacks run on the bus thread (realtime) or inside ``advance`` (manual) and
-        must return quickly: a slow subscriber delays the callbacks of the next pulse
-        (never the scheduled pulse times).
+        Listeners run on the bus thread (realtime) or inside ``advance`` (manual) and
+        must return quickly: a slow listener delays the listeners of the next pulse
+        (never the scheduled pulse times). One that raises is logged and counted in
+        ``status().errors``; the line goes on.
         """
-        with self._lock:
-            self._subscribers.append(callback)
-
-    def unsubscribe(self, callback: PulseCallback) -> None:
-        with self._lock:
-            if callback not in self._subscribers:
-                raise ValueError(f"trigger bus: callback {callback!r} is not subscribed")
-            self._subscribers.remove(callback)
+        return self._listeners.subscribe(listener)
 
     @property
     def config(self) -> TriggerConfig | None:
@@ -120,13 +113,14 @@ class SimulatedTriggerBus:
     # --- TriggerGenerator ---------------------------------------------------------------
 
     def identify(self) -> str:
-        self._require_open("identify")
+        with self._lock:
+            TRANSITIONS.check("identify", self._state, DEVICE)
         return IDENTITY
 
     def configure(self, config: TriggerConfig) -> None:
         if self.clock_mode == "realtime" and config.rate_hz > MAX_REALTIME_RATE_HZ:
             raise TriggerConfigurationError(
-                f"simulated trigger bus: rate_hz must be <= {MAX_REALTIME_RATE_HZ:g} with the "
+                f"{DEVICE}: rate_hz must be <= {MAX_REALTIME_RATE_HZ:g} with the "
                 f"realtime clock, got {config.rate_hz!r}"
             )
         with self._lock:
@@ -144,8 +138,8 @@ class SimulatedTriggerBus:
             not isinstance(pulses, int) or isinstance(pulses, bool) or pulses < 1
         ):
             raise TriggerConfigurationError(
-                f"simulated trigger bus: pulses must be None (free-running) or an integer >= 1, "
-                f"got {pulses!r}"
+                f"{DEVICE}: the number of pulses must be a whole number >= 1 "
+                f"(leave it out to free-run), got {pulses!r}"
             )
         with self._lock:
             self._check("start")
@@ -187,7 +181,7 @@ class SimulatedTriggerBus:
                 pulses_requested=self._pulses_requested,
                 pulses_emitted=self._emitted,
                 counts_pulses=True,
-                errors=tuple(self._errors),
+                errors=tuple(self._listeners.failures()),
                 detail=detail,
             )
 
@@ -200,8 +194,10 @@ class SimulatedTriggerBus:
 
     # --- waiting and the manual clock ---------------------------------------------------
 
-    def wait_until_stopped(self, timeout_s: float) -> bool:
-        """Block until the output is off (a burst finished, or stop/close); False on timeout."""
+    def wait_until_stopped(self, timeout_s: float | None) -> bool:
+        """The "burst done" handshake: block until the output is off (a burst ended, or
+        stop/close) and return True; False when ``timeout_s`` passed first (None: no limit).
+        """
         with self._lock:
             return self._done.wait_for(lambda: self._state is not TriggerState.RUNNING, timeout_s)
 
@@ -243,51 +239,30 @@ class SimulatedTriggerBus:
 
     # --- internals ----------------------------------------------------------------------
 
-    def _require_open(self, verb: str) -> None:
-        if self._state is TriggerState.CLOSED:
-            raise TriggerError(f"simulated trigger bus: cannot {verb}: the bus is closed")
-
     def _require_manual(self, verb: str) -> ManualClock:
         if not isinstance(self.clock, ManualClock):
             raise TriggerError(
-                f"simulated trigger bus: {verb} needs clock='manual', this bus runs on {self.clock_mode!r}"
+                f"{DEVICE}: {verb} needs clock='manual', this bus runs on {self.clock_mode!r}"
             )
         return self.clock
 
     def _check(self, verb: str) -> None:
         """Raise unless ``verb`` is legal now, naming it and the state. Caller holds the lock."""
-        allowed, _ = _TRANSITIONS[verb]
-        if self._state not in allowed:
-            raise TriggerError(
-                f"simulated trigger bus: cannot {verb} in state {self._state.value!r}"
-                + (" (configure first)" if self._state is TriggerState.IDLE else "")
-            )
+        TRANSITIONS.check(verb, self._state, DEVICE)
 
     def _transition(self, verb: str) -> None:
         self._check(verb)
-        self._state = _TRANSITIONS[verb][1]
+        self._state = TRANSITIONS.after(verb, self._state)
 
     def _pulse_time_ns(self, index: int) -> int:
         assert self._config is not None  # RUNNING implies configured
         return self._t0_ns + round(index * 1e9 / self._config.rate_hz)
 
     def _fire_next(self) -> None:
-        """Emit pulse ``self._emitted`` to every subscriber, then count it."""
+        """Emit pulse ``self._emitted`` to every listener, then count it."""
         index = self._emitted
-        pulse_time_ns = self._pulse_time_ns(index)
-        with self._lock:
-            subscribers = tuple(self._subscribers)
-        for callback in subscribers:
-            try:
-                callback(index, pulse_time_ns)
-            except Exception as exc:
-                # A camera's failure does not stop a TTL line: record it, log it, go on.
-                logger.exception("trigger bus subscriber %r failed on pulse %d", callback, index)
-                with self._lock:
-                    if len(self._errors) < MAX_ERRORS_KEPT:
-                        self._errors.append(
-                            f"pulse {index}: subscriber {callback!r} raised {exc!r}"
-                        )
+        # a camera's failure does not stop a TTL line: Listeners records and logs it
+        self._listeners.emit(Pulse(index, self._pulse_time_ns(index)))
         with self._lock:
             self._emitted = index + 1
             if self._pulses_requested is not None and self._emitted >= self._pulses_requested:

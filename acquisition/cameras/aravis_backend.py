@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 
 import gi
 import numpy as np
@@ -24,6 +25,7 @@ from gi.repository import Aravis, GLib
 
 from acquisition.cameras import gvcp
 from acquisition.cameras.aravis_features import AravisFeatureAccess
+from acquisition.cameras.base_camera import BaseCamera, DeviceHealth, match_device
 from acquisition.cameras.genicam_features import (
     EXPOSURE_FEATURES,
     FeatureKind,
@@ -31,11 +33,10 @@ from acquisition.cameras.genicam_features import (
     plan_configuration,
     read_optional,
 )
-from acquisition.cameras.lifecycle import CameraState, Lifecycle
+from acquisition.cameras.lifecycle import CameraState
 from acquisition.cameras.pixels import image_size_bytes, pixel_view
 from acquisition.cameras.preflight import (
     PreflightInputs,
-    judge_preflight,
     socket_buffer_limit_bytes,
     socket_buffer_problem,
 )
@@ -45,11 +46,9 @@ from acquisition.cameras.protocol import (
     CameraSettings,
     DeviceInfo,
     DeviceLost,
-    FetchTimeout,
     Frame,
     FrameStatus,
     IncompleteFrame,
-    PreflightReport,
 )
 
 log = logging.getLogger(__name__)
@@ -90,13 +89,13 @@ class _Stream:
         return int(self.stream.get_info_uint64_by_name(name))
 
 
-class AravisCamera:
-    """One camera opened through Aravis."""
+class AravisCamera(BaseCamera):
+    """One camera opened through Aravis: only the Aravis parts; the path is BaseCamera's."""
 
     def __init__(self, camera: Aravis.Camera, info: DeviceInfo, strict_frames: bool,
-                 packet_socket: bool = True) -> None:
+                 packet_socket: bool = True, on_close: Callable[[str], None] | None = None) -> None:
+        super().__init__(info, on_close=on_close)
         self._camera = camera
-        self._info = info
         self._strict = strict_frames
         self._is_gige = bool(camera.is_gv_device())
         if self._is_gige and not packet_socket:
@@ -104,11 +103,8 @@ class AravisCamera:
             # without, through a UDP socket: rmem_max then matters
             camera.gv_set_stream_options(Aravis.GvStreamOption.PACKET_SOCKET_DISABLED)
         self._access = AravisFeatureAccess(camera.get_device())
-        self._life = Lifecycle(info.serial)
-        self._settings: CameraSettings | None = None
         self._plan_notes: tuple[str, ...] = ()  # settings the device could not honour
         self._stream: _Stream | None = None
-        self._lock = threading.Lock()
         self._control_lost = threading.Event()
         self._signal_id = camera.get_device().connect("control-lost", self._on_control_lost)
         self._realtime_offset_ns = 0
@@ -119,107 +115,77 @@ class AravisCamera:
         # called on Aravis's heartbeat thread: only flag it, fetch raises
         self._control_lost.set()
 
-    @property
-    def info(self) -> DeviceInfo:
-        return self._info
+    def _lost_error(self, verb: str) -> DeviceLost:
+        return DeviceLost(f"camera {self._info.serial} at {self._info.address} was lost")
 
-    def configure(self, settings: CameraSettings) -> None:
-        with self._lock:
-            self._life.check("configure")
-            plan = plan_configuration(self._info.serial, settings, self._access, self._is_gige)
-            apply_plan(self._info.serial, plan, self._access, (GLib.Error,))
-            self._settings = settings
-            self._plan_notes = tuple(plan.notes)
-            self._life.advance("configure")
+    # -- the device hooks ---------------------------------------------------------------
 
-    def preflight(self, trigger_rate_hz: float) -> PreflightReport:
-        self._life.check("preflight")
-        settings = self._settings
-        assert settings is not None  # configured, by the lifecycle check
+    def _device_configure(self, settings: CameraSettings) -> None:
+        plan = plan_configuration(self._info.serial, settings, self._access, self._is_gige)
+        apply_plan(self._info.serial, plan, self._access, (GLib.Error,))
+        self._plan_notes = tuple(plan.notes)
+
+    def _device_preflight(self, settings: CameraSettings, trigger_rate_hz: float) -> PreflightInputs:
         access = self._access
         max_rate = None
         if access.kind("AcquisitionFrameRate") is FeatureKind.FLOAT:
             max_rate = access.float_range("AcquisitionFrameRate")[1]
-        link_mbps = read_optional(access, ("GevLinkSpeed",))
-        stream = self._stream
-        return judge_preflight(PreflightInputs(
+        health = self._device_health()
+        return PreflightInputs(
             camera_id=self._info.serial,
             trigger_rate_hz=trigger_rate_hz,
             payload_bytes=image_size_bytes(settings),
             exposure_us=read_optional(access, EXPOSURE_FEATURES),
             readout_us=read_optional(access, ("SensorReadoutTime",)),
             max_frame_rate_hz=max_rate,
-            link_speed_bps=None if link_mbps is None else link_mbps * 1e6,
-            temperature_c=read_optional(access, ("DeviceTemperature",)),
-            packet_resends=None if stream is None else stream.info("n_resent_packets"),
+            link_speed_bps=None if health.link_speed_mbps is None else health.link_speed_mbps * 1e6,
+            temperature_c=health.temperature_c,
+            packet_resends=health.packet_resends,
             needs_socket_buffer=self._is_gige,
             notes=self._plan_notes,
-        ))
+        )
 
-    def start(self) -> None:
-        with self._lock:
-            self._life.check("start")
-            settings = self._settings
-            assert settings is not None  # the lifecycle allows start only once configured
-            if self._is_gige:
-                problem = socket_buffer_problem(int(self._camera.get_payload()), socket_buffer_limit_bytes())
-                if problem:
-                    log.warning("camera %s: %s", self._info.serial, problem)
-            try:
-                self._stream = _Stream(self._camera, settings)
-                self._realtime_offset_ns = time.time_ns() - time.monotonic_ns()
-                self._camera.start_acquisition()
-            except GLib.Error as exc:
-                self._close_stream()
-                raise CameraError(f"camera {self._info.serial}: could not start streaming: {exc.message}") from exc
-            self._last_sign_of_life = time.monotonic()
-            self._failed_probes = 0
-            self._life.advance("start")
-
-    def stop(self) -> None:
-        with self._lock:
-            self._life.check("stop")
-            if self._life.state is CameraState.STREAMING:
-                try:
-                    self._camera.stop_acquisition()
-                except GLib.Error as exc:  # the device may be gone; the stream still has to go
-                    log.warning("camera %s: AcquisitionStop failed: %s", self._info.serial, exc.message)
+    def _device_start(self, settings: CameraSettings) -> None:
+        if self._is_gige:
+            problem = socket_buffer_problem(int(self._camera.get_payload()), socket_buffer_limit_bytes())
+            if problem:
+                log.warning("camera %s: %s", self._info.serial, problem)
+        try:
+            self._stream = _Stream(self._camera, settings)
+            self._realtime_offset_ns = time.time_ns() - time.monotonic_ns()
+            self._camera.start_acquisition()
+        except GLib.Error as exc:
             self._close_stream()
-            self._life.advance("stop")
+            raise CameraError(f"camera {self._info.serial}: could not start streaming: {exc.message}") from exc
+        self._last_sign_of_life = time.monotonic()
+        self._failed_probes = 0
+
+    def _device_stop(self, lost: bool) -> None:
+        try:
+            if not lost:
+                self._camera.stop_acquisition()
+        except GLib.Error as exc:  # the device may be gone; the stream still has to go
+            log.warning("camera %s: AcquisitionStop failed: %s", self._info.serial, exc.message)
+        finally:
+            self._close_stream()
 
     def _close_stream(self) -> None:
         if self._stream is not None:
             self._stream.open = False
             self._stream = None  # unreferenced: Aravis joins its receive thread
 
-    def fetch(self, timeout_s: float) -> Frame:
-        frame = self.try_fetch(timeout_s)
-        if frame is None:
-            raise FetchTimeout(f"camera {self._info.serial}: no frame within {timeout_s:g} s")
-        return frame
-
-    def try_fetch(self, timeout_s: float = 0.0) -> Frame | None:
-        deadline = time.monotonic() + max(timeout_s, 0.0)
-        while True:
-            with self._lock:
-                if self._life.state is CameraState.LOST:
-                    raise DeviceLost(f"camera {self._info.serial} at {self._info.address} was lost")
-                self._life.check("fetch")
-                stream = self._stream
-                assert stream is not None
-                now = time.monotonic()
-                wait_s = min(deadline - now, self._last_sign_of_life + PROBE_AFTER_QUIET_S - now)
-                buffer = stream.stream.timeout_pop_buffer(max(0, int(wait_s * 1e6)))
-                if buffer is not None:
-                    self._last_sign_of_life = time.monotonic()
-                    self._failed_probes = 0
-                    frame = self._to_frame(stream, buffer)
-                    if frame is not None:
-                        return frame
-                    continue
-                self._check_alive()
-            if time.monotonic() >= deadline:
-                return None
+    def _device_pop(self, timeout_s: float) -> Frame | None:
+        stream = self._stream
+        assert stream is not None  # streaming
+        now = time.monotonic()
+        wait_s = min(timeout_s, self._last_sign_of_life + PROBE_AFTER_QUIET_S - now)
+        buffer = stream.stream.timeout_pop_buffer(max(0, int(wait_s * 1e6)))
+        if buffer is not None:
+            self._last_sign_of_life = time.monotonic()
+            self._failed_probes = 0
+            return self._to_frame(stream, buffer)
+        self._check_alive()
+        return None
 
     def _check_alive(self) -> None:
         """Raise DeviceLost when the device stopped answering; called when the stream is quiet."""
@@ -239,10 +205,9 @@ class AravisCamera:
             self._lose(f"no frame and no answer to {self._failed_probes} GVCP reads")
 
     def _lose(self, why: str) -> None:
-        self._life.lost()
         raise DeviceLost(f"camera {self._info.serial} at {self._info.address} is lost: {why}")
 
-    def _to_frame(self, stream: _Stream, buffer: Aravis.Buffer) -> Frame | None:
+    def _to_frame(self, stream: _Stream, buffer: Aravis.Buffer) -> Frame:
         settings = self._settings
         assert settings is not None
         status = STATUS_OF_BUFFER.get(buffer.get_status(), FrameStatus.INCOMPLETE)
@@ -264,30 +229,33 @@ class AravisCamera:
         frame.bind_release(lambda: stream.requeue(buffer))
         return frame
 
-    def stream_statistics(self) -> dict[str, int]:
-        """Aravis's stream counters (missing packets, resends, underruns...); empty when stopped."""
+    def _device_health(self) -> DeviceHealth:
+        access = self._access
+        link_mbps = read_optional(access, ("GevLinkSpeed",))  # Mbit/s
         stream = self._stream
-        if stream is None:
-            return {}
-        names = [stream.stream.get_info_name(i) for i in range(stream.stream.get_n_infos())]
-        return {name: stream.info(name) for name in names}
+        return DeviceHealth(
+            packet_resends=None if stream is None or not self._is_gige else stream.info("n_resent_packets"),
+            temperature_c=read_optional(access, ("DeviceTemperature",)),
+            link_speed_mbps=link_mbps,
+        )
 
-    def close(self) -> None:
-        with self._lock:
-            state = self._life.state
-            if not self._life.close():
-                return
+    def _device_close(self, state: CameraState) -> None:
+        try:
             if state is CameraState.STREAMING:  # not when LOST: nobody would answer
                 try:
                     self._camera.stop_acquisition()
                 except GLib.Error as exc:
                     log.warning("camera %s: AcquisitionStop failed at close: %s", self._info.serial, exc.message)
+        finally:
             self._close_stream()
             device = self._camera.get_device()
             device.disconnect(self._signal_id)
             if self._is_gige and state is not CameraState.LOST:
                 # explicitly: a traceback cycle may keep the device object alive past close
-                device.leave_control()
+                try:
+                    device.leave_control()
+                except GLib.Error as exc:
+                    log.warning("camera %s: leaving control failed: %s", self._info.serial, exc.message)
             # drop every reference: the last one gone, Aravis releases control of the device
             # (for a lost device its GVCP retries take a few seconds; nothing to be done)
             # (the lifecycle refuses every verb once closed, so nothing reads them again)
@@ -314,6 +282,8 @@ class AravisBackend:
         # only the named transports are touched (USB3 Vision starts libusb and its thread)
         self.interfaces = tuple(interfaces)
         self._known: list[tuple[DeviceInfo, str, str]] = []  # last discovery: info, interface, id
+        self._open: dict[str, AravisCamera] = {}  # serial -> camera opened and not yet closed
+        self._lock = threading.Lock()
 
     def discover(self) -> list[DeviceInfo]:
         self._known = []
@@ -337,23 +307,34 @@ class AravisBackend:
         return [info for info, _, _ in self._known]
 
     def _match(self, serial_or_user_id: str) -> tuple[DeviceInfo, str, str] | None:
-        by_serial = next((k for k in self._known if k[0].serial == serial_or_user_id), None)
-        return by_serial or next(
-            (k for k in self._known if k[0].user_id and k[0].user_id == serial_or_user_id), None
-        )
+        info = match_device([k[0] for k in self._known], serial_or_user_id, self.name)
+        return None if info is None else next(k for k in self._known if k[0] is info)
 
     def open(self, serial_or_user_id: str) -> AravisCamera:
-        """Open by serial or user id; a camera seen by the last discovery opens directly."""
+        """Open by serial or user id; a camera seen by the last discovery opens directly,
+        and one that cannot be opened from there (it was lost, replugged, renumbered) is
+        discovered afresh once, while the others stream on."""
         known = self._match(serial_or_user_id)  # discovery costs a 1 s broadcast: reuse it
+        if known is not None:
+            try:
+                return self._open_known(known)
+            except CameraError:
+                log.info("aravis backend: %s did not open from the last discovery; discovering again",
+                         known[0].serial)
+        found = self.discover()
+        known = self._match(serial_or_user_id)
         if known is None:
-            found = self.discover()
-            known = self._match(serial_or_user_id)
-            if known is None:
-                listing = ", ".join(f"{i.serial} ({i.model} at {i.address})" for i in found) or "none"
-                raise CameraNotFound(
-                    f"aravis backend: no camera with serial or user id {serial_or_user_id!r}; found: {listing}"
-                )
+            listing = ", ".join(f"{i.serial} ({i.model} at {i.address})" for i in found) or "none"
+            raise CameraNotFound(
+                f"aravis backend: no camera with serial or user id {serial_or_user_id!r}; found: {listing}"
+            )
+        return self._open_known(known)
+
+    def _open_known(self, known: tuple[DeviceInfo, str, str]) -> AravisCamera:
         info, interface_name, device_id = known
+        with self._lock:
+            if info.serial in self._open:
+                raise CameraError(f"aravis backend: camera {info.serial} is already open")
         try:
             device = INTERFACES[interface_name].get_instance().open_device(device_id)
             camera = Aravis.Camera.new_with_device(device)
@@ -362,4 +343,19 @@ class AravisBackend:
             raise CameraError(
                 f"aravis backend: could not open camera {info.serial} at {info.address}: {exc.message}"
             ) from exc
-        return AravisCamera(camera, info, self.strict_frames, self.packet_socket)
+        opened = AravisCamera(camera, info, self.strict_frames, self.packet_socket, on_close=self._closed)
+        with self._lock:
+            self._open[info.serial] = opened
+        return opened
+
+    def _closed(self, serial: str) -> None:
+        with self._lock:
+            self._open.pop(serial, None)
+
+    def close(self) -> None:
+        """Close every camera still open through this backend."""
+        with self._lock:
+            cameras = list(self._open.values())
+        for camera in cameras:
+            camera.close()
+        self._known = []

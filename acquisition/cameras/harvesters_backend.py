@@ -10,14 +10,15 @@ from __future__ import annotations
 import logging
 import os
 import pathlib
-import threading
 import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
 from genicam import genapi, gentl
 from harvesters.core import Buffer, Harvester, ImageAcquirer
+from harvesters.core import DeviceInfo as HarvestersDeviceInfo
 
+from acquisition.cameras.base_camera import BaseCamera, DeviceHealth, match_device
 from acquisition.cameras.genicam_features import (
     EXPOSURE_FEATURES,
     FeatureKind,
@@ -26,24 +27,23 @@ from acquisition.cameras.genicam_features import (
     plan_configuration,
     read_optional,
 )
-from acquisition.cameras.lifecycle import CameraState, Lifecycle
+from acquisition.cameras.lifecycle import CameraState
 from acquisition.cameras.pixels import image_size_bytes, pixel_view
-from acquisition.cameras.preflight import PreflightInputs, judge_preflight
+from acquisition.cameras.preflight import PreflightInputs
 from acquisition.cameras.protocol import (
     CameraError,
     CameraNotFound,
     CameraSettings,
     DeviceInfo,
     DeviceLost,
-    FetchTimeout,
     Frame,
     FrameStatus,
-    PreflightReport,
 )
 
 log = logging.getLogger(__name__)
 
 GENTL_PATH_VARIABLE = "GENICAM_GENTL64_PATH"
+_GENICAM_ERRORS = (genapi.GenericException, gentl.GenericException)
 MIN_WAIT_S = 1e-4  # harvesters waits forever on a timeout of 0
 NODE_KINDS: tuple[tuple[type, FeatureKind], ...] = (
     (genapi.IInteger, FeatureKind.INTEGER),
@@ -99,93 +99,67 @@ class NodeMapAccess:
         self.node_map.get_node(name).value = value
 
 
-class HarvestersCamera:
-    """One device opened through a GenTL producer."""
+class HarvestersCamera(BaseCamera):
+    """One device opened through a GenTL producer: only the GenTL parts; the path is BaseCamera's."""
 
     def __init__(self, acquirer: ImageAcquirer, info: DeviceInfo, on_close: Callable[[str], None]) -> None:
+        super().__init__(info, on_close=on_close)
         self._acquirer = acquirer
-        self._info = info
-        self._on_close = on_close
         self._access = NodeMapAccess(acquirer.remote_device.node_map)
-        self._life = Lifecycle(info.serial)
-        self._settings: CameraSettings | None = None
         self._plan_notes: tuple[str, ...] = ()  # settings the device could not honour
-        self._lock = threading.Lock()  # fetch from one thread, stop/close from another
 
-    @property
-    def info(self) -> DeviceInfo:
-        return self._info
+    def _lost_error(self, verb: str) -> DeviceLost:
+        return DeviceLost(f"camera {self._info.serial} was lost")
 
-    def configure(self, settings: CameraSettings) -> None:
-        self._life.check("configure")
+    # -- the device hooks ---------------------------------------------------------------
+
+    def _device_configure(self, settings: CameraSettings) -> None:
         plan = plan_configuration(self._info.serial, settings, self._access, is_gige=False)
-        apply_plan(self._info.serial, plan, self._access, (genapi.GenericException, gentl.GenericException))
+        apply_plan(self._info.serial, plan, self._access, _GENICAM_ERRORS)
         self._acquirer.num_buffers = max(settings.n_buffers, self._acquirer.min_num_buffers)
-        self._settings = settings
         self._plan_notes = tuple(plan.notes)
-        self._life.advance("configure")
 
-    def preflight(self, trigger_rate_hz: float) -> PreflightReport:
-        self._life.check("preflight")
-        settings = self._settings
-        assert settings is not None  # configured, by the lifecycle check
+    def _device_preflight(self, settings: CameraSettings, trigger_rate_hz: float) -> PreflightInputs:
         access = self._access
-        exposure = read_optional(access, EXPOSURE_FEATURES)
         max_rate = None
         if access.kind("AcquisitionFrameRate") is FeatureKind.FLOAT:
             max_rate = access.float_range("AcquisitionFrameRate")[1]
-        link = read_optional(access, ("DeviceLinkSpeed",))  # bytes/s in SFNC
-        return judge_preflight(PreflightInputs(
+        health = self._device_health()
+        return PreflightInputs(
             camera_id=self._info.serial,
             trigger_rate_hz=trigger_rate_hz,
             payload_bytes=image_size_bytes(settings),
-            exposure_us=exposure,
+            exposure_us=read_optional(access, EXPOSURE_FEATURES),
             readout_us=read_optional(access, ("SensorReadoutTime",)),
             max_frame_rate_hz=max_rate,
-            link_speed_bps=None if link is None else link * 8,
-            temperature_c=read_optional(access, ("DeviceTemperature",)),
+            link_speed_bps=None if health.link_speed_mbps is None else health.link_speed_mbps * 1e6,
+            temperature_c=health.temperature_c,
             notes=self._plan_notes,
-        ))
+        )
 
-    def start(self) -> None:
-        self._life.check("start")
+    def _device_start(self, settings: CameraSettings) -> None:
         try:
             self._acquirer.start()
         except gentl.GenericException as exc:
             raise CameraError(f"camera {self._info.serial}: could not start streaming: {exc}") from exc
-        self._life.advance("start")
 
-    def stop(self) -> None:
-        with self._lock:
-            self._life.check("stop")
-            try:
-                self._acquirer.stop()
-            except gentl.GenericException as exc:
-                if self._life.state is not CameraState.LOST:
-                    raise CameraError(f"camera {self._info.serial}: could not stop: {exc}") from exc
-                log.warning("camera %s: stopping the lost device failed: %s", self._info.serial, exc)
-            self._life.advance("stop")
+    def _device_stop(self, lost: bool) -> None:
+        try:
+            self._acquirer.stop()
+        except gentl.GenericException as exc:
+            if not lost:
+                raise CameraError(f"camera {self._info.serial}: could not stop: {exc}") from exc
+            log.warning("camera %s: stopping the lost device failed: %s", self._info.serial, exc)
 
-    def fetch(self, timeout_s: float) -> Frame:
-        frame = self.try_fetch(timeout_s)
-        if frame is None:
-            raise FetchTimeout(f"camera {self._info.serial}: no frame within {timeout_s:g} s")
-        return frame
-
-    def try_fetch(self, timeout_s: float = 0.0) -> Frame | None:
-        with self._lock:
-            if self._life.state is CameraState.LOST:
-                raise DeviceLost(f"camera {self._info.serial} was lost")
-            self._life.check("fetch")
-            try:
-                buffer = self._acquirer.try_fetch(timeout=max(timeout_s, MIN_WAIT_S))
-            except gentl.GenericException as exc:
-                self._life.lost()
-                raise DeviceLost(f"camera {self._info.serial} stopped delivering: {exc}") from exc
-            host_ns = time.monotonic_ns()
-            if buffer is None:
-                return None
-            return self._to_frame(buffer, host_ns)
+    def _device_pop(self, timeout_s: float) -> Frame | None:
+        try:
+            buffer = self._acquirer.try_fetch(timeout=max(timeout_s, MIN_WAIT_S))
+        except gentl.GenericException as exc:
+            raise DeviceLost(f"camera {self._info.serial} stopped delivering: {exc}") from exc
+        host_ns = time.monotonic_ns()
+        if buffer is None:
+            return None
+        return self._to_frame(buffer, host_ns)
 
     def _to_frame(self, buffer: Buffer, host_ns: int) -> Frame:
         settings = self._settings
@@ -226,14 +200,23 @@ class HarvestersCamera:
             return 0
         return ticks * 1_000_000_000 // tick_hz if tick_hz else 0
 
-    def close(self) -> None:
-        with self._lock:
-            if not self._life.close():
-                return
-            if self._acquirer.is_acquiring():
+    def _device_health(self) -> DeviceHealth:
+        link = read_optional(self._access, ("DeviceLinkSpeed",))  # bytes/s in SFNC
+        return DeviceHealth(
+            packet_resends=None,  # GenTL has no standard stream counter for it
+            temperature_c=read_optional(self._access, ("DeviceTemperature",)),
+            link_speed_mbps=None if link is None else link * 8 / 1e6,
+        )
+
+    def _device_close(self, state: CameraState) -> None:
+        # destroy even when stop raised: a half-closed acquirer keeps the device claimed
+        try:
+            if state is not CameraState.LOST and self._acquirer.is_acquiring():
                 self._acquirer.stop()
+        except _GENICAM_ERRORS as exc:
+            log.warning("camera %s: stopping at close failed: %s", self._info.serial, exc)
+        finally:
             self._acquirer.destroy()
-        self._on_close(self._info.serial)
 
 
 class HarvestersBackend:
@@ -245,8 +228,8 @@ class HarvestersBackend:
         paths = [pathlib.Path(p) for p in cti_paths] if cti_paths else producers_from_environment()
         if not paths:
             raise CameraError(
-                f"harvesters backend: no GenTL producer: name .cti files in the rig's settings "
-                f"or list their folders in {GENTL_PATH_VARIABLE}"
+                f"harvesters backend: no GenTL producer: none given (.cti files), and none in "
+                f"the folders of {GENTL_PATH_VARIABLE}"
             )
         missing = [str(p) for p in paths if not p.is_file()]
         if missing:
@@ -255,13 +238,33 @@ class HarvestersBackend:
         self._harvester = Harvester()
         for path in paths:
             self._harvester.add_file(str(path))
-        self._open: set[str] = set()
+        self._open: dict[str, HarvestersCamera] = {}  # serial -> camera not yet closed
         self._refresh()
 
     def _refresh(self) -> None:
-        # updating the device list invalidates acquirers; only do it with none open
+        """Update the device list. ``Harvester.update`` destroys every acquirer, so with
+        cameras open each open interface updates its own list instead (GenTL's
+        IFUpdateDeviceList leaves opened devices alone): a camera that was lost and came
+        back can be found and reopened while the others stream."""
         if not self._open:
             self._harvester.update()
+            return
+        interfaces = getattr(self._harvester, "_ifaces", None)
+        listing = getattr(self._harvester, "_device_info_list", None)
+        if interfaces is None or listing is None:  # another harvesters version: keep the list
+            log.warning("harvesters backend: cannot refresh the device list while cameras are open")
+            return
+        fresh = []
+        for interface in interfaces:
+            try:
+                interface.module.update_device_info_list(self._harvester.timeout_for_update)
+                fresh.extend(
+                    HarvestersDeviceInfo(module=info, parent=interface)
+                    for info in interface.module.device_info_list
+                )
+            except _GENICAM_ERRORS as exc:
+                log.warning("harvesters backend: updating an interface's devices failed: %s", exc)
+        listing[:] = fresh
 
     def discover(self) -> list[DeviceInfo]:
         self._refresh()
@@ -280,8 +283,7 @@ class HarvestersBackend:
 
     def open(self, serial_or_user_id: str) -> HarvestersCamera:
         found = self.discover()
-        info = next((i for i in found if i.serial == serial_or_user_id), None)
-        info = info or next((i for i in found if i.user_id and i.user_id == serial_or_user_id), None)
+        info = match_device(found, serial_or_user_id, self.name)
         if info is None:
             listing = ", ".join(f"{i.serial} ({i.model})" for i in found) or "none"
             raise CameraNotFound(
@@ -289,10 +291,19 @@ class HarvestersBackend:
             )
         if info.serial in self._open:
             raise CameraError(f"harvesters backend: camera {info.serial} is already open")
-        acquirer = self._harvester.create({"serial_number": info.serial})
-        self._open.add(info.serial)
-        return HarvestersCamera(acquirer, info, self._open.discard)
+        try:
+            acquirer = self._harvester.create({"serial_number": info.serial})
+        except (ValueError, *_GENICAM_ERRORS) as exc:
+            raise CameraError(f"harvesters backend: could not open camera {info.serial}: {exc}") from exc
+        camera = HarvestersCamera(acquirer, info, self._closed)
+        self._open[info.serial] = camera
+        return camera
+
+    def _closed(self, serial: str) -> None:
+        self._open.pop(serial, None)
 
     def close(self) -> None:
-        """Release the producers (after every camera was closed)."""
+        """Close every camera still open, then release the producers."""
+        for camera in list(self._open.values()):
+            camera.close()
         self._harvester.reset()

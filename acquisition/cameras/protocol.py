@@ -2,13 +2,17 @@
 
 One protocol for harvesters (GenTL), Aravis (GigE/USB3 Vision) and the simulated studio.
 A frame's pixels are only valid inside its ``with`` block (the backend may hand out its
-own buffer without copying): copy them to keep them. The trigger index is not the
-camera's business; the local server assigns it from device frame ids and timestamps.
+own buffer without copying): copy them to keep them. Reading ``pixels`` after the block
+raises ``FrameReleased`` on every backend, so code that keeps frames fails on the
+simulator exactly where it would corrupt data on hardware. ``health()`` is the one
+snapshot telemetry reads. The trigger index is not the camera's business; the local
+server assigns it from device frame ids and timestamps.
 """
 
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Protocol, runtime_checkable
@@ -132,29 +136,80 @@ class ConfigurationRefused(CameraError):
     """A setting is unsupported or out of the device's range; nothing was written."""
 
 
-@dataclass
+class FrameReleased(CameraError):
+    """``pixels`` was read after the frame's buffer went back to the driver."""
+
+
 class Frame:
-    """One delivered frame. Use as a context manager: leaving it hands the buffer back."""
+    """One delivered frame. Use as a context manager: leaving it hands the buffer back.
 
-    camera_id: str
-    frame_id: int  # device frame counter (GigE block id: 16-bit, wraps to 1)
-    device_timestamp_ns: int | None  # None where the device has none
-    host_receive_ns: int  # time.monotonic_ns() when the host got it
-    status: FrameStatus
-    pixels: np.ndarray
-    pixel_format: PixelFormat
+    After ``release`` (leaving the ``with`` block) ``pixels`` raises ``FrameReleased``;
+    the metadata stays readable.
+    """
 
-    def __post_init__(self) -> None:
-        self._release: object = None
+    __slots__ = (
+        "_pixels",
+        "_release",
+        "_released",
+        "camera_id",
+        "device_timestamp_ns",
+        "frame_id",
+        "host_receive_ns",
+        "pixel_format",
+        "status",
+    )  # fmt: skip
 
-    def bind_release(self, release: object) -> None:
+    def __init__(
+        self,
+        camera_id: str,
+        frame_id: int,  # device frame counter (GigE block id: 16-bit, wraps to 1)
+        device_timestamp_ns: int | None,  # None where the device has none
+        host_receive_ns: int,  # time.monotonic_ns() when the host got it
+        status: FrameStatus,
+        pixels: np.ndarray,
+        pixel_format: PixelFormat,
+    ) -> None:
+        self.camera_id = camera_id
+        self.frame_id = frame_id
+        self.device_timestamp_ns = device_timestamp_ns
+        self.host_receive_ns = host_receive_ns
+        self.status = status
+        self.pixel_format = pixel_format
+        self._pixels: np.ndarray | None = pixels
+        self._release: Callable[[], None] | None = None
+        self._released = False
+
+    @property
+    def pixels(self) -> np.ndarray:
+        pixels = self._pixels
+        if pixels is None:
+            raise FrameReleased(
+                f"camera {self.camera_id}: frame {self.frame_id} was released (its buffer went "
+                "back to the driver); copy pixels inside the with block to keep them"
+            )
+        return pixels
+
+    @property
+    def released(self) -> bool:
+        return self._released
+
+    def bind_release(self, release: Callable[[], None]) -> None:
         """Called by the backend: ``release()`` requeues the buffer behind ``pixels``."""
         self._release = release
 
     def release(self) -> None:
+        """Hand the buffer back (idempotent); ``pixels`` is unusable from now on."""
         release, self._release = self._release, None
-        if callable(release):
+        self._pixels = None
+        self._released = True
+        if release is not None:
             release()
+
+    def __repr__(self) -> str:
+        return (
+            f"Frame(camera_id={self.camera_id!r}, frame_id={self.frame_id}, "
+            f"status={self.status.value}, released={self._released})"
+        )
 
     def __enter__(self) -> Frame:
         return self
@@ -184,6 +239,28 @@ class PreflightReport:
         return not self.problems
 
 
+@dataclass(frozen=True)
+class CameraHealth:
+    """How a camera is doing: the one snapshot the daemon's telemetry reads.
+
+    Counts are since the camera was opened. ``frames_lost`` counts frame ids never
+    delivered (gaps, 16-bit GigE wrap understood; a frame that arrives late is not lost).
+    ``None`` where the device has no such feature.
+    """
+
+    camera_id: str
+    streaming: bool
+    lost: bool  # the device vanished; close and reopen it
+    frames_delivered: int
+    frames_lost: int
+    frames_incomplete: int  # delivered with a status other than COMPLETE
+    packet_resends: int | None = None
+    temperature_c: float | None = None
+    link_speed_mbps: float | None = None
+    last_frame_id: int | None = None
+    last_frame_host_ns: int | None = None  # host receive time (time.monotonic_ns) of the newest frame
+
+
 @runtime_checkable
 class Camera(Protocol):
     """An opened camera."""
@@ -207,7 +284,12 @@ class Camera(Protocol):
     def try_fetch(self, timeout_s: float = 0.0) -> Frame | None:
         """The next frame, or None when none arrived in time; raises DeviceLost."""
 
-    def close(self) -> None: ...
+    def health(self) -> CameraHealth:
+        """A snapshot of counts and device health (cheap enough to call once a second)."""
+
+    def close(self) -> None:
+        """Stop if streaming and release the device; idempotent, and never leaves the
+        device marked open, even when stopping it fails."""
 
 
 @runtime_checkable
@@ -219,4 +301,8 @@ class CameraBackend(Protocol):
     def discover(self) -> list[DeviceInfo]: ...
 
     def open(self, serial_or_user_id: str) -> Camera:
-        """Open by serial number or user-defined name; CameraNotFound lists what was found."""
+        """Open by serial number or user-defined name; CameraNotFound lists what was found,
+        and a user id that two devices carry is an error naming both serials."""
+
+    def close(self) -> None:
+        """Close every camera still open through this backend and release its resources."""

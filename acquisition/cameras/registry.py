@@ -21,7 +21,7 @@ BACKENDS: dict[str, str] = {
     "sim": "acquisition.cameras.sim:SimBackend",
 }
 TARGET_PATTERN = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
-REQUIRED_METHODS = ("discover", "open")
+REQUIRED_METHODS = ("discover", "open", "close")
 
 
 class BackendUnavailable(CameraError):

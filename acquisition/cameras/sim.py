@@ -4,9 +4,11 @@
 By default the studio has the rig's 62 cameras named ``cam_1``.. (serials
 ``SIM-0001``..), each with its own device clock, showing the cheap test pattern
 (``PatternSource``) made to measure for the configured pixel format. Pass a
-``FrameSource`` (e.g. the renderer's) to show a scene instead; pass a
-``SimulatedTriggerBus`` to wire every camera's Line0 to it (its clock then drives the
-cameras, so a manual bus makes the whole studio deterministic).
+``FrameSource`` (e.g. the renderer's) to show a scene instead; pass a pulse source as
+``bus`` to wire every camera's Line0 to it: a ``SimulatedTriggerBus`` (its clock then
+drives the cameras, so a manual bus makes the whole studio deterministic) or anything
+with ``subscribe(listener) -> Subscription`` delivering ``Pulse``s (the simulated TTL
+wire's receiver).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import logging
 import threading
 from collections.abc import Mapping, Sequence
 
+from acquisition.cameras.base_camera import match_device
 from acquisition.cameras.frame_source import FrameSource, PatternSource
 from acquisition.cameras.protocol import (
     CameraError,
@@ -26,7 +29,7 @@ from acquisition.cameras.protocol import (
 from acquisition.cameras.sim_camera import SimCamera, SimCameraCounters
 from acquisition.cameras.sim_device import SimCameraSpec, SimDeviceModel, studio_camera_specs
 from acquisition.cameras.sim_faults import FaultPlan
-from trigger.sim_bus import SimulatedTriggerBus
+from trigger.observe import EventSource, Pulse
 from trigger.sim_clock import MonotonicClock, SimClock
 
 __all__ = ["SimBackend", "SimCamera", "SimCameraCounters"]
@@ -46,7 +49,7 @@ class SimBackend:
         n_cameras: int = DEFAULT_STUDIO_CAMERAS,
         *,
         cameras: Sequence[SimCameraSpec] | None = None,
-        bus: SimulatedTriggerBus | None = None,
+        bus: EventSource[Pulse] | None = None,
         source: FrameSource | None = None,
         clock: SimClock | None = None,
         model: SimDeviceModel | None = None,
@@ -55,7 +58,9 @@ class SimBackend:
     ) -> None:
         """``cameras`` replaces the generated studio (then ``n_cameras``, ``model``,
         ``faults`` and ``clock_seed`` do not apply); ``faults`` maps a serial or user id
-        to its plan; ``clock`` defaults to the bus's clock, else real time."""
+        to its plan; ``clock`` defaults to the bus's clock (where it has one), else real
+        time. Serials must be unique; two cameras may share a user id (real ones can), and
+        opening by it is then an error naming both."""
         if cameras is not None:
             specs = list(cameras)
             if not specs:
@@ -64,19 +69,18 @@ class SimBackend:
             specs = studio_camera_specs(
                 n_cameras, model=model, clock_seed=clock_seed, faults=dict(faults or {})
             )
-        keys = [key for spec in specs for key in (spec.serial, spec.user_id)]
-        duplicated = sorted({key for key in keys if keys.count(key) > 1})
+        serials = [spec.serial for spec in specs]
+        duplicated = sorted({key for key in serials if serials.count(key) > 1})
         if duplicated:
-            raise ValueError(
-                f"sim backend cameras must have unique serials and user ids, repeated: {duplicated}"
-            )
-        if bus is not None and clock is not None and clock is not bus.clock:
+            raise ValueError(f"sim backend cameras must have unique serials, repeated: {duplicated}")
+        bus_clock = getattr(bus, "clock", None)
+        if bus_clock is not None and clock is not None and clock is not bus_clock:
             raise ValueError("sim backend clock must be the bus's clock when a bus is given")
         self._specs = specs
         self._bus = bus
         self._source = source
         self._clock: SimClock = (
-            clock if clock is not None else (bus.clock if bus else MonotonicClock())
+            clock if clock is not None else (bus_clock if bus_clock is not None else MonotonicClock())
         )
         self._lock = threading.Lock()
         self._open: dict[str, SimCamera] = {}  # serial -> open camera
@@ -95,14 +99,9 @@ class SimBackend:
     def open(self, serial_or_user_id: str) -> SimCamera:
         now_ns = self._clock.now_ns()
         with self._lock:
-            spec = next(
-                (
-                    s
-                    for s in self._specs
-                    if serial_or_user_id in (s.serial, s.user_id) and self._present(s, now_ns)
-                ),
-                None,
-            )
+            present = [s for s in self._specs if self._present(s, now_ns)]
+            info = match_device([self._info(s) for s in present], serial_or_user_id, self.name)
+            spec = None if info is None else next(s for s in present if s.serial == info.serial)
             if spec is None:
                 found = ", ".join(
                     f"{s.serial} ({s.user_id})" for s in self._specs if self._present(s, now_ns)
@@ -116,7 +115,7 @@ class SimBackend:
                 spec,
                 self._info(spec),
                 clock=self._clock,
-                bus=self._bus,
+                pulses=self._bus,
                 source=self._source,
                 pattern_for=self._pattern_for,
                 on_disconnect=self._disconnected,
@@ -125,6 +124,13 @@ class SimBackend:
             self._open[spec.serial] = camera
         logger.debug("opened %s", spec.label)
         return camera
+
+    def close(self) -> None:
+        """Close every camera still open (the studio itself holds nothing else)."""
+        with self._lock:
+            cameras = list(self._open.values())
+        for camera in cameras:
+            camera.close()
 
     # --- callbacks from the cameras -----------------------------------------------------
 

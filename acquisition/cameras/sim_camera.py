@@ -21,17 +21,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 
+from acquisition.cameras.base_camera import BaseCamera, DeviceHealth
 from acquisition.cameras.frame_source import FrameSource
-from acquisition.cameras.lifecycle import CameraState, Lifecycle
-from acquisition.cameras.preflight import PreflightInputs, judge_preflight
+from acquisition.cameras.lifecycle import CameraState
+from acquisition.cameras.preflight import PreflightInputs
 from acquisition.cameras.protocol import (
+    CameraError,
     CameraSettings,
     DeviceInfo,
     DeviceLost,
-    FetchTimeout,
     Frame,
     FrameStatus,
-    PreflightReport,
     TriggerActivation,
     TriggerMode,
     TriggerSource,
@@ -45,13 +45,18 @@ from acquisition.cameras.sim_device import (
     without_second_half,
 )
 from acquisition.cameras.sim_faults import Fault, FaultKind, fault_of
-from trigger.sim_bus import SimulatedTriggerBus
+from trigger.observe import EventSource, Pulse
 from trigger.sim_clock import ManualClock, SimClock
 
 logger = logging.getLogger(__name__)
 
 DUPLICATE_GAP_NS = 100_000  # a duplicated frame arrives 0.1 ms after the original
 SIMULATED_TEMPERATURE_C = 42.0
+UNWIRED_LINE0 = (
+    "TriggerSource Line0 is not wired to a trigger: open the camera through "
+    "SimBackend(bus=...) with a pulse source (a SimulatedTriggerBus, or anything with "
+    "subscribe(listener)), or configure trigger_mode=TriggerMode.OFF to free-run"
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,8 +68,13 @@ class _Delivery:
     status: FrameStatus = FrameStatus.COMPLETE
 
 
-class SimCamera:
-    """A ``Camera`` of the simulated studio; opened through ``SimBackend.open``."""
+class SimCamera(BaseCamera):
+    """A ``Camera`` of the simulated studio; opened through ``SimBackend.open``.
+
+    ``pulses`` is what drives Line0: any ``EventSource[Pulse]`` (the in-process
+    ``SimulatedTriggerBus``, the simulated TTL wire's receiver, an emulator's pulse
+    train); None leaves Line0 unwired.
+    """
 
     def __init__(
         self,
@@ -72,22 +82,25 @@ class SimCamera:
         info: DeviceInfo,
         *,
         clock: SimClock,
-        bus: SimulatedTriggerBus | None,
+        pulses: EventSource[Pulse] | None,
         source: FrameSource | None,
         pattern_for: Callable[[CameraSettings], FrameSource],
         on_disconnect: Callable[[SimCameraSpec, int], None],
         on_close: Callable[[SimCameraSpec], None],
     ) -> None:
+        super().__init__(
+            info,
+            label=spec.label,
+            lifecycle_id=f"{spec.serial} ({spec.user_id})",
+            on_close=lambda _serial: on_close(spec),
+        )
         self._spec = spec
-        self._info = info
         self._clock = clock
-        self._bus = bus
+        self._pulses = pulses
         self._fixed_source = source  # the scene; None: test patterns made to measure
         self._pattern_for = pattern_for
         self._on_disconnect = on_disconnect
-        self._on_close = on_close
-        self._cond = threading.Condition()
-        self._lifecycle = Lifecycle(f"{spec.serial} ({spec.user_id})")
+        self._cond = threading.Condition()  # the device's state, shared with the pulse thread
         self._settings = CameraSettings(
             width=spec.model.sensor_width, height=spec.model.sensor_height
         )
@@ -96,96 +109,82 @@ class SimCamera:
         self._generation = 0  # bumped by start/stop: releases of older frames are ignored
         self._counts = dict.fromkeys(SimCameraCounters.__dataclass_fields__, 0)
         self._reset_stream()
-        if bus is not None:
-            bus.subscribe(self._on_pulse)
+        self._subscription = pulses.subscribe(self._on_pulse) if pulses is not None else None
         clock.add_listener(self._on_clock_jump)
-
-    # --- Camera protocol ----------------------------------------------------------------
-
-    @property
-    def info(self) -> DeviceInfo:
-        return self._info
 
     @property
     def settings(self) -> CameraSettings:
+        assert self._settings is not None  # set at construction
         return self._settings
 
-    @property
-    def state(self) -> CameraState:
-        return self._lifecycle.state
+    def _lost_error(self, verb: str) -> DeviceLost:
+        return DeviceLost(f"{self._spec.label} is disconnected: cannot {verb}; close and reopen it")
 
-    def configure(self, settings: CameraSettings) -> None:
+    # --- the device hooks ---------------------------------------------------------------
+
+    def _device_configure(self, settings: CameraSettings) -> None:
+        validate_settings(self._spec, settings, self._fixed_source)
         with self._cond:
-            self._check("configure")
-            validate_settings(self._spec, settings, self._fixed_source)
             self._source = self._source_of(settings)
-            self._settings = settings
-            self._lifecycle.advance("configure")
 
-    def preflight(self, trigger_rate_hz: float) -> PreflightReport:
-        with self._cond:
-            self._check("preflight")
-            settings, model = self._settings, self._spec.model
-            problems: list[str] = []
-            if settings.trigger_mode is TriggerMode.OFF:
-                problems.append(
-                    f"TriggerMode Off: the camera free-runs at {settings.frame_rate_hz:g} Hz "
-                    "and ignores the trigger"
-                )
-            elif settings.trigger_source is not TriggerSource.LINE0:
-                problems.append(
-                    f"TriggerSource {settings.trigger_source.value} is not wired: "
-                    "the simulated trigger bus drives Line0"
-                )
-            elif self._bus is None:
-                problems.append("TriggerSource Line0 is not wired to a trigger bus")
-            return judge_preflight(
-                PreflightInputs(
-                    camera_id=self._spec.serial,
-                    trigger_rate_hz=trigger_rate_hz,
-                    payload_bytes=frame_bytes(settings),
-                    exposure_us=settings.exposure_us,
-                    readout_us=model.readout_us,
-                    max_frame_rate_hz=model.max_frame_rate_hz,
-                    link_speed_bps=model.link_speed_mbps * 1e6,
-                    temperature_c=SIMULATED_TEMPERATURE_C,
-                    packet_resends=0,
-                    problems=tuple(problems),
-                    notes=("simulated camera",),
-                )
+    def _device_preflight(self, settings: CameraSettings, trigger_rate_hz: float) -> PreflightInputs:
+        model = self._spec.model
+        problems: list[str] = []
+        notes = ["simulated camera"]
+        if settings.trigger_mode is TriggerMode.OFF:
+            notes.append(
+                f"TriggerMode Off: the camera free-runs at {settings.frame_rate_hz:g} Hz, "
+                "not synchronised to the trigger"
             )
+        elif settings.trigger_source is not TriggerSource.LINE0:
+            problems.append(
+                f"TriggerSource {settings.trigger_source.value} is not wired: "
+                "the simulated trigger drives Line0"
+            )
+        elif self._pulses is None:
+            problems.append(UNWIRED_LINE0)
+        return PreflightInputs(
+            camera_id=self._spec.serial,
+            trigger_rate_hz=trigger_rate_hz,
+            payload_bytes=frame_bytes(settings),
+            exposure_us=settings.exposure_us,
+            readout_us=model.readout_us,
+            max_frame_rate_hz=model.max_frame_rate_hz,
+            link_speed_bps=model.link_speed_mbps * 1e6,
+            temperature_c=SIMULATED_TEMPERATURE_C,
+            packet_resends=0,
+            problems=tuple(problems),
+            notes=tuple(notes),
+        )
 
-    def start(self) -> None:
+    def _device_start(self, settings: CameraSettings) -> None:
+        if (
+            settings.trigger_mode is TriggerMode.ON
+            and settings.trigger_source is TriggerSource.LINE0
+            and self._pulses is None
+        ):
+            raise CameraError(f"{self._spec.label}: cannot start: {UNWIRED_LINE0}")
         with self._cond:
-            self._check("start")
             self._reset_stream()
             self._counts = dict.fromkeys(SimCameraCounters.__dataclass_fields__, 0)
             self._start_ns = self._clock.now_ns()
             self._generation += 1
-            self._lifecycle.advance("start")
 
-    def stop(self) -> None:
-        """Stop acquiring; queued and in-flight frames are flushed (legal once lost, too)."""
+    def _device_stop(self, lost: bool) -> None:
+        """Queued and in-flight frames are flushed."""
         with self._cond:
-            self._lifecycle.check("stop")
             self._generation += 1
             self._reset_stream()
-            self._lifecycle.advance("stop")
             self._cond.notify_all()
 
-    def fetch(self, timeout_s: float) -> Frame:
-        frame = self.try_fetch(timeout_s)
-        if frame is None:
-            raise FetchTimeout(f"{self._spec.label}: no frame within {timeout_s:g} s")
-        return frame
-
-    def try_fetch(self, timeout_s: float = 0.0) -> Frame | None:
-        if timeout_s < 0:
-            raise ValueError(f"{self._spec.label}: fetch timeout_s must be >= 0, got {timeout_s!r}")
+    def _device_pop(self, timeout_s: float) -> Frame | None:
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
-                self._check("fetch")
+                if self._life.state is CameraState.LOST:
+                    raise self._lost_error("fetch")
+                if not self._streaming:
+                    return None  # stopped meanwhile: the next check says so
                 self._catch_up(self._clock.now_ns())
                 if self._queue:
                     delivery = self._queue.popleft()
@@ -207,25 +206,31 @@ class SimCamera:
             host_receive_ns=delivery.host_receive_ns,
             status=delivery.status,
             pixels=pixels,
-            pixel_format=self._settings.pixel_format,
+            pixel_format=self.settings.pixel_format,
         )
         frame.bind_release(partial(self._release, generation))
         return frame
 
-    def close(self) -> None:
+    def _device_health(self) -> DeviceHealth:
+        return DeviceHealth(
+            packet_resends=0,
+            temperature_c=SIMULATED_TEMPERATURE_C,
+            link_speed_mbps=self._spec.model.link_speed_mbps,
+        )
+
+    def _device_close(self, state: CameraState) -> None:
         with self._cond:
-            if not self._lifecycle.close():
-                return
             self._reset_stream()
             self._cond.notify_all()
-        if self._bus is not None:
-            self._bus.unsubscribe(self._on_pulse)
+        if self._subscription is not None:
+            self._subscription.close()
         self._clock.remove_listener(self._on_clock_jump)
-        self._on_close(self._spec)
 
     # --- what the simulation exposes beyond the protocol --------------------------------
 
-    def counters(self) -> SimCameraCounters:
+    def device_counters(self) -> SimCameraCounters:
+        """The simulated device's ground truth since ``start`` (exposures, missed pulses,
+        losses by cause): what tests check ``health()`` against; telemetry reads ``health()``."""
         with self._cond:
             return SimCameraCounters(**self._counts)
 
@@ -241,15 +246,7 @@ class SimCamera:
 
     @property
     def _streaming(self) -> bool:
-        return self._lifecycle.state is CameraState.STREAMING
-
-    def _check(self, verb: str) -> None:
-        """DeviceLost once disconnected, CameraStateError where ``verb`` is illegal now."""
-        if self._lifecycle.state is CameraState.LOST:
-            raise DeviceLost(
-                f"{self._spec.label} is disconnected: cannot {verb}; close and reopen it"
-            )
-        self._lifecycle.check(verb)
+        return self._life.state is CameraState.STREAMING
 
     def _reset_stream(self) -> None:
         self._in_transit: deque[_Delivery] = deque()
@@ -272,15 +269,17 @@ class SimCamera:
         with self._cond:
             self._cond.notify_all()
 
-    def _on_pulse(self, pulse_index: int, pulse_time_ns: int) -> None:
+    def _on_pulse(self, pulse: Pulse) -> None:
         with self._cond:
-            settings = self._settings
+            settings = self.settings
             if not self._streaming or settings.trigger_mode is TriggerMode.OFF:
                 return
             if settings.trigger_source is not TriggerSource.LINE0:
-                return  # only Line0 is wired to the bus
+                return  # only Line0 is wired to the pulse source
+            pulse_index, pulse_time_ns = pulse.index, pulse.edge_time_ns
             edge_ns = pulse_time_ns
-            high_ns = None if self._bus is None else self._bus.pulse_high_ns
+            # how long the line stays high, where the source says (the sim bus does)
+            high_ns = getattr(self._pulses, "pulse_high_ns", None)
             if (
                 settings.trigger_activation is TriggerActivation.FALLING_EDGE
                 and high_ns is not None
@@ -303,7 +302,7 @@ class SimCamera:
         self._expose(exposure_index, edge_ns, faults)
 
     def _expose(self, exposure_index: int, start_ns: int, faults: tuple[Fault, ...]) -> None:
-        model, settings = self._spec.model, self._settings
+        model, settings = self._spec.model, self.settings
         exposure_ns = round(settings.exposure_us * 1e3)
         frame_id = self._next_frame_id
         self._next_frame_id = next_frame_id(frame_id, model.counter_bits)
@@ -342,7 +341,7 @@ class SimCamera:
         """Run the device up to ``now_ns``: free-run exposures, then arrivals into the host queue."""
         if not self._streaming:
             return
-        settings = self._settings
+        settings = self.settings
         if settings.trigger_mode is TriggerMode.OFF:
             period_ns = 1e9 / settings.frame_rate_hz
             while self._streaming:
@@ -369,19 +368,19 @@ class SimCamera:
             return 3600.0  # synthetic time moves only by a jump, which notifies
         now_ns = self._clock.now_ns()
         events = [self._in_transit[0].host_receive_ns] if self._in_transit else []
-        if self._settings.trigger_mode is TriggerMode.OFF:
+        if self.settings.trigger_mode is TriggerMode.OFF:
             events.append(
-                self._start_ns + round(self._free_run_index * 1e9 / self._settings.frame_rate_hz)
+                self._start_ns + round(self._free_run_index * 1e9 / self.settings.frame_rate_hz)
             )
         if not events:
             return 3600.0  # woken by a pulse, a clock jump or stop/close
         return max(0.0, (min(events) - now_ns) / 1e9)
 
     def _lose(self, at_ns: int, absent_ms: float) -> None:
-        if self._lifecycle.state in (CameraState.LOST, CameraState.CLOSED):
+        if self._life.state in (CameraState.LOST, CameraState.CLOSED):
             return
         logger.info("%s disconnected (absent for %g ms)", self._spec.label, absent_ms)
-        self._lifecycle.lost()
+        self._life.lost()
         self._reset_stream()
         self._cond.notify_all()
         self._on_disconnect(self._spec, at_ns + round(absent_ms * 1e6))

@@ -35,7 +35,6 @@ from trigger.emulators.agilent33120a_state import (
     WaveformState,
 )
 from trigger.emulators.pty_port import LineAssembler, PtyServer
-from trigger.emulators.pulse_train import PulseListener
 from trigger.emulators.scpi_instrument import (
     DATA_OUT_OF_RANGE,
     ILLEGAL_PARAMETER,
@@ -50,6 +49,7 @@ from trigger.emulators.scpi_instrument import (
     is_number,
     number_argument,
 )
+from trigger.observe import PulseListener, Subscription
 from trigger.scpi import ScpiError, header_matches
 
 log = logging.getLogger(__name__)
@@ -110,8 +110,9 @@ class Agilent33120AEmulator:
         """Every rising edge a camera input saw since the emulator started (stray ones too)."""
         return self.output_line.rising_edges
 
-    def add_pulse_listener(self, listener: PulseListener) -> None:
-        self.pulses.add_listener(listener)
+    def subscribe(self, listener: PulseListener) -> Subscription:
+        """Hear every pulse on the output line (a ``Pulse``, on the pulse thread)."""
+        return self.pulses.subscribe(listener)
 
     def pending_errors(self) -> list[ScpiError]:
         with self._lock:

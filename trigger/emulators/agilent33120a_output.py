@@ -15,6 +15,7 @@ import time
 
 from trigger.emulators.agilent33120a_state import WaveformState
 from trigger.emulators.pulse_train import PulseTrain, periodic_deadlines, repeating_bursts
+from trigger.observe import Pulse
 
 log = logging.getLogger(__name__)
 
@@ -29,7 +30,7 @@ class OutputLine:
         self._count_lock = threading.Lock()
         self._rising_edges = 0
         self.pulses = PulseTrain(name="33120A emulator pulses")
-        self.pulses.add_listener(self._count_edge)
+        self.pulses.subscribe(self._count_edge)
         self._run_key: tuple[object, ...] | None = None
         self._line_high = False  # the logic level at a camera input while nothing pulses
 
@@ -102,6 +103,7 @@ class OutputLine:
             self.pulses.run(iter([time.monotonic_ns()]), keep_record=True)
         self._line_high = high
 
-    def _count_edge(self, index: int, time_ns: int) -> None:
+    def _count_edge(self, pulse: Pulse) -> None:
+        del pulse  # every pulse is one rising edge
         with self._count_lock:
             self._rising_edges += 1

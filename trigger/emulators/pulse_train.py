@@ -2,7 +2,8 @@
 
 An emulator hands ``PulseTrain.run`` a schedule (an iterator of absolute
 ``time.monotonic_ns()`` deadlines); the thread emits one pulse per deadline, records
-when it actually emitted it and calls every listener with ``(index, time_ns)``. Absolute
+when it actually emitted it and calls every subscriber with a ``Pulse`` (the index since
+``run`` and the emission time: on the emulated line that is the edge). Absolute
 deadlines keep the mean rate exact however late a wake-up is; lateness shows up as
 jitter, as it would on a loaded host. Simulated cameras and the benchmark listen.
 """
@@ -13,11 +14,13 @@ import itertools
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
+
+from trigger.observe import Listeners, Pulse, PulseListener, Subscription
 
 log = logging.getLogger(__name__)
 
-PulseListener = Callable[[int, int], None]  # (0-based pulse index since run(), monotonic ns)
+__all__ = ["PulseListener", "PulseTrain", "periodic_deadlines", "repeating_bursts"]
 
 
 def periodic_deadlines(
@@ -46,18 +49,14 @@ class PulseTrain:
         self._schedule: Iterator[int] | None = None
         self._generation = 0
         self._times_ns: list[int] = []
-        self._listeners: list[PulseListener] = []
+        self._listeners: Listeners[Pulse] = Listeners(name)
         self._closing = False
         self._thread = threading.Thread(target=self._emit_loop, name=name, daemon=True)
         self._thread.start()
 
-    def add_listener(self, listener: PulseListener) -> None:
-        with self._cond:
-            self._listeners.append(listener)
-
-    def remove_listener(self, listener: PulseListener) -> None:
-        with self._cond:
-            self._listeners.remove(listener)
+    def subscribe(self, listener: PulseListener) -> Subscription:
+        """Hear every pulse (on the train's thread; return quickly)."""
+        return self._listeners.subscribe(listener)
 
     def run(self, schedule: Iterator[int], *, keep_record: bool = False) -> None:
         """Start emitting at ``schedule``'s deadlines; the record restarts from index 0
@@ -109,8 +108,8 @@ class PulseTrain:
             self._cond.notify_all()
         self._thread.join()
 
-    def _next_pulse(self) -> tuple[int, int, tuple[PulseListener, ...]] | None:
-        """Wait for the next deadline; (index, time, listeners) to report, or None to stop."""
+    def _next_pulse(self) -> Pulse | None:
+        """Wait for the next deadline; the pulse to report, or None to stop."""
         with self._cond:
             while True:
                 while not self._closing and self._schedule is None:
@@ -134,14 +133,9 @@ class PulseTrain:
                 index = len(self._times_ns)
                 self._times_ns.append(now_ns)
                 self._cond.notify_all()
-                return index, now_ns, tuple(self._listeners)
+                return Pulse(index, now_ns)
 
     def _emit_loop(self) -> None:
         while (pulse := self._next_pulse()) is not None:
-            index, now_ns, listeners = pulse
-            for listener in listeners:
-                try:
-                    listener(index, now_ns)
-                except Exception:
-                    # A broken observer must not stop the line the others listen to.
-                    log.exception("pulse listener %r failed on pulse %d", listener, index)
+            # a broken observer must not stop the line the others listen to: Listeners logs it
+            self._listeners.emit(pulse)

@@ -3,7 +3,7 @@
 It follows the firmware (deploy/firmware/triggerbox/src/main.c): the same states, the
 same timer quantisation of the rate, bursts of exactly N, a pulse counter, input-line
 events stamped with the pulse index, and the host watchdog. Pulses run on a
-``PulseTrain`` at absolute deadlines; ``pulses.add_listener`` observes them.
+``PulseTrain`` at absolute deadlines; ``subscribe`` observes them.
 
 Misbehaviour on demand (``misbehave``): a lost reply, a reply with a bad CRC, an error
 reply, a hang-up, bursts that overshoot; ``go_silent`` for a box that answers nothing;
@@ -22,8 +22,9 @@ from collections.abc import Callable
 from types import TracebackType
 
 from trigger.emulators.pty_port import PtyServer
-from trigger.emulators.pulse_train import PulseListener, PulseTrain, periodic_deadlines
+from trigger.emulators.pulse_train import PulseTrain, periodic_deadlines
 from trigger.emulators.triggerbox_faults import Fault, FaultPlan, garbled
+from trigger.observe import Pulse, PulseListener, Subscription
 from trigger.triggerbox_messages import (
     MAX_RATE_MHZ,
     Boot,
@@ -85,7 +86,7 @@ class TriggerBoxEmulator:
         )  # fmt: skip
         self.boot_delay_s = boot_delay_s
         self.pulses = PulseTrain(name="triggerbox emulator pulses")
-        self.pulses.add_listener(self._on_pulse)
+        self.pulses.subscribe(self._on_pulse)
         self._lock = threading.RLock()
         self._splitter = FrameSplitter()
         self._server: PtyServer | None = None
@@ -160,8 +161,9 @@ class TriggerBoxEmulator:
         with self._lock:
             return self._count
 
-    def add_pulse_listener(self, listener: PulseListener) -> None:
-        self.pulses.add_listener(listener)
+    def subscribe(self, listener: PulseListener) -> Subscription:
+        """Hear every pulse on the output line (a ``Pulse``, on the pulse thread)."""
+        return self.pulses.subscribe(listener)
 
     def misbehave(
         self,
@@ -323,12 +325,12 @@ class TriggerBoxEmulator:
             self._us_since_start(), 0, self._rx_errors,
         )  # fmt: skip
 
-    def _on_pulse(self, index: int, time_ns: int) -> None:
+    def _on_pulse(self, pulse: Pulse) -> None:
         """On the pulse thread: count the rising edge; end a burst after its last pulse."""
         with self._lock:
             if self._state is not BoxState.RUNNING:
                 return
-            self._count = index + 1
+            self._count = pulse.index + 1
             total = self._target + self._extra_pulses
             if not self._target or self._count < total:
                 return
