@@ -21,11 +21,21 @@ Optional fixtures with defaults here, overridable:
 
 ``disconnect``
     a callable that makes the camera vanish (kills the fake device); ``None`` (the
-    default) skips the disconnect test with a reason.
+    default) skips the disconnect tests with a reason.
+``reconnect``
+    a callable that brings a vanished camera back (restarts the fake device), for the
+    reopen-after-loss test; ``None`` (the default) skips it.
+``shared_user_id``
+    ``(backend, user_id, serials)``: a backend on which two devices carry ``user_id``;
+    ``None`` (the default) skips the duplicate-user-id test.
 ``frames_per_test``
     how many frames the streaming tests grab (default 6).
 
-What the contract asks beyond the protocol's signatures: ``configure`` validates
+What the contract asks beyond the protocol's signatures: ``pixels`` raises
+``FrameReleased`` once the frame left its ``with`` block; ``health()`` returns a frozen
+``CameraHealth`` whose counts match what was fetched; ``stop`` from another thread ends
+a waiting fetch long before its timeout; a lost camera can be closed, found and
+reopened; a user id two devices carry is an error naming both; ``configure`` validates
 everything before writing (a refused configuration leaves the previous one in force);
 ``fetch``/``try_fetch`` before ``start`` or after ``close`` raise a ``CameraError``;
 ``close`` twice is harmless; a vanished device raises ``DeviceLost`` within
@@ -39,6 +49,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import itertools
+import threading
 import time
 from collections.abc import Callable, Iterator
 
@@ -50,6 +61,7 @@ from acquisition.cameras.protocol import (
     Camera,
     CameraBackend,
     CameraError,
+    CameraHealth,
     CameraNotFound,
     CameraSettings,
     ConfigurationRefused,
@@ -57,6 +69,7 @@ from acquisition.cameras.protocol import (
     DeviceLost,
     FetchTimeout,
     Frame,
+    FrameReleased,
     FrameStatus,
     PixelFormat,
     PreflightReport,
@@ -65,6 +78,8 @@ from acquisition.cameras.protocol import (
 FETCH_TIMEOUT_S = 5.0  # generous: the machine running the tests is shared and loaded
 DISCONNECT_BOUND_S = 10.0  # generous bound; the benchmark reports the real figure
 ABSENT_SERIAL = "no-such-camera-7f3a"
+STOP_WAIT_BOUND_S = 20.0  # a fetch waiting 60 s must end this much sooner once stopped
+REOPEN_BOUND_S = 30.0  # a restarted device must be found again within this
 
 EIGHT_BIT_CHANNELS = {PixelFormat.MONO8: 1, PixelFormat.BAYER_RG8: 1, PixelFormat.RGB8: 3}
 
@@ -109,6 +124,14 @@ class CameraContract:
 
     @pytest.fixture
     def disconnect(self) -> Callable[[], None] | None:
+        return None
+
+    @pytest.fixture
+    def reconnect(self) -> Callable[[], None] | None:
+        return None
+
+    @pytest.fixture
+    def shared_user_id(self) -> tuple[CameraBackend, str, tuple[str, ...]] | None:
         return None
 
     @pytest.fixture
@@ -341,3 +364,146 @@ class CameraContract:
                         frame.release()
         finally:
             camera.stop()
+
+    def test_reopen_after_loss(
+        self,
+        backend: CameraBackend,
+        camera_serial: str,
+        settings: CameraSettings,
+        produce_frames: Callable[[], contextlib.AbstractContextManager[None]],
+        disconnect: Callable[[], None] | None,
+        reconnect: Callable[[], None] | None,
+    ) -> None:
+        if disconnect is None or reconnect is None:
+            pytest.skip("this backend's test device cannot be disconnected and brought back")
+        camera = backend.open(camera_serial)
+        try:
+            camera.configure(settings)
+            camera.start()
+            grab(camera, produce_frames, 1)
+            disconnect()
+            deadline = time.monotonic() + DISCONNECT_BOUND_S
+            with pytest.raises(DeviceLost), produce_frames():
+                while time.monotonic() < deadline:
+                    frame = camera.try_fetch(0.1)
+                    if frame is not None:
+                        frame.release()
+            assert camera.health().lost
+            camera.stop()
+        finally:
+            camera.close()
+        reconnect()
+        deadline = time.monotonic() + REOPEN_BOUND_S
+        while True:
+            try:
+                camera = backend.open(camera_serial)
+                break
+            except CameraError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        try:
+            camera.configure(settings)
+            camera.start()
+            records = grab(camera, produce_frames, 2)
+            camera.stop()
+        finally:
+            camera.close()
+        assert {r[3] for r in records} == {FrameStatus.COMPLETE}
+
+    # -- frames, health and lifecycle ------------------------------------------------------
+
+    def test_pixels_are_unusable_after_the_with_block(
+        self,
+        camera: Camera,
+        settings: CameraSettings,
+        produce_frames: Callable[[], contextlib.AbstractContextManager[None]],
+    ) -> None:
+        camera.configure(settings)
+        camera.start()
+        try:
+            with produce_frames(), camera.fetch(FETCH_TIMEOUT_S) as frame:
+                assert frame.pixels.shape == expected_shape(settings)
+            with pytest.raises(FrameReleased, match=(
+                rf"^camera {frame.camera_id}: frame {frame.frame_id} was released \(its buffer "
+                r"went back to the driver\); copy pixels inside the with block to keep them$"
+            )):
+                frame.pixels  # noqa: B018 - the read itself must fail
+            assert frame.released and frame.frame_id >= 0  # metadata stays readable
+        finally:
+            camera.stop()
+
+    def test_health_is_a_frozen_snapshot_of_what_was_delivered(
+        self,
+        camera: Camera,
+        camera_serial: str,
+        settings: CameraSettings,
+        produce_frames: Callable[[], contextlib.AbstractContextManager[None]],
+        frames_per_test: int,
+    ) -> None:
+        before = camera.health()
+        assert isinstance(before, CameraHealth)
+        assert (before.frames_delivered, before.frames_lost, before.frames_incomplete) == (0, 0, 0)
+        assert before.last_frame_id is None and before.last_frame_host_ns is None
+        assert not before.streaming and not before.lost
+        camera.configure(settings)
+        camera.start()
+        try:
+            records = grab(camera, produce_frames, frames_per_test)
+            during = camera.health()
+        finally:
+            camera.stop()
+        after = camera.health()
+        assert during.camera_id == camera_serial and during.streaming and not after.streaming
+        assert during.frames_delivered == after.frames_delivered == frames_per_test
+        assert during.frames_lost == 0 and during.frames_incomplete == 0
+        assert during.last_frame_id == records[-1][0]
+        assert during.last_frame_host_ns == records[-1][2]
+        for value, kind in ((during.temperature_c, float), (during.link_speed_mbps, float),
+                            (during.packet_resends, int)):  # fmt: skip
+            assert value is None or isinstance(value, kind), (value, kind)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            during.frames_lost = 1  # type: ignore[misc]
+
+    def test_stop_from_another_thread_ends_a_waiting_fetch(
+        self, camera: Camera, quiet_settings: CameraSettings
+    ) -> None:
+        camera.configure(quiet_settings)
+        camera.start()
+        fetching = threading.Event()
+        outcome: list[object] = []
+
+        def wait_for_a_frame() -> None:
+            fetching.set()
+            try:
+                outcome.append(camera.try_fetch(60.0))
+            except CameraError as exc:
+                outcome.append(exc)
+
+        waiter = threading.Thread(target=wait_for_a_frame, name="contract fetch")
+        waiter.start()
+        try:
+            assert fetching.wait(FETCH_TIMEOUT_S)
+            time.sleep(0.3)  # let it settle into its wait
+            camera.stop()
+            waiter.join(STOP_WAIT_BOUND_S)
+            assert not waiter.is_alive(), "stop did not end the fetch waiting in another thread"
+        finally:
+            if waiter.is_alive():
+                camera.close()
+                waiter.join()
+        assert len(outcome) == 1
+        assert outcome[0] is None or isinstance(outcome[0], CameraError), outcome
+
+    def test_a_user_id_two_devices_carry_is_an_error_naming_both(
+        self, shared_user_id: tuple[CameraBackend, str, tuple[str, ...]] | None
+    ) -> None:
+        if shared_user_id is None:
+            pytest.skip("this backend's test devices have no user-defined name to share")
+        backend, user_id, serials = shared_user_id
+        with pytest.raises(CameraError) as raised:
+            backend.open(user_id)
+        message = str(raised.value)
+        assert f"user id {user_id!r} is carried by {len(serials)} devices" in message
+        for serial in serials:
+            assert serial in message

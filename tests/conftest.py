@@ -27,6 +27,7 @@ def shared_data() -> pathlib.Path:
 INTRINSIC_SKIPS = (
     "has no user-defined name",  # viky devices carry no DeviceUserID
     "test device cannot be disconnected",  # viky cannot be unplugged
+    "test devices have no user-defined name to share",  # viky devices carry no DeviceUserID
 )
 _environment_skips: list[str] = []
 

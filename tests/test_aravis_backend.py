@@ -133,13 +133,33 @@ class TestAravisContract(CameraContract):
 
     @pytest.fixture
     def produce_frames(
-        self, one_fake: FakeCameraProcess
+        self, one_fake: FakeCameraProcess, fake_host: list[FakeCameraProcess]
     ) -> Callable[[], contextlib.AbstractContextManager[PulseTrain]]:
-        return lambda: PulseTrain([one_fake], PULSE_HZ)
+        return lambda: PulseTrain([fake_host[0]], PULSE_HZ)  # the one running now (reconnect)
 
     @pytest.fixture
     def disconnect(self, one_fake: FakeCameraProcess) -> Callable[[], None]:
         return one_fake.kill
+
+    @pytest.fixture
+    def reconnect(self, fake_host: list[FakeCameraProcess]) -> Callable[[], None]:
+        def power_on() -> None:
+            fake_host[0].stop()  # reaps the killed one
+            fake_host[0] = FakeCameraProcess(spec(0))
+            fake_host[0].start()
+
+        return power_on
+
+    @pytest.fixture
+    def shared_user_id(
+        self, shared_backend: aravis_backend.AravisBackend
+    ) -> Iterator[tuple[aravis_backend.AravisBackend, str, tuple[str, ...]]]:
+        twins = [FakeCameraSpec(ADDRESSES[i], f"OMS-TWIN-{i}", user_id="twin") for i in (1, 2)]
+        fakes = start_fleet(twins)
+        try:
+            yield shared_backend, "twin", tuple(t.serial for t in twins)
+        finally:
+            stop_fleet(fakes)
 
 
 def test_four_triggered_cameras_stream_together_without_loss(
@@ -308,3 +328,43 @@ def test_unknown_interfaces_are_refused() -> None:
         r"^aravis interfaces must be among GigEVision, USB3Vision, got \['GigE'\]$"
     )):
         aravis_backend.AravisBackend(interfaces=("GigE",))
+
+
+def test_a_killed_camera_among_several_is_found_and_reopened_while_the_others_stream(
+    shared_backend: aravis_backend.AravisBackend,
+) -> None:
+    fakes = start_fleet([spec(i) for i in range(1, 4)])  # spec(0) is the module's camera
+    cameras: dict[str, aravis_backend.AravisCamera] = {}
+    try:
+        for fake in fakes:
+            cameras[fake.spec.serial] = shared_backend.open(fake.spec.serial)
+            cameras[fake.spec.serial].configure(TRIGGERED)
+            cameras[fake.spec.serial].start()
+        victim = fakes[1]
+        survivors = [cameras[f.spec.serial] for f in (fakes[0], fakes[2])]
+        with PulseTrain([fakes[0], fakes[2]], PULSE_HZ):
+            victim.kill()
+            with pytest.raises(DeviceLost):
+                for _ in range(100):
+                    cameras[victim.spec.serial].try_fetch(0.1)
+                    for camera in survivors:  # the others keep delivering meanwhile
+                        with camera.fetch(5.0):
+                            pass
+            cameras[victim.spec.serial].close()
+            fakes[1] = FakeCameraProcess(victim.spec)
+            fakes[1].start()
+            # reopened by serial while the others stream: the stale discovery is refreshed
+            cameras[victim.spec.serial] = shared_backend.open(victim.spec.serial)
+            cameras[victim.spec.serial].configure(TRIGGERED)
+            cameras[victim.spec.serial].start()
+            for camera in survivors:
+                with camera.fetch(5.0) as frame:
+                    assert frame.status is FrameStatus.COMPLETE
+        with PulseTrain([fakes[1]], PULSE_HZ), cameras[victim.spec.serial].fetch(5.0) as frame:
+            assert frame.status is FrameStatus.COMPLETE
+        for camera in survivors:
+            assert camera.health().frames_lost == 0
+    finally:
+        for camera in cameras.values():
+            camera.close()
+        stop_fleet(fakes)

@@ -99,8 +99,8 @@ def test_a_named_backend_without_its_producer_is_an_error(
     code, _, err = run_oms(["cameras", "list", "--backend", "harvesters"], capsys)
     assert code == 2
     assert err == (
-        "oms cameras: error: harvesters backend: no GenTL producer: name .cti files in the "
-        "rig's settings or list their folders in GENICAM_GENTL64_PATH\n"
+        "oms cameras: error: harvesters backend: no GenTL producer: none given (.cti files), "
+        "and none in the folders of GENICAM_GENTL64_PATH; name a producer with --cti PATH\n"
     )
 
 
@@ -137,3 +137,61 @@ def test_list_and_check_a_gige_camera(fake_gige_camera: str, capsys: pytest.Capt
     assert re.fullmatch(r"camera OMS-CLI-1: 10 frames at \d+\.\d\d fps", lines[-4])
     assert lines[-3:-1] == ["  lost frames (frame-id gaps): 0", "  incomplete frames: 0"]
     assert re.fullmatch(r"  timestamp jitter: device \d+\.\d µs, host \d+\.\d µs", lines[-1])
+
+
+# -- the simulated studio: a newcomer's first passing check --------------------------
+
+
+def test_check_of_a_free_running_sim_camera_passes(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run_oms(
+        ["cameras", "check", "SIM-0001", "--backend", "sim", "--trigger", "off", "--frames", "4",
+         "--rate-hz", "50", "--exposure-us", "2000"],
+        capsys,
+    )
+    assert code == 0, out
+    assert "PROBLEM" not in out
+    assert "camera SIM-0001: note: TriggerMode Off: the camera free-runs at 50 Hz, not synchronised to the trigger" in out
+    assert out.splitlines()[-3:-1] == ["  lost frames (frame-id gaps): 0", "  incomplete frames: 0"]
+
+
+def test_check_of_a_line0_triggered_sim_camera_drives_its_own_bus(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run_oms(
+        ["cameras", "check", "cam_2", "--backend", "sim", "--trigger", "line0", "--frames", "4",
+         "--rate-hz", "50", "--exposure-us", "2000"],
+        capsys,
+    )
+    assert code == 0, out
+    assert "PROBLEM" not in out
+    assert re.fullmatch(r"camera SIM-0002: 4 frames at \d+\.\d\d fps", out.splitlines()[-4])
+
+
+@pytest.mark.parametrize(("option", "value", "unit"), [
+    ("--timeout-s", "inf", "seconds"), ("--timeout-s", "nan", "seconds"), ("--rate-hz", "-3", "Hz"),
+])
+def test_check_refuses_non_finite_or_negative_numbers(
+    option: str, value: str, unit: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, _, err = run_oms(["cameras", "check", "SIM-0001", "--backend", "sim", option, value], capsys)
+    assert code == 2
+    assert err == f"oms cameras: error: {option} must be a finite number of {unit} > 0, got {float(value)!r}\n"
+
+
+def test_an_empty_listing_points_at_the_simulated_studio(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from global_server.cli import cameras_cmd
+
+    class Empty:
+        name = "harvesters"
+
+        def discover(self) -> list[DeviceInfo]:
+            return []
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(cameras_cmd, "LISTED_BY_DEFAULT", ("harvesters",))
+    monkeypatch.setattr(cameras_cmd, "create_backend", lambda name, **options: Empty())
+    code, out, _ = run_oms(["cameras", "list"], capsys)
+    assert code == 0
+    assert out == "no cameras found (searched: harvesters); the simulated studio is listed with --backend sim\n"

@@ -159,3 +159,49 @@ def test_missing_producer_file_is_named(tmp_path: pathlib.Path) -> None:
     missing = tmp_path / "absent.cti"
     with pytest.raises(CameraError, match=f"^harvesters backend: GenTL producer not found: {missing}$"):
         HarvestersBackend([missing])
+
+
+def test_the_device_list_is_refreshed_while_a_camera_streams(viky_backend: HarvestersBackend) -> None:
+    # the path a lost camera is found again by: discovery with another camera open
+    first = viky_backend.open("0")
+    second = None
+    try:
+        first.configure(VIKY_SETTINGS)
+        first.start()
+        with first.fetch(5.0):
+            pass
+        assert sorted(info.serial for info in viky_backend.discover()) == ["0", "1", "2"]
+        with first.fetch(5.0):  # the refresh left the open acquirer alone
+            pass
+        second = viky_backend.open("2")
+        second.configure(VIKY_SETTINGS)
+        second.start()
+        for camera in (first, second):
+            with camera.fetch(5.0) as frame:
+                assert frame.pixels.shape == (240, 320)
+    finally:
+        first.close()
+        if second is not None:
+            second.close()
+
+
+@pytest.mark.parametrize("failing", ["stop", "destroy"])
+def test_a_camera_whose_stop_or_destroy_raises_still_frees_its_serial(
+    viky_backend: HarvestersBackend, monkeypatch: pytest.MonkeyPatch, failing: str
+) -> None:
+    camera = viky_backend.open("1")
+    camera.configure(VIKY_SETTINGS)
+    camera.start()
+    acquirer = camera._acquirer
+    real = getattr(acquirer, failing)
+
+    def broken(*args: object, **kwargs: object) -> None:
+        real(*args, **kwargs)
+        raise RuntimeError(f"{failing} failed")
+
+    monkeypatch.setattr(acquirer, failing, broken)
+    with pytest.raises(RuntimeError, match=f"^{failing} failed$"):
+        camera.close()
+    monkeypatch.undo()  # the device works again (harvesters retries destroying it on update)
+    again = viky_backend.open("1")  # not "camera 1 is already open"
+    again.close()

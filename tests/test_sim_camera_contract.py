@@ -17,8 +17,8 @@ from camera_contract import CameraContract
 
 from acquisition.cameras.frame_ids import frames_lost_between
 from acquisition.cameras.protocol import CameraSettings, TriggerMode
-from acquisition.cameras.sim import SimBackend, SimCamera
-from acquisition.cameras.sim_device import SimDeviceModel
+from acquisition.cameras.sim import SimBackend
+from acquisition.cameras.sim_device import SimCameraSpec, SimDeviceModel
 from trigger.protocol import TriggerConfig
 from trigger.sim_bus import SimulatedTriggerBus
 
@@ -75,8 +75,17 @@ class TestSimContract(CameraContract):
         return pulsing
 
     @pytest.fixture
-    def disconnect(self, camera: SimCamera) -> Callable[[], None]:
-        return camera.disconnect
+    def disconnect(self, backend: SimBackend, camera_serial: str) -> Callable[[], None]:
+        return lambda: backend.unplug(camera_serial)
+
+    @pytest.fixture
+    def reconnect(self, backend: SimBackend, camera_serial: str) -> Callable[[], None]:
+        return lambda: backend.plug_in(camera_serial)
+
+    @pytest.fixture
+    def shared_user_id(self, bus: SimulatedTriggerBus) -> tuple[SimBackend, str, tuple[str, ...]]:
+        twins = [SimCameraSpec("SIM-A", "twin", 0, model=MODEL), SimCameraSpec("SIM-B", "twin", 1, model=MODEL)]
+        return SimBackend(cameras=twins, bus=bus), "twin", ("SIM-A", "SIM-B")
 
 
 def test_free_run_in_real_time_ticks_on_absolute_deadlines() -> None:

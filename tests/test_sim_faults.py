@@ -128,9 +128,13 @@ def test_stall_backlog_into_a_small_queue_while_fetching_shows_a_gap() -> None:
             bus.advance_time_ns(PERIOD_NS - 1)
             records += drain(camera, 0)
         lost = camera.device_counters().lost_no_buffer
+        health = camera.health()
         camera.close()
     assert lost == 4
     assert sum(lost_between(records)) == 4 and max(lost_between(records)) == 4
+    # the health snapshot sees the same four from the frame-id gap alone
+    assert (health.frames_lost, health.frames_delivered) == (4, len(records))
+    assert health.last_frame_id == records[-1].frame_id
 
 
 def test_incomplete_frame_arrives_in_order_with_its_second_half_missing() -> None:

@@ -125,6 +125,30 @@ class SimBackend:
         logger.debug("opened %s", spec.label)
         return camera
 
+    def unplug(self, serial_or_user_id: str) -> None:
+        """Pull the camera's cable: an open one is lost (DeviceLost), and it is absent from
+        discovery until ``plug_in``."""
+        spec = self._spec_named(serial_or_user_id)
+        with self._lock:
+            self._absent_until_ns[spec.serial] = 1 << 62
+            camera = self._open.get(spec.serial)
+        if camera is not None:
+            camera.disconnect(0.0)
+            with self._lock:  # the camera's own disconnect set a return time: keep it absent
+                self._absent_until_ns[spec.serial] = 1 << 62
+
+    def plug_in(self, serial_or_user_id: str) -> None:
+        """Put the cable back: the camera can be discovered and opened again."""
+        spec = self._spec_named(serial_or_user_id)
+        with self._lock:
+            self._absent_until_ns.pop(spec.serial, None)
+
+    def _spec_named(self, serial_or_user_id: str) -> SimCameraSpec:
+        spec = next((s for s in self._specs if serial_or_user_id in (s.serial, s.user_id)), None)
+        if spec is None:
+            raise CameraNotFound(f"sim: no camera with serial or user id {serial_or_user_id!r}")
+        return spec
+
     def close(self) -> None:
         """Close every camera still open (the studio itself holds nothing else)."""
         with self._lock:

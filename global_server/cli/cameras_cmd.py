@@ -4,15 +4,20 @@
     oms cameras check SERIAL [--backend B] [--frames N] [--width W --height H ...]
 
 ``check`` free-runs the camera at ``--rate-hz`` unless ``--trigger line0`` (then a
-trigger generator must be pulsing) and reports fps, lost and incomplete frames and
-timestamp jitter; it exits 1 when frames were lost or incomplete or pre-flight failed.
+trigger generator must be pulsing; on ``--backend sim`` the check drives an in-process
+simulated trigger bus at ``--rate-hz`` itself) and reports fps, lost and incomplete
+frames and timestamp jitter; it exits 1 when frames were lost or incomplete or
+pre-flight found a problem.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import math
 import sys
+from collections.abc import Iterator
 
 from acquisition.cameras.grab_stats import FrameRecord, GrabSummary, summarize
 from acquisition.cameras.protocol import (
@@ -28,6 +33,8 @@ from acquisition.cameras.protocol import (
 )
 from acquisition.cameras.registry import backend_names, create_backend
 from global_server.cli.errors import CommandError
+from trigger.protocol import TriggerConfig
+from trigger.sim_bus import SimulatedTriggerBus
 
 log = logging.getLogger(__name__)
 
@@ -75,22 +82,29 @@ def run(args: argparse.Namespace) -> int:
     return check_camera(args)
 
 
-def _open_backend(name: str, args: argparse.Namespace) -> CameraBackend:
+def _open_backend(name: str, args: argparse.Namespace, bus: SimulatedTriggerBus | None) -> CameraBackend:
     options: dict[str, object] = {}
     if name == "harvesters" and args.cti:
         options["cti_paths"] = args.cti
     if name == "aravis" and args.aravis_interface:
         options["interfaces"] = tuple(args.aravis_interface)
-    return create_backend(name, **options)
+    if name == "sim" and bus is not None:
+        options["bus"] = bus
+    try:
+        return create_backend(name, **options)
+    except CameraError as exc:
+        if name == "harvesters" and not args.cti:
+            raise CameraError(f"{exc}; name a producer with --cti PATH") from exc
+        raise
 
 
-def _backends(args: argparse.Namespace) -> list[tuple[str, CameraBackend]]:
+def _backends(args: argparse.Namespace, bus: SimulatedTriggerBus | None = None) -> list[tuple[str, CameraBackend]]:
     """The backends to ask; an unavailable one is skipped with a note, unless it was named."""
     names = [args.backend] if args.backend else list(LISTED_BY_DEFAULT)
     found = []
     for name in names:
         try:
-            found.append((name, _open_backend(name, args)))
+            found.append((name, _open_backend(name, args, bus)))
         except CameraError as exc:  # BackendUnavailable, or no GenTL producer configured
             if args.backend:
                 raise CommandError(str(exc)) from exc
@@ -106,11 +120,9 @@ def format_table(devices: list[DeviceInfo]) -> str:
 
 
 def _release(backends: list[tuple[str, CameraBackend]]) -> None:
-    """Backends holding process-wide resources (GenTL producers) offer close(); call it."""
+    """Close every backend: its cameras, and process-wide resources (GenTL producers)."""
     for _name, backend in backends:
-        close = getattr(backend, "close", None)
-        if callable(close):
-            close()
+        backend.close()
 
 
 def list_cameras(args: argparse.Namespace) -> int:
@@ -120,7 +132,9 @@ def list_cameras(args: argparse.Namespace) -> int:
     finally:
         _release(backends)
     if not devices:
-        print("no cameras found")
+        searched = ", ".join(name for name, _ in backends) or "no backend"
+        hint = "" if args.backend == "sim" else "; the simulated studio is listed with --backend sim"
+        print(f"no cameras found (searched: {searched}){hint}")
         return 0
     print(format_table(devices))
     return 0
@@ -150,26 +164,51 @@ def format_summary(serial: str, summary: GrabSummary) -> str:
     ))
 
 
+@contextlib.contextmanager
+def _sim_trigger(args: argparse.Namespace) -> Iterator[SimulatedTriggerBus | None]:
+    """A real-time simulated bus wired to the sim cameras' Line0, when the check needs one."""
+    if args.backend != "sim" or TRIGGERS[args.trigger] is not TriggerSource.LINE0:
+        yield None
+        return
+    bus = SimulatedTriggerBus()
+    try:
+        bus.configure(TriggerConfig(rate_hz=args.rate_hz))
+        yield bus
+    finally:
+        bus.close()
+
+
 def check_camera(args: argparse.Namespace) -> int:
     if args.frames < 2:
         raise CommandError(f"--frames must be at least 2, got {args.frames}")
-    settings = _settings(args)
-    searched = []
-    backends = _backends(args)
+    for option, value, unit in (("--rate-hz", args.rate_hz, "Hz"), ("--timeout-s", args.timeout_s, "seconds")):
+        if not (math.isfinite(value) and value > 0):
+            raise CommandError(f"{option} must be a finite number of {unit} > 0, got {value!r}")
     try:
-        for _name, backend in backends:
-            try:
-                camera = backend.open(args.serial)
-            except CameraNotFound as exc:
-                searched.append(str(exc))
-                continue
-            return _grab_and_report(camera, settings, args)
-    finally:
-        _release(backends)
+        settings = _settings(args)
+    except ValueError as exc:  # CameraSettings names the setting and the value
+        raise CommandError(str(exc)) from exc
+    searched = []
+    with _sim_trigger(args) as bus:
+        backends = _backends(args, bus)
+        try:
+            for _name, backend in backends:
+                try:
+                    camera = backend.open(args.serial)
+                except CameraNotFound as exc:
+                    searched.append(str(exc))
+                    continue
+                except CameraError as exc:  # e.g. a user id two devices carry
+                    raise CommandError(str(exc)) from exc
+                return _grab_and_report(camera, settings, args, bus)
+        finally:
+            _release(backends)
     raise CommandError("; ".join(searched) or f"no camera backend available to find {args.serial!r}")
 
 
-def _grab_and_report(camera: Camera, settings: CameraSettings, args: argparse.Namespace) -> int:
+def _grab_and_report(
+    camera: Camera, settings: CameraSettings, args: argparse.Namespace, bus: SimulatedTriggerBus | None
+) -> int:
     serial = camera.info.serial
     try:
         camera.configure(settings)
@@ -180,11 +219,16 @@ def _grab_and_report(camera: Camera, settings: CameraSettings, args: argparse.Na
             print(f"camera {serial}: PROBLEM: {problem}")
         records = []
         camera.start()
+        if bus is not None:  # the simulated trigger pulses only once the camera listens
+            bus.arm()
+            bus.start()
         try:
             for _ in range(args.frames):
                 with camera.fetch(args.timeout_s) as frame:
                     records.append(FrameRecord.of(frame))
         finally:
+            if bus is not None:
+                bus.stop()
             camera.stop()
     except CameraError as exc:
         raise CommandError(str(exc)) from exc
