@@ -33,7 +33,7 @@ FIRMWARE = pathlib.Path(__file__).resolve().parents[1] / "deploy" / "firmware" /
 
 
 def round_trips_ms(port: str, queries: int) -> np.ndarray:
-    with TriggerBox(port, reply_timeout_s=2.0, boot_timeout_s=10.0) as box:
+    with TriggerBox(port, timeout_s=2.0, boot_timeout_s=10.0) as box:
         times = np.empty(queries)
         for index in range(queries):
             start = time.perf_counter()
@@ -73,7 +73,7 @@ class Simavr:
 
 def firmware_periods(sim: Simavr, rate_hz: float, pulses: int) -> tuple[float, float, float]:
     """(asked period µs, mean measured period µs, max |period - mean| µs)."""
-    with TriggerBox(sim.port, reply_timeout_s=2.0, boot_timeout_s=10.0) as box:
+    with TriggerBox(sim.port, timeout_s=2.0, boot_timeout_s=10.0) as box:
         first = len(sim.pulse_ns)
         box.configure(TriggerConfig(rate_hz=rate_hz))
         box.start(pulses=pulses)

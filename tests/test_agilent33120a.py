@@ -290,7 +290,7 @@ def test_baud_mismatch_reads_as_garbage(emulator: Agilent33120AEmulator) -> None
         TriggerProtocolError,
         match=r"check the 33120A is set to 4800 baud, 8 data bits, parity none, 2 stop bits\)$",
     ):
-        Agilent33120A(emulator.port, baud=4800, timeout_s=TIMEOUT_S)
+        Agilent33120A(emulator.port, baudrate=4800, timeout_s=TIMEOUT_S)
 
 
 def test_bad_serial_settings_are_named() -> None:
@@ -298,7 +298,7 @@ def test_bad_serial_settings_are_named() -> None:
         ValueError,
         match=r"^baud rate 19200 is not one the 33120A offers; expected one of 300, 600, 1200, 2400, 4800, 9600$",
     ):
-        Agilent33120A("/dev/null", baud=19200)
+        Agilent33120A("/dev/null", baudrate=19200)
 
 
 @pytest.mark.system
@@ -330,7 +330,7 @@ def test_failure_while_starting_a_burst_leaves_the_output_stopped(
     assert output.shape is Shape.DC and not output.burst_enabled and not output.pulsing
     with pytest.raises(
         TriggerError,
-        match=rf"^{emulator.port}: cannot start the 33120A while it is fault; arm it first$",
+        match=rf"^{emulator.port}: 33120A: cannot start in state 'fault' \(arm first\); start is legal in: armed$",
     ):
         generator.start(5)
 

@@ -143,7 +143,7 @@ def test_errors_are_one_line_and_exit_2(
     status, _, err = oms(capsys, "status", "--device", "agilent33120a")
     assert (status, err) == (
         2,
-        "oms trigger: error: trigger device 'agilent33120a' needs a serial port (e.g. /dev/ttyUSB0)\n",
+        "oms trigger: error: --device agilent33120a needs --port, e.g. /dev/ttyUSB0 or socket://host:port\n",
     )
 
 

@@ -55,7 +55,7 @@ def emulator() -> Iterator[TriggerBoxEmulator]:
 
 @pytest.fixture
 def box(emulator: TriggerBoxEmulator) -> Iterator[TriggerBox]:
-    with TriggerBox(emulator.port, reply_timeout_s=FAST) as box:
+    with TriggerBox(emulator.port, timeout_s=FAST) as box:
         yield box
 
 
@@ -93,7 +93,7 @@ def test_a_box_of_another_protocol_version_is_the_wrong_instrument() -> None:
             r"protocol 2 with firmware 1.0.0; expected protocol 1 and firmware >= 1.0.0$",
         ),
     ):
-        TriggerBox(emulator.port, reply_timeout_s=FAST)
+        TriggerBox(emulator.port, timeout_s=FAST)
 
 
 def test_rate_is_quantised_like_the_firmware_timer(box: TriggerBox) -> None:
@@ -147,7 +147,7 @@ def test_free_running_start_stop_and_count(box: TriggerBox, emulator: TriggerBox
 
 def test_input_events_line_up_with_pulses(emulator: TriggerBoxEmulator) -> None:
     received: list[BoxEvent] = []
-    with TriggerBox(emulator.port, reply_timeout_s=FAST, on_event=received.append) as box:
+    with TriggerBox(emulator.port, timeout_s=FAST) as box, box.subscribe(received.append):
         box.configure(TriggerConfig(rate_hz=1000.0))
         box.arm()
         emulator.set_input(0, True)  # before the first pulse
@@ -169,14 +169,14 @@ def test_input_events_line_up_with_pulses(emulator: TriggerBoxEmulator) -> None:
 def test_watchdog_keeps_running_with_heartbeats_and_stops_a_silent_host(
     emulator: TriggerBoxEmulator,
 ) -> None:
-    with TriggerBox(emulator.port, reply_timeout_s=FAST, watchdog_s=0.15) as box:
+    with TriggerBox(emulator.port, timeout_s=FAST, watchdog_s=0.15) as box:
         box.configure(TriggerConfig(rate_hz=1000.0))
         box.start()
         assert emulator.pulses.wait_for_pulses(400, WAIT_S)  # well past the timeout
         assert box.status().state is TriggerState.RUNNING
     assert emulator.pulses.wait_until_idle(WAIT_S)  # closed: no heartbeats, the box trips
     assert emulator.state is BoxState.TRIPPED
-    with TriggerBox(emulator.port, reply_timeout_s=FAST) as box:
+    with TriggerBox(emulator.port, timeout_s=FAST) as box:
         assert box.status().state is TriggerState.FAULT
         box.stop()
         assert box.status().state is TriggerState.CONFIGURED
@@ -233,7 +233,7 @@ def test_wrong_instrument_by_name() -> None:
             r"expected a name starting with 'OMS-TriggerBox'$",
         ),
     ):
-        TriggerBox(emulator.port, reply_timeout_s=FAST)
+        TriggerBox(emulator.port, timeout_s=FAST)
 
 
 def test_wrong_instrument_that_speaks_text() -> None:
@@ -329,7 +329,7 @@ def test_error_reply_is_reported_with_its_code(
 
 
 def test_dropped_connection_mid_session(emulator: TriggerBoxEmulator) -> None:
-    with TriggerBox(emulator.port, reply_timeout_s=FAST, watchdog_s=0.1) as box:
+    with TriggerBox(emulator.port, timeout_s=FAST, watchdog_s=0.1) as box:
         box.configure(TriggerConfig(rate_hz=1000.0))
         box.start()
         emulator.misbehave(Fault.DROP_CONNECTION, on=MessageType.STATUS)
@@ -348,7 +348,7 @@ def test_dropped_connection_mid_session(emulator: TriggerBoxEmulator) -> None:
 
 
 def test_closed_session(emulator: TriggerBoxEmulator) -> None:
-    box = TriggerBox(emulator.port, reply_timeout_s=FAST)
+    box = TriggerBox(emulator.port, timeout_s=FAST)
     box.close()
     box.close()
     box.stop()  # safe in any state
@@ -362,8 +362,11 @@ def test_closed_session(emulator: TriggerBoxEmulator) -> None:
 def test_bad_burst_length_is_refused_before_anything_is_sent(box: TriggerBox) -> None:
     box.configure(TriggerConfig(rate_hz=30.0))
     with pytest.raises(
-        ValueError,
-        match=r"^trigger burst pulses must be an int within 1..4294967295 or None, got 0$",
+        TriggerConfigurationError,
+        match=(
+            r"^trigger box on .*: the number of pulses must be a whole number within "
+            r"1\.\.4294967295 \(leave it out to free-run\), got 0$"
+        ),
     ):
         box.start(pulses=0)
     assert box.status().state is TriggerState.CONFIGURED

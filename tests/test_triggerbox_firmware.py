@@ -177,7 +177,7 @@ def test_the_mega_build_runs_an_exact_burst(harness: pathlib.Path, build_dir: pa
     pin-change interrupts on port K, so its input lines are left to the 328P tests.)"""
     sim = Simulator(harness, build_dir, "atmega2560")
     try:
-        with TriggerBox(sim.port, reply_timeout_s=REPLY_TIMEOUT_S, boot_timeout_s=WAIT_S) as box:
+        with TriggerBox(sim.port, timeout_s=REPLY_TIMEOUT_S, boot_timeout_s=WAIT_S) as box:
             assert box.identify() == "OMS-TriggerBox/2560 firmware 1.0.0"
             box.configure(TriggerConfig(rate_hz=1000.0))
             box.start(pulses=10)
@@ -190,7 +190,7 @@ def test_the_mega_build_runs_an_exact_burst(harness: pathlib.Path, build_dir: pa
 
 @pytest.fixture
 def box(simulator: Simulator) -> Iterator[TriggerBox]:
-    with TriggerBox(simulator.port, reply_timeout_s=REPLY_TIMEOUT_S, boot_timeout_s=WAIT_S) as box:
+    with TriggerBox(simulator.port, timeout_s=REPLY_TIMEOUT_S, boot_timeout_s=WAIT_S) as box:
         box.stop()
         yield box
         box.stop()
@@ -268,7 +268,7 @@ def test_sync_led_spells_the_frame_number_code(box: TriggerBox, simulator: Simul
 
 
 def test_watchdog_stops_the_pulses_when_the_host_falls_silent(simulator: Simulator) -> None:
-    with TriggerBox(simulator.port, reply_timeout_s=REPLY_TIMEOUT_S, boot_timeout_s=WAIT_S) as box:
+    with TriggerBox(simulator.port, timeout_s=REPLY_TIMEOUT_S, boot_timeout_s=WAIT_S) as box:
         box.configure(TriggerConfig(rate_hz=1000.0))
         box.enable_watchdog(0.2)
         box.arm()
@@ -278,7 +278,7 @@ def test_watchdog_stops_the_pulses_when_the_host_falls_silent(simulator: Simulat
         assert box.status().state is TriggerState.RUNNING
     # Closed: the heartbeats stop and the host says nothing more, so the box trips.
     simulator.wait_until_quiet(quiet_s=0.5)
-    with TriggerBox(simulator.port, reply_timeout_s=REPLY_TIMEOUT_S, boot_timeout_s=WAIT_S) as box:
+    with TriggerBox(simulator.port, timeout_s=REPLY_TIMEOUT_S, boot_timeout_s=WAIT_S) as box:
         status = box.status()
         assert status.state is TriggerState.FAULT, status
         assert "watchdog on" in status.detail

@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from trigger.triggerbox_messages import (
-    MAX_RATE_MHZ,
+    MAX_RATE_MILLIHERTZ,
     MIN_EDGE_CYCLES,
     US_WRAP,
     BoxState,
@@ -21,7 +21,7 @@ from trigger.triggerbox_messages import (
     RateRequest,
     StatusFlag,
     decode_sync_code,
-    min_rate_mhz,
+    min_rate_millihertz,
     plan_timer,
     sync_code_level,
     unwrap_us,
@@ -142,7 +142,7 @@ def test_splitter_joins_chunks_and_drops_noise() -> None:
 
 
 def test_payloads_round_trip_and_refuse_short_input() -> None:
-    identity = Identity(1, (1, 2, 3), F_CPU, 239, MAX_RATE_MHZ, 4, "OMS-TriggerBox/328P")
+    identity = Identity(1, (1, 2, 3), F_CPU, 239, MAX_RATE_MILLIHERTZ, 4, "OMS-TriggerBox/328P")
     assert Identity.unpack(identity.pack()) == identity
     status = BoxStatus(
         BoxState.RUNNING, StatusFlag.WATCHDOG_ENABLED, 10, 0, 16000, 8000, 1234, 0, 1
@@ -171,16 +171,16 @@ def test_timer_plan_picks_the_finest_prescaler() -> None:
 
 
 def test_timer_plan_limits() -> None:
-    slowest = min_rate_mhz(F_CPU)
+    slowest = min_rate_millihertz(F_CPU)
     assert slowest == 239  # 65536 ticks of 1024 cycles: 0.2384 Hz, rounded up
     assert plan_timer(slowest, 32768, F_CPU) is not None
     assert plan_timer(slowest - 1, 32768, F_CPU) is None
-    assert plan_timer(MAX_RATE_MHZ, 32768, F_CPU) is not None
-    assert plan_timer(MAX_RATE_MHZ + 1, 32768, F_CPU) is None
+    assert plan_timer(MAX_RATE_MILLIHERTZ, 32768, F_CPU) is not None
+    assert plan_timer(MAX_RATE_MILLIHERTZ + 1, 32768, F_CPU) is None
     # at 10 kHz a period is 1600 cycles: half of it is enough, 30 % (480 cycles) is not
-    assert plan_timer(MAX_RATE_MHZ, RateRequest.from_hz(10_000, 0.5).duty, F_CPU) is not None
+    assert plan_timer(MAX_RATE_MILLIHERTZ, RateRequest.from_hz(10_000, 0.5).duty, F_CPU) is not None
     assert MIN_EDGE_CYCLES > 0.3 * 1600
-    assert plan_timer(MAX_RATE_MHZ, RateRequest.from_hz(10_000, 0.3).duty, F_CPU) is None
+    assert plan_timer(MAX_RATE_MILLIHERTZ, RateRequest.from_hz(10_000, 0.3).duty, F_CPU) is None
 
 
 @given(st.integers(0, 40 * 70_000))
@@ -215,7 +215,7 @@ def test_firmware_speaks_the_same_protocol() -> None:
     assert re.search(rf"#define PROTOCOL_VERSION {PROTOCOL_VERSION}\b", wire_h)
     assert re.search(rf"#define MAX_PAYLOAD {MAX_PAYLOAD}\b", wire_h)
     pulses_h = (FIRMWARE_SRC / "pulses.h").read_text()
-    assert re.search(rf"#define PULSES_MAX_RATE_MHZ {MAX_RATE_MHZ}UL\b", pulses_h)
+    assert re.search(rf"#define PULSES_MAX_RATE_MHZ {MAX_RATE_MILLIHERTZ}UL\b", pulses_h)
     assert re.search(rf"#define PULSES_MIN_EDGE_CYCLES {MIN_EDGE_CYCLES}\b", pulses_h)
     main_c = (FIRMWARE_SRC / "main.c").read_text()
     states = dict(re.findall(r"\b(IDLE|CONFIGURED|ARMED|RUNNING|TRIPPED) = (\d)", main_c))

@@ -35,6 +35,7 @@ from collections.abc import Callable, Iterator
 from typing import Concatenate, ParamSpec, TypeVar
 
 from trigger.agilent33120a_limits import check_burst, check_config
+from trigger.error_log import ErrorLog
 from trigger.protocol import (
     TriggerConfig,
     TriggerConfigurationError,
@@ -46,17 +47,30 @@ from trigger.protocol import (
 )
 from trigger.scpi import ScpiError, format_number, parse_error_entry, parse_number
 from trigger.scpi_serial import ScpiSerialLink
+from trigger.transitions import Transition, TransitionTable
 
 log = logging.getLogger(__name__)
 
 MODEL = "33120A"
 EXPECTED_IDN = "HEWLETT-PACKARD,33120A,0,x.x-x.x-x.x"
 BAUD_RATES = (300, 600, 1200, 2400, 4800, 9600)
+DEFAULT_BAUDRATE = 9600
+DEFAULT_TIMEOUT_S = 2.0
 ERROR_QUEUE_DEPTH = 20
 STOP_COMMAND = "APPL:DC DEF,DEF,0"
 SETUP_AMPLITUDE = "MIN"  # 0.1 Vpp at high impedance: far below any TTL threshold
 _APPLY_REPLY = re.compile(r'^"?(\w+) ([^,]+),([^,]+),([^,"]+)"?$')
 _ERROR_ENTRY = 'an error-queue entry like +0,"No error"'
+_OPEN = frozenset(set(TriggerState) - {TriggerState.CLOSED})
+# stop is legal in every open state; status follows what the instrument reports
+TRANSITIONS = TransitionTable({
+    "identify": Transition(_OPEN, None),
+    "configure": Transition(_OPEN, TriggerState.CONFIGURED),  # forces the output off first
+    "arm": Transition(frozenset({TriggerState.CONFIGURED, TriggerState.ARMED}), TriggerState.ARMED,
+                      "configure first"),
+    "start": Transition(frozenset({TriggerState.ARMED}), TriggerState.RUNNING, "arm first"),
+    "stop": Transition(_OPEN, None),
+})
 
 
 _P = ParamSpec("_P")
@@ -82,24 +96,30 @@ class Agilent33120A:
     counts_pulses = False
 
     def __init__(
-        self, port: str, *, baud: int = 9600, parity: str = "none", timeout_s: float = 2.0
+        self,
+        port: str,
+        *,
+        baudrate: int = DEFAULT_BAUDRATE,
+        parity: str = "none",
+        timeout_s: float = DEFAULT_TIMEOUT_S,
     ) -> None:
+        """``port``: a device path or a pyserial URL; ``timeout_s`` bounds every reply."""
         self.port = port
         self._lock = threading.RLock()
         self._link = ScpiSerialLink(
             port,
             instrument="33120A",
-            baud=baud,
+            baudrate=baudrate,
             parity=parity,
             stopbits=2,
             timeout_s=timeout_s,
-            allowed_bauds=BAUD_RATES,
+            allowed_baudrates=BAUD_RATES,
         )
         self._state = TriggerState.IDLE
         self._config: TriggerConfig | None = None
         self._pulses_requested: int | None = None
         self._burst_started_s: float | None = None
-        self._errors: list[str] = []
+        self._errors = ErrorLog(ERROR_QUEUE_DEPTH)  # the instrument's queue holds at most 20
         try:
             self._link.write("SYST:REM")
             self._link.write("*CLS")  # errors left from before this session are not ours
@@ -112,7 +132,7 @@ class Agilent33120A:
 
     @_one_at_a_time
     def identify(self) -> str:
-        self._require_open("identify")
+        self._require("identify")
         reply = self._link.query("*IDN?", expected=f"an identity like {EXPECTED_IDN!r}")
         fields = [f.strip() for f in reply.split(",")]
         if len(fields) != 4:
@@ -128,7 +148,7 @@ class Agilent33120A:
     @_one_at_a_time
     def configure(self, config: TriggerConfig) -> None:
         """Write the load and duty cycle; the output is (and stays) stopped at 0 V."""
-        self._require_open("configure")
+        self._require("configure")
         check_config(config, self.port)
         with self._stopped_on_failure():
             self._send(STOP_COMMAND)
@@ -141,11 +161,7 @@ class Agilent33120A:
     @_one_at_a_time
     def arm(self) -> None:
         """Check that the instrument is stopped and answering; nothing pulses."""
-        self._require_open("arm")
-        if self._state not in (TriggerState.CONFIGURED, TriggerState.ARMED) or self._config is None:
-            raise TriggerError(
-                f"{self.port}: cannot arm the 33120A while it is {self._state.value}; configure it first"
-            )
+        self._require("arm")
         with self._stopped_on_failure():
             self._send(STOP_COMMAND)
         self._state = TriggerState.ARMED
@@ -153,12 +169,9 @@ class Agilent33120A:
     @_one_at_a_time
     def start(self, pulses: int | None = None) -> None:
         """Free-run (``pulses=None``) or give an exact burst; returns with the output running."""
-        self._require_open("start")
+        self._require("start")
         config = self._config
-        if self._state is not TriggerState.ARMED or config is None:
-            raise TriggerError(
-                f"{self.port}: cannot start the 33120A while it is {self._state.value}; arm it first"
-            )
+        assert config is not None  # armed implies configured
         if pulses is not None:
             check_burst(pulses, config.rate_hz, self.port)
         rate = format_number(config.rate_hz)
@@ -196,7 +209,7 @@ class Agilent33120A:
     @_one_at_a_time
     def stop(self) -> None:
         """Force the output to 0 V DC. Raises on a closed generator: it can stop nothing."""
-        self._require_open("stop")
+        self._require("stop")
         try:
             self._send(STOP_COMMAND)
         except TriggerError:
@@ -223,7 +236,7 @@ class Agilent33120A:
             )
         shape = match.group(1).upper()
         frequency, amplitude, offset = (self._number(match.group(i), "APPL?") for i in (2, 3, 4))
-        self._errors = [str(e) for e in self._read_errors()]
+        self._errors.replace([str(e) for e in self._read_errors()])
         levels = f"{offset - amplitude / 2:g}–{offset + amplitude / 2:g} V"
         if shape == "DC":
             if self._state is TriggerState.RUNNING:
@@ -279,13 +292,15 @@ class Agilent33120A:
             pulses_requested=self._pulses_requested,
             pulses_emitted=None,
             counts_pulses=False,
-            errors=tuple(self._errors),
+            errors=self._errors.entries(),
             detail=detail,
         )
 
-    def _require_open(self, verb: str) -> None:
+    def _require(self, verb: str) -> None:
+        """Raise unless ``verb`` is legal in the present state (naming it)."""
         if self._state is TriggerState.CLOSED:
             raise TriggerError(f"{self.port}: cannot {verb}: this 33120A session is closed")
+        TRANSITIONS.check(verb, self._state, f"{self.port}: 33120A")
 
     def _number(self, text: str, command: str) -> float:
         try:
@@ -318,9 +333,9 @@ class Agilent33120A:
         self._link.write(command)
         errors = self._read_errors()
         if errors:
-            self._errors = [str(e) for e in errors]
+            self._errors.replace([str(e) for e in errors])
             raise TriggerConfigurationError(
-                f"{self.port}: the 33120A refused {command!r}: {'; '.join(self._errors)}"
+                f"{self.port}: the 33120A refused {command!r}: {'; '.join(self._errors.entries())}"
             )
 
     @contextlib.contextmanager

@@ -8,6 +8,7 @@ hardware can still use the simulated bus, and each class is checked against the
 from __future__ import annotations
 
 import importlib
+import math
 from dataclasses import dataclass
 
 from trigger.protocol import TriggerError, TriggerGenerator
@@ -18,8 +19,10 @@ PROTOCOL_METHODS = ("identify", "configure", "arm", "start", "stop", "status", "
 @dataclass(frozen=True)
 class GeneratorKind:
     target: str  # "module:Class"
-    needs_port: bool
+    needs_port: bool  # a serial driver: takes port, baudrate and timeout_s
     description: str
+    # constructor arguments that timeout_s also sets: every wait for the device is bounded by it
+    timeout_arguments: tuple[str, ...] = ("timeout_s",)
 
 
 GENERATORS: dict[str, GeneratorKind] = {
@@ -27,7 +30,8 @@ GENERATORS: dict[str, GeneratorKind] = {
         "trigger.agilent33120a:Agilent33120A", True, "Agilent/HP 33120A over RS-232 (SCPI)"
     ),
     "triggerbox": GeneratorKind(
-        "trigger.triggerbox:TriggerBox", True, "microcontroller trigger box (serial, counts pulses)"
+        "trigger.triggerbox:TriggerBox", True, "microcontroller trigger box (serial, counts pulses)",
+        ("timeout_s", "boot_timeout_s"),  # the first IDENTIFY waits for the Arduino's reset
     ),
     "sim": GeneratorKind(
         "trigger.sim_bus:SimulatedTriggerBus", False, "simulated trigger bus, in this process"
@@ -59,19 +63,42 @@ def generator_class(device: str) -> type:
     return cls
 
 
-def open_generator(device: str, port: str | None = None, **options: object) -> TriggerGenerator:
+def open_generator(
+    device: str,
+    port: str | None = None,
+    *,
+    baudrate: int | None = None,
+    timeout_s: float | None = None,
+) -> TriggerGenerator:
     """Connect to ``device`` ("agilent33120a" | "triggerbox" | "sim") on ``port``.
 
-    Serial devices need ``port``; the simulated bus takes none. ``options`` go to the
-    backend's constructor (e.g. ``timeout_s``, ``baud``).
+    Serial devices need ``port`` (a device path or a pyserial URL such as
+    ``socket://host:port``) and take ``baudrate`` and ``timeout_s`` (seconds, bounding
+    every wait for the device; None: the driver's default); the simulated bus takes none
+    of them.
     """
     cls = generator_class(device)
     kind = GENERATORS[device]
     if kind.needs_port and not port:
         raise ValueError(f"trigger device {device!r} needs a serial port (e.g. /dev/ttyUSB0)")
-    if not kind.needs_port and port:
-        raise ValueError(f"trigger device {device!r} takes no port, got {port!r}")
-    generator = cls(port, **options) if kind.needs_port else cls(**options)
+    if not kind.needs_port:
+        for name, value in (("port", port), ("baudrate", baudrate), ("timeout_s", timeout_s)):
+            if value is not None:
+                raise ValueError(f"trigger device {device!r} takes no {name}, got {value!r}")
+        generator = cls()
+    else:
+        options: dict[str, object] = {}
+        if baudrate is not None:
+            if isinstance(baudrate, bool) or not isinstance(baudrate, int) or baudrate <= 0:
+                raise ValueError(f"trigger baudrate must be a positive whole number, got {baudrate!r}")
+            options["baudrate"] = baudrate
+        if timeout_s is not None:
+            if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float)) or not (
+                math.isfinite(timeout_s) and timeout_s > 0
+            ):
+                raise ValueError(f"trigger timeout_s must be a finite number of seconds > 0, got {timeout_s!r}")
+            options.update(dict.fromkeys(kind.timeout_arguments, float(timeout_s)))
+        generator = cls(port, **options)
     if not isinstance(generator, TriggerGenerator):
         raise TypeError(f"{kind.target} returned {generator!r}, which is not a TriggerGenerator")
     return generator

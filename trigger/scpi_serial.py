@@ -7,6 +7,7 @@ an operator sees "no reply to '*IDN?' within 2 s" rather than a pyserial traceba
 from __future__ import annotations
 
 import logging
+import math
 import termios
 import time
 
@@ -35,35 +36,38 @@ class ScpiSerialLink:
         port: str,
         *,
         instrument: str,
-        baud: int,
+        baudrate: int,
         parity: str,
         stopbits: int,
         timeout_s: float,
-        allowed_bauds: tuple[int, ...],
+        allowed_baudrates: tuple[int, ...],
     ) -> None:
-        if baud not in allowed_bauds:
+        """``port``: a device path or a pyserial URL (``socket://``, ``rfc2217://``, ``loop://``)."""
+        if baudrate not in allowed_baudrates:
             raise ValueError(
-                f"baud rate {baud!r} is not one the {instrument} offers; expected one of {', '.join(map(str, allowed_bauds))}"
+                f"baud rate {baudrate!r} is not one the {instrument} offers; expected one of {', '.join(map(str, allowed_baudrates))}"
             )
         if parity not in _FRAMING:
             raise ValueError(
                 f"parity {parity!r} is not one the {instrument} offers; expected one of {', '.join(_FRAMING)}"
             )
-        if not timeout_s > 0:
-            raise ValueError(f"serial timeout_s must be > 0, got {timeout_s!r}")
+        if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float)) or not (
+            math.isfinite(timeout_s) and timeout_s > 0
+        ):
+            raise ValueError(f"serial timeout_s must be a finite number of seconds > 0, got {timeout_s!r}")
         self.port = port
         self.instrument = instrument
         self.timeout_s = timeout_s
         bytesize, parity_flag = _FRAMING[parity]
-        self.framing = f"{baud} baud, {bytesize} data bits, parity {parity}, {stopbits} stop bits"
+        self.framing = f"{baudrate} baud, {bytesize} data bits, parity {parity}, {stopbits} stop bits"
         try:
             # pyserial raises DTR on open when dsrdtr is off: the instrument holds off
             # unless it sees DTR (on its DSR pin). Linux cannot flow-control on DSR, so each
             # command is followed by a query whose reply is the handshake that paces it.
             # (A pseudo-terminal has no modem lines; pyserial ignores that ENOTTY.)
-            self._serial = serial.Serial(
-                port=port,
-                baudrate=baud,
+            self._serial = serial.serial_for_url(
+                port,
+                baudrate=baudrate,
                 bytesize=bytesize,
                 parity=parity_flag,
                 stopbits=stopbits,
@@ -74,7 +78,7 @@ class ScpiSerialLink:
                 xonxoff=False,
                 exclusive=True,
             )
-        except _LINE_ERRORS as exc:
+        except (*_LINE_ERRORS, ValueError) as exc:  # ValueError: a URL pyserial cannot parse
             raise TriggerError(
                 f"cannot open serial port {port!r} for the {instrument}: {exc}"
             ) from exc

@@ -18,6 +18,7 @@ from trigger.protocol import TriggerError, TriggerState
 class Transition:
     allowed: frozenset[TriggerState]
     target: TriggerState | None  # None: the verb does not change the state by itself
+    hint: str = ""  # what to do first, for the error ("arm first")
 
 
 class TransitionTable:
@@ -29,7 +30,8 @@ class TransitionTable:
         transition = self._transitions[verb]
         if state not in transition.allowed:
             legal = ", ".join(sorted(s.value for s in transition.allowed))
-            hint = " (configure first)" if state is TriggerState.IDLE else ""
+            hint = transition.hint or ("configure first" if state is TriggerState.IDLE else "")
+            hint = f" ({hint})" if hint else ""
             raise TriggerError(
                 f"{device}: cannot {verb} in state {state.value!r}{hint}; {verb} is legal in: {legal}"
             )

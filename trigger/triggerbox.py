@@ -5,12 +5,16 @@ the exact number emitted, and a burst of N is exactly N (checked against the box
 count when it reports the burst complete). Opening the port resets an Arduino, so the
 driver asks for the box's identity repeatedly until it answers (no fixed sleep).
 Input-line events arrive stamped with the pulse (trigger) index and the time since
-START; ``events()`` drains them, ``on_event`` sees each as it comes.
+START; ``events()`` drains them, ``subscribe(listener)`` sees each as it comes (on the
+reader thread; ``trigger.observe``). The verbs follow ``TRANSITIONS``, judged by the
+state the box itself reports: ``configure`` while running stops the output first, as the
+33120A does, so configure, arm, start is a restart from any state.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -18,6 +22,8 @@ from contextlib import contextmanager
 from types import TracebackType
 from typing import TypeVar
 
+from trigger.error_log import ErrorLog
+from trigger.observe import Subscription
 from trigger.protocol import (
     TriggerConfig,
     TriggerConfigurationError,
@@ -28,6 +34,7 @@ from trigger.protocol import (
     TriggerTimeout,
     WrongInstrument,
 )
+from trigger.transitions import Transition, TransitionTable
 from trigger.triggerbox_events import EventQueue
 from trigger.triggerbox_link import TriggerBoxLink
 from trigger.triggerbox_messages import (
@@ -64,6 +71,27 @@ _BOX_TO_TRIGGER_STATE = {
     BoxState.RUNNING: TriggerState.RUNNING,
     BoxState.TRIPPED: TriggerState.FAULT,
 }
+_OPEN = frozenset(set(TriggerState) - {TriggerState.CLOSED})
+TRANSITIONS = TransitionTable({
+    "identify": Transition(_OPEN, None),
+    "configure": Transition(_OPEN, TriggerState.CONFIGURED),  # a running box is stopped first
+    "arm": Transition(
+        frozenset({TriggerState.CONFIGURED, TriggerState.ARMED, TriggerState.FAULT}), TriggerState.ARMED
+    ),
+    "start": Transition(frozenset({TriggerState.CONFIGURED, TriggerState.ARMED}), TriggerState.RUNNING),
+})
+DEFAULT_BAUDRATE = 115200
+DEFAULT_TIMEOUT_S = 0.5
+DEFAULT_BOOT_TIMEOUT_S = 3.0
+
+
+def check_seconds(name: str, value: float) -> float:
+    """A duration in seconds must be a finite number > 0 (inf would overflow a serial timeout)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+        math.isfinite(value) and value > 0
+    ):
+        raise ValueError(f"{name} must be a finite number of seconds > 0, got {value!r}")
+    return float(value)
 
 
 class TriggerBox:
@@ -73,22 +101,23 @@ class TriggerBox:
         self,
         port: str,
         *,
-        baudrate: int = 115200,
-        reply_timeout_s: float = 0.5,
-        boot_timeout_s: float = 3.0,
+        baudrate: int = DEFAULT_BAUDRATE,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        boot_timeout_s: float = DEFAULT_BOOT_TIMEOUT_S,
         identify_retry_s: float = 0.25,
         watchdog_s: float | None = None,
-        on_event: Callable[[BoxEvent], None] | None = None,
         max_events: int = 10_000,
     ) -> None:
-        for name, value in (("reply_timeout_s", reply_timeout_s), ("boot_timeout_s", boot_timeout_s),
+        """``port`` is a device path or a pyserial URL (``socket://host:port``,
+        ``rfc2217://``, ``loop://``); ``timeout_s`` bounds each reply, ``boot_timeout_s``
+        the first IDENTIFY (an Arduino resets when its port opens)."""
+        for name, value in (("timeout_s", timeout_s), ("boot_timeout_s", boot_timeout_s),
                             ("identify_retry_s", identify_retry_s)):  # fmt: skip
-            if not value > 0:
-                raise ValueError(f"trigger box {name} must be > 0, got {value!r}")
+            check_seconds(f"trigger box {name}", value)
         self.port = port
-        self.reply_timeout_s = reply_timeout_s
-        self._events = EventQueue(port, on_event, max_events)
-        self._errors: list[str] = []
+        self.timeout_s = float(timeout_s)
+        self._events = EventQueue(port, max_events)
+        self._errors = ErrorLog()
         self._fault = False
         self._closed = False
         self._rate_hz: float | None = None
@@ -113,9 +142,12 @@ class TriggerBox:
         return f"{identity.name} firmware {identity.firmware}"
 
     def configure(self, config: TriggerConfig) -> None:
+        """Write the rate; a running box is stopped first (configure, arm, start restarts)."""
         self._require_open("configure")
         with self._stopped_on_failure():
             self._check_config(config)
+            if self._box_status().state is BoxState.RUNNING:
+                self._request(MessageType.STOP)
             request = RateRequest.from_hz(config.rate_hz, config.duty_cycle)
             timing = self._query(MessageType.SET_RATE, Timing.unpack, request.pack())
             self._period_s = timing.period_cycles / self.identity.f_cpu_hz
@@ -128,22 +160,24 @@ class TriggerBox:
     def arm(self) -> None:
         """Load the box's timer and clear its counter; returns once the box has acknowledged."""
         self._require_open("arm")
-        if self._rate_hz is None:
-            raise TriggerError(f"trigger box on {self.port}: cannot arm before configure")
+        TRANSITIONS.check("arm", self._state_of(self._box_status()), self._device)
         with self._stopped_on_failure():
             self._request(MessageType.ARM)
             self._fault = False
 
     def start(self, pulses: int | None = None) -> None:
         self._require_open("start")
-        if pulses is not None and not (isinstance(pulses, int) and 1 <= pulses <= MAX_BURST):
-            raise ValueError(
-                f"trigger burst pulses must be an int within 1..{MAX_BURST} or None, got {pulses!r}"
+        if pulses is not None and not (
+            isinstance(pulses, int) and not isinstance(pulses, bool) and 1 <= pulses <= MAX_BURST
+        ):
+            raise TriggerConfigurationError(
+                f"{self._device}: the number of pulses must be a whole number within "
+                f"1..{MAX_BURST} (leave it out to free-run), got {pulses!r}"
             )
-        if self._rate_hz is None:
-            raise TriggerError(f"trigger box on {self.port}: cannot start before configure")
+        box = self._box_status()
+        TRANSITIONS.check("start", self._state_of(box), self._device)
         with self._stopped_on_failure():
-            if self._box_status().state is not BoxState.ARMED:
+            if box.state is not BoxState.ARMED:
                 self._request(MessageType.ARM)
             self._pulses_requested = pulses
             self._request(MessageType.START, pack_u32(pulses or 0))
@@ -158,14 +192,14 @@ class TriggerBox:
     def status(self) -> TriggerStatus:
         if self._closed:
             return TriggerStatus(TriggerState.CLOSED, self._rate_hz, self._pulses_requested, None, True,
-                                 tuple(self._errors), "closed")  # fmt: skip
+                                 self._errors.entries(), "closed")  # fmt: skip
         box = self._box_status()
-        errors = list(self._errors)
+        errors = list(self._errors.entries())
         if box.events_dropped:
             errors.append(f"the box dropped {box.events_dropped} input events (queue full)")
         if box.rx_errors:
             errors.append(f"the box discarded {box.rx_errors} corrupt frames from the host")
-        state = TriggerState.FAULT if self._fault else _BOX_TO_TRIGGER_STATE[box.state]
+        state = self._state_of(box)
         requested = None if box.state is BoxState.IDLE or box.target == 0 else box.target
         return TriggerStatus(
             state=state,
@@ -194,6 +228,8 @@ class TriggerBox:
     def enable_watchdog(self, timeout_s: float) -> None:
         """The box stops pulsing when no frame came from the host for ``timeout_s``; a
         heartbeat thread keeps it fed (every third of the timeout) until disabled or closed."""
+        if not (isinstance(timeout_s, (int, float)) and math.isfinite(timeout_s)):
+            raise ValueError(f"trigger box watchdog timeout_s must be within 0.01..60, got {timeout_s!r}")
         timeout_ms = round(timeout_s * 1000)
         if not 10 <= timeout_ms <= 60_000:
             raise ValueError(
@@ -219,6 +255,10 @@ class TriggerBox:
         self._require_open("set the sync code")
         self._request(MessageType.SYNC_CODE, bytes([int(enabled)]))
 
+    def subscribe(self, listener: Callable[[BoxEvent], None]) -> Subscription:
+        """Hear every event from the box as it arrives (on the reader thread; return quickly)."""
+        return self._events.subscribe(listener)
+
     def events(self) -> list[BoxEvent]:
         """The events received since the last call, oldest first."""
         return self._events.drain()
@@ -234,6 +274,18 @@ class TriggerBox:
         return event
 
     # -- internals ----------------------------------------------------------------------
+
+    @property
+    def _device(self) -> str:
+        return f"trigger box on {self.port}"
+
+    def _state_of(self, box: BoxStatus) -> TriggerState:
+        """The generator's state from the box's own report (and a rate it already had)."""
+        if self._rate_hz is None and box.state is not BoxState.IDLE:
+            # opened on a box another session configured (oms trigger start, then status)
+            self._period_s = box.period_cycles / self.identity.f_cpu_hz
+            self._rate_hz = 1.0 / self._period_s
+        return TriggerState.FAULT if self._fault else _BOX_TO_TRIGGER_STATE[box.state]
 
     def _handshake(self, boot_timeout_s: float, retry_s: float) -> Identity:
         """IDENTIFY until the box answers: an Arduino resets when the port opens and its
@@ -300,14 +352,14 @@ class TriggerBox:
                 f"trigger box on {self.port}: the output is fixed 0/5 V TTL; got low_v={config.low_v!r}, "
                 f"high_v={config.high_v!r}"
             )
-        low_hz, high_hz = self.identity.min_rate_mhz / 1000, self.identity.max_rate_mhz / 1000
+        low_hz, high_hz = self.identity.min_rate_millihertz / 1000, self.identity.max_rate_millihertz / 1000
         if not low_hz <= config.rate_hz <= high_hz:
             raise TriggerConfigurationError(
                 f"trigger box on {self.port}: rate_hz {config.rate_hz!r} is out of range; the firmware's "
                 f"timer reaches {low_hz:g}..{high_hz:g} Hz"
             )
         request = RateRequest.from_hz(config.rate_hz, config.duty_cycle)
-        if plan_timer(request.rate_mhz, request.duty, self.identity.f_cpu_hz) is None:
+        if plan_timer(request.rate_millihertz, request.duty, self.identity.f_cpu_hz) is None:
             raise TriggerConfigurationError(
                 f"trigger box on {self.port}: duty_cycle {config.duty_cycle!r} at {config.rate_hz:g} Hz "
                 f"leaves the high or low phase shorter than the 40 µs the firmware needs"
@@ -326,7 +378,7 @@ class TriggerBox:
         """Best-effort STOP after a failure; says what came of it (never raises a TriggerError)."""
         self._fault = True
         try:
-            self._link.request(MessageType.STOP, timeout_s=self.reply_timeout_s)
+            self._link.request(MessageType.STOP, timeout_s=self.timeout_s)
         except TriggerError as exc:
             log.error(
                 "trigger box on %s: stop after a failure did not go through: %s", self.port, exc
@@ -350,7 +402,7 @@ class TriggerBox:
             ) from exc
 
     def _request(self, command: MessageType, payload: bytes = b"") -> bytes:
-        return self._link.request(command, payload, timeout_s=self.reply_timeout_s)
+        return self._link.request(command, payload, timeout_s=self.timeout_s)
 
     def _require_open(self, verb: str) -> None:
         if self._closed:
@@ -361,7 +413,7 @@ class TriggerBox:
             try:
                 self._request(MessageType.HEARTBEAT)
             except TriggerError as exc:  # recorded for status(); the box's watchdog acts on it
-                self._errors.append(f"heartbeat failed: {exc}")
+                self._errors.add(f"heartbeat failed: {exc}")
                 log.error("trigger box on %s: heartbeat failed: %s", self.port, exc)
                 if self._link.lost is not None:
                     return
@@ -376,20 +428,16 @@ class TriggerBox:
         """On the reader thread: note what the event means, then queue it."""
         if isinstance(event, Boot) and self._rate_hz is not None:
             self._fault = True
-            self._errors.append(
-                f"the box reset mid-session (reset flags 0x{event.reset_flags:02X})"
-            )
+            self._errors.add(f"the box reset mid-session (reset flags 0x{event.reset_flags:02X})")
         elif isinstance(event, BurstComplete) and event.pulses != self._pulses_requested:
-            self._errors.append(
-                f"burst of {self._pulses_requested} asked, the box counted {event.pulses}"
-            )
+            self._errors.add(f"burst of {self._pulses_requested} asked, the box counted {event.pulses}")
         elif isinstance(event, WatchdogExpired):
-            self._errors.append(f"the watchdog stopped the output after {event.pulses} pulses")
+            self._errors.add(f"the watchdog stopped the output after {event.pulses} pulses")
         elif isinstance(event, InputEvent) and self._period_s:
             event = unwrap_us(event, self._period_s)
         lost = self._events.put(seq, event)
         if lost:
-            self._errors.append(f"{lost} events from the box were lost (sequence gap)")
+            self._errors.add(f"{lost} events from the box were lost (sequence gap)")
 
     def __enter__(self) -> TriggerBox:
         return self

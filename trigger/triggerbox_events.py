@@ -1,4 +1,4 @@
-"""The trigger box's unsolicited events, queued for ``events()`` and passed to a callback.
+"""The trigger box's unsolicited events, queued for ``events()`` and passed to listeners.
 
 The link's reader thread puts each event here; the driver's callers drain the queue or
 wait for one kind. A gap in the box's event sequence numbers (lost frames) is noted.
@@ -12,6 +12,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 
+from trigger.observe import Listeners, Subscription
 from trigger.triggerbox_messages import Boot, BoxEvent
 
 log = logging.getLogger(__name__)
@@ -20,18 +21,19 @@ log = logging.getLogger(__name__)
 class EventQueue:
     """Events in arrival order (the oldest dropped beyond ``max_events``)."""
 
-    def __init__(
-        self, port: str, on_event: Callable[[BoxEvent], None] | None, max_events: int
-    ) -> None:
+    def __init__(self, port: str, max_events: int) -> None:
         self._port = port
-        self._on_event = on_event
+        self._listeners: Listeners[BoxEvent] = Listeners(f"trigger box on {port}")
         self._events: deque[BoxEvent] = deque(maxlen=max_events)
         self._changed = threading.Condition()
         self._last_seq: int | None = None
         self.closed = False
 
+    def subscribe(self, listener: Callable[[BoxEvent], None]) -> Subscription:
+        return self._listeners.subscribe(listener)
+
     def put(self, seq: int, event: BoxEvent) -> int:
-        """Queue one event and pass it to the callback; returns how many were lost before it."""
+        """Queue one event and pass it to the listeners; returns how many were lost before it."""
         lost = 0
         if self._last_seq is not None and not isinstance(event, Boot):  # a boot restarts at 0
             lost = (seq - self._last_seq - 1) & 0xFF
@@ -39,13 +41,7 @@ class EventQueue:
         with self._changed:
             self._events.append(event)
             self._changed.notify_all()
-        if self._on_event is not None:
-            try:
-                self._on_event(event)
-            except Exception:  # a broken callback must not end the reader thread
-                log.exception(
-                    "trigger box on %s: on_event callback failed on %r", self._port, event
-                )
+        self._listeners.emit(event)  # a broken listener must not end the reader thread
         return lost
 
     def drain(self) -> list[BoxEvent]:

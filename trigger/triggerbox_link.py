@@ -21,6 +21,7 @@ from trigger.protocol import (
     TriggerProtocolError,
     TriggerTimeout,
 )
+from trigger.rate_limited_log import RateLimitedLog
 from trigger.triggerbox_messages import EVENT_TYPES, BoxEvent, Nak
 from trigger.triggerbox_wire import (
     DELIMITER,
@@ -58,12 +59,13 @@ class TriggerBoxLink:
     ) -> None:
         self.port = port
         self._on_event = on_event
+        self._warnings = RateLimitedLog(log)  # a flooding port must not flood the log
         try:
-            self._serial = serial.Serial(
-                port=port, baudrate=baudrate, timeout=_READ_POLL_S, write_timeout=1.0,
-                exclusive=True,
+            # serial_for_url: a device path, or socket://, rfc2217://, loop:// as docs/rig.md says
+            self._serial = serial.serial_for_url(
+                port, baudrate=baudrate, timeout=_READ_POLL_S, write_timeout=1.0, exclusive=True,
             )  # fmt: skip
-        except (serial.SerialException, OSError) as exc:
+        except (serial.SerialException, OSError, ValueError) as exc:
             raise TriggerError(
                 f"cannot open serial port {port!r} for the trigger box: {exc}"
             ) from exc
@@ -203,7 +205,7 @@ class TriggerBoxLink:
             frame = decode_frame(encoded)
         except WireError as exc:
             self.bad_frames += 1
-            log.warning("trigger box on %s: discarded a frame: %s", self.port, exc)
+            self._warnings.warning("bad frame", "trigger box on %s: discarded a frame: %s", self.port, exc)
             with self._state:
                 if self._pending is not None and self._pending.bad_frame is None:
                     self._pending.bad_frame = str(exc)
@@ -216,22 +218,21 @@ class TriggerBoxLink:
                     pending.reply = frame
                     self._state.notify_all()
                     return
-            log.warning(
-                "trigger box on %s: %s with sequence number %d matches no request in flight",
+            self._warnings.warning(
+                "unmatched reply", "trigger box on %s: %s with sequence number %d matches no request in flight",
                 self.port, frame.type_name(), frame.seq,
             )  # fmt: skip
             return
         parse = EVENT_TYPES.get(frame.type)
         if parse is None:
-            log.warning(
-                "trigger box on %s: ignored message of unknown type %s",
-                self.port,
-                frame.type_name(),
-            )
+            self._warnings.warning(
+                "unknown type", "trigger box on %s: ignored message of unknown type %s",
+                self.port, frame.type_name(),
+            )  # fmt: skip
             return
         try:
             event = parse.unpack(frame.payload)
         except WireError as exc:
-            log.warning("trigger box on %s: bad %s: %s", self.port, frame.type_name(), exc)
+            self._warnings.warning("bad event", "trigger box on %s: bad %s: %s", self.port, frame.type_name(), exc)
             return
         self._on_event(frame.seq, event)

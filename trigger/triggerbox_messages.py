@@ -2,7 +2,10 @@
 plan and the optical sync code: pure functions shared by the driver and the emulator.
 
 Every multi-byte field is little-endian. A receiver accepts payloads longer than it
-expects (later minor versions append fields) and refuses shorter ones.
+expects (later minor versions append fields) and refuses shorter ones. Every value read
+from the box is checked like user input (a broken or hostile box must give a clear
+error, never a ZeroDivisionError deep in the driver): ``unpack`` raises WireError
+naming the field and the value.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ DUTY_SCALE = 65536  # duty cycle travels as a fraction of 65536
 PRESCALERS = (1, 8, 64, 256, 1024)  # what the AVR's 16-bit Timer1 offers
 TIMER_MAX_TICKS = 65536
 MIN_EDGE_CYCLES = 640  # shortest high or low phase: 40 µs at 16 MHz, time for the burst-stop ISR
-MAX_RATE_MHZ = 10_000_000  # 10 kHz: one interrupt a pulse leaves the UART time to work
+MAX_RATE_MILLIHERTZ = 10_000_000  # 10 kHz: one interrupt a pulse leaves the UART time to work
 SYNC_BLOCK_PULSES = 40
 SYNC_MARKER = (True, True, True, False)
 SYNC_BITS = 16
@@ -64,8 +67,8 @@ class Identity:
     protocol_version: int
     firmware_version: tuple[int, int, int]
     f_cpu_hz: int
-    min_rate_mhz: int  # millihertz
-    max_rate_mhz: int
+    min_rate_millihertz: int  # millihertz
+    max_rate_millihertz: int
     input_lines: int
     name: str
 
@@ -73,7 +76,7 @@ class Identity:
         major, minor, patch = self.firmware_version
         fixed = _IDENTITY.pack(
             self.protocol_version, major, minor, patch, self.f_cpu_hz,
-            self.min_rate_mhz, self.max_rate_mhz, self.input_lines,
+            self.min_rate_millihertz, self.max_rate_millihertz, self.input_lines,
         )  # fmt: skip
         return fixed + self.name.encode("ascii")[:NAME_MAX]
 
@@ -83,6 +86,14 @@ class Identity:
             _IDENTITY, payload, "IDENTITY"
         )
         name = payload[_IDENTITY.size :].decode("ascii", errors="replace")
+        if f_cpu <= 0:
+            raise WireError(f"IDENTITY f_cpu_hz is {f_cpu}, expected > 0")
+        if not 0 < low <= high:
+            raise WireError(
+                f"IDENTITY rate range is {low}..{high} mHz, expected 0 < min_rate_millihertz <= max_rate_millihertz"
+            )
+        if not name.isprintable():
+            raise WireError(f"IDENTITY name {name!r} is not printable ASCII")
         return cls(proto, (major, minor, patch), f_cpu, low, high, lines, name)
 
     @property
@@ -92,11 +103,11 @@ class Identity:
 
 @dataclass(frozen=True)
 class RateRequest:
-    rate_mhz: int
+    rate_millihertz: int
     duty: int  # fraction of DUTY_SCALE
 
     def pack(self) -> bytes:
-        return _RATE.pack(self.rate_mhz, self.duty)
+        return _RATE.pack(self.rate_millihertz, self.duty)
 
     @classmethod
     def unpack(cls, payload: bytes) -> RateRequest:
@@ -121,7 +132,20 @@ class Timing:
 
     @classmethod
     def unpack(cls, payload: bytes) -> Timing:
-        return cls(*_unpack(_TIMING, payload, "SET_RATE acknowledgement"))
+        period, high = _unpack(_TIMING, payload, "SET_RATE acknowledgement")
+        check_phases(period, high, "SET_RATE acknowledgement")
+        return cls(period, high)
+
+
+def check_phases(period_cycles: int, high_cycles: int, what: str) -> None:
+    """A pulse period the box reports must have a high and a low phase."""
+    if period_cycles <= 0:
+        raise WireError(f"{what} period_cycles is {period_cycles}, expected > 0")
+    if not 0 < high_cycles < period_cycles:
+        raise WireError(
+            f"{what} high_cycles is {high_cycles}, expected within 1..{period_cycles - 1} "
+            f"(period_cycles {period_cycles})"
+        )
 
 
 @dataclass(frozen=True)
@@ -149,7 +173,10 @@ class BoxStatus:
             box_state = BoxState(state)
         except ValueError:
             raise WireError(f"STATUS reports unknown box state {state}") from None
-        return cls(box_state, StatusFlag(flags), *rest)
+        status = cls(box_state, StatusFlag(flags), *rest)
+        if box_state is not BoxState.IDLE:  # an idle box has no rate yet: its period is 0
+            check_phases(status.period_cycles, status.high_cycles, "STATUS acknowledgement")
+        return status
 
 
 @dataclass(frozen=True)
@@ -286,21 +313,21 @@ class TimerPlan:
         return self.prescaler * self.high_ticks
 
 
-def min_rate_mhz(f_cpu_hz: int) -> int:
+def min_rate_millihertz(f_cpu_hz: int) -> int:
     """The slowest rate Timer1 reaches: 65536 ticks of the largest prescaler, rounded up."""
     return math.ceil(f_cpu_hz * 1000 / (TIMER_MAX_TICKS * PRESCALERS[-1]))
 
 
-def plan_timer(rate_mhz: int, duty: int, f_cpu_hz: int) -> TimerPlan | None:
+def plan_timer(rate_millihertz: int, duty: int, f_cpu_hz: int) -> TimerPlan | None:
     """The firmware's choice of prescaler and compare values, or None when out of reach.
 
     The smallest prescaler that fits the period in 16 bits gives the finest resolution;
     both phases must last MIN_EDGE_CYCLES. Mirrors ``plan_timer`` in the firmware.
     """
-    if not (min_rate_mhz(f_cpu_hz) <= rate_mhz <= MAX_RATE_MHZ and 0 < duty < DUTY_SCALE):
+    if not (min_rate_millihertz(f_cpu_hz) <= rate_millihertz <= MAX_RATE_MILLIHERTZ and 0 < duty < DUTY_SCALE):
         return None
     for prescaler in PRESCALERS:
-        divisor = rate_mhz * prescaler
+        divisor = rate_millihertz * prescaler
         ticks = (f_cpu_hz * 1000 + divisor // 2) // divisor
         if ticks <= TIMER_MAX_TICKS:
             break

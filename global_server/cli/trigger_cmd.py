@@ -1,9 +1,10 @@
 """``oms trigger``: drive the trigger generator, or serve an emulator of one.
 
 ``identify``, ``start``, ``stop`` and ``status`` open the generator, act and close it;
-a serial generator keeps running after ``start`` returns, until ``stop``. The ``sim``
-bus lives in this process, so its ``start`` runs in the foreground until the burst ends
-or Ctrl-C (which stops it). ``emulate`` serves an emulated instrument on a pseudo-
+a serial generator keeps running after ``start`` returns, until ``stop``; ``start`` on a
+running generator restarts it with the new settings (every device alike). The ``sim``
+bus lives in this process, so its ``start`` runs in the foreground until the bus says
+the burst is done (a handshake, not polling), or Ctrl-C (which stops it). ``emulate`` serves an emulated instrument on a pseudo-
 terminal and prints the port to use, one line, until interrupted.
 """
 
@@ -11,25 +12,53 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import signal
 import threading
 from collections.abc import Callable
 from types import FrameType
-from typing import Any
 
 from global_server.cli.errors import CommandError
 from trigger.factory import GENERATORS, known_devices, open_generator
 from trigger.protocol import TriggerConfig, TriggerError, TriggerGenerator, TriggerStatus
+from trigger.sim_bus import SimulatedTriggerBus
 
 EMULATORS = {
     "agilent33120a": "trigger.emulators.agilent33120a:Agilent33120AEmulator",
     "triggerbox": "trigger.emulators.triggerbox:TriggerBoxEmulator",
 }
-TIMEOUT_OPTION = {
-    "agilent33120a": "timeout_s",
-    "triggerbox": "reply_timeout_s",
-}  # --timeout, by device
-_SIM_POLL_S = 0.05
+_INTERRUPT_CHECK_S = 1.0  # how often the foreground wait lets Ctrl-C through
+
+
+def _seconds(text: str) -> float:
+    """--timeout: a finite number of seconds > 0 (inf would overflow the serial timeout)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
+    return value
+
+
+def _positive_hz(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a rate in Hz, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite rate in Hz > 0, got {text!r}")
+    return value
+
+
+def _pulse_count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number of pulses >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number of pulses >= 1, got {text!r}")
+    return value
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -51,16 +80,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action.add_argument("--port", help="serial port (not for sim), e.g. /dev/ttyUSB0")
         action.add_argument(
             "--timeout",
-            type=float,
-            default=2.0,
-            help="seconds to wait for a reply (serial devices)",
+            type=_seconds,
+            default=None,
+            help="seconds to wait for the device, its first answer included (serial devices; "
+            "default: the driver's, 2 s for the 33120A, 0.5 s a reply and 3 s at boot for the box)",
         )
         if name == "start":
             action.add_argument(
-                "--rate", type=float, default=30.0, help="pulse rate in Hz (default 30)"
+                "--rate", type=_positive_hz, default=30.0, help="pulse rate in Hz (default 30)"
             )
             action.add_argument(
-                "--pulses", type=int, help="exact number of pulses (default: free-running)"
+                "--pulses", type=_pulse_count, help="exact number of pulses (default: free-running)"
             )
             action.add_argument(
                 "--duty", type=float, default=0.5, help="fraction of the period high (default 0.5)"
@@ -84,10 +114,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _open(args: argparse.Namespace) -> TriggerGenerator:
-    options: dict[str, Any] = {}
-    if args.device in TIMEOUT_OPTION:
-        options[TIMEOUT_OPTION[args.device]] = args.timeout
-    return open_generator(args.device, args.port, **options)
+    serial = GENERATORS[args.device].needs_port
+    if not serial and args.port:
+        raise CommandError(f"--device {args.device} takes no --port (it runs in this process)")
+    if serial and not args.port:
+        raise CommandError(f"--device {args.device} needs --port, e.g. /dev/ttyUSB0 or socket://host:port")
+    if not serial and args.timeout is not None:
+        raise CommandError(f"--device {args.device} takes no --timeout (it answers at once)")
+    return open_generator(args.device, args.port, timeout_s=args.timeout)
 
 
 def _describe(status: TriggerStatus) -> str:
@@ -113,25 +147,30 @@ def _identify(args: argparse.Namespace) -> int:
 
 
 def _start(args: argparse.Namespace) -> int:
-    config = TriggerConfig(rate_hz=args.rate, duty_cycle=args.duty)
+    try:
+        config = TriggerConfig(rate_hz=args.rate, duty_cycle=args.duty)
+    except ValueError as exc:  # names the setting and the value
+        raise CommandError(str(exc)) from exc
     generator = _open(args)
     try:
+        # configure stops a running generator first: start while running is a restart
         generator.configure(config)
         generator.arm()
         generator.start(args.pulses)
         print(f"started {args.device}: " + _describe(generator.status()), flush=True)
-        if not GENERATORS[args.device].needs_port:
+        if isinstance(generator, SimulatedTriggerBus):
             _run_in_foreground(generator)
     finally:
         generator.close()
     return 0
 
 
-def _run_in_foreground(generator: TriggerGenerator) -> None:
-    """The in-process bus: wait for the burst to end, or for Ctrl-C, then stop it."""
+def _run_in_foreground(generator: SimulatedTriggerBus) -> None:
+    """The in-process bus: wait on its "burst done" handshake, or for Ctrl-C, then stop it."""
     try:
-        while generator.status().running:
-            threading.Event().wait(_SIM_POLL_S)
+        # waits on the bus's condition; the timeout only lets Ctrl-C through now and then
+        while not generator.wait_until_stopped(_INTERRUPT_CHECK_S):
+            pass
     except KeyboardInterrupt:
         generator.stop()
         print("stopped: " + _describe(generator.status()), flush=True)

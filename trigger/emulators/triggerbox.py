@@ -26,7 +26,7 @@ from trigger.emulators.pulse_train import PulseTrain, periodic_deadlines
 from trigger.emulators.triggerbox_faults import Fault, FaultPlan, garbled
 from trigger.observe import Pulse, PulseListener, Subscription
 from trigger.triggerbox_messages import (
-    MAX_RATE_MHZ,
+    MAX_RATE_MILLIHERTZ,
     Boot,
     BoxState,
     BoxStatus,
@@ -39,7 +39,7 @@ from trigger.triggerbox_messages import (
     TimerPlan,
     Timing,
     WatchdogExpired,
-    min_rate_mhz,
+    min_rate_millihertz,
     pack_u32,
     plan_timer,
     unpack_u8,
@@ -81,7 +81,7 @@ class TriggerBoxEmulator:
         boot_delay_s: float = 0.0,
     ) -> None:
         self.identity = Identity(
-            protocol_version, firmware_version, f_cpu_hz, min_rate_mhz(f_cpu_hz), MAX_RATE_MHZ,
+            protocol_version, firmware_version, f_cpu_hz, min_rate_millihertz(f_cpu_hz), MAX_RATE_MILLIHERTZ,
             input_lines, name,
         )  # fmt: skip
         self.boot_delay_s = boot_delay_s
@@ -264,7 +264,7 @@ class TriggerBoxEmulator:
             if self._state is BoxState.RUNNING:
                 raise _Refused(ErrorCode.BAD_STATE)
             request = RateRequest.unpack(payload)
-            plan = plan_timer(request.rate_mhz, request.duty, self.identity.f_cpu_hz)
+            plan = plan_timer(request.rate_millihertz, request.duty, self.identity.f_cpu_hz)
             if plan is None:
                 raise _Refused(ErrorCode.OUT_OF_RANGE)
             self._plan, self._state = plan, BoxState.CONFIGURED
