@@ -114,7 +114,7 @@ def test_burst_limits() -> None:
         check_burst(50_001, 1000.0, "P")
     with pytest.raises(
         TriggerConfigurationError,
-        match=r"^P: pulses must be a whole number ≥ 1 \(or None to free-run\), got 0$",
+        match=r"^P: the number of pulses must be a whole number ≥ 1 \(leave it out to free-run\), got 0$",
     ):
         check_burst(0, 30.0, "P")
 

@@ -53,7 +53,7 @@ def check_burst(pulses: int, rate_hz: float, port: str) -> None:
     """Refuse a burst the 33120A cannot give exactly."""
     if isinstance(pulses, bool) or not isinstance(pulses, int) or pulses < 1:
         raise TriggerConfigurationError(
-            f"{port}: pulses must be a whole number ≥ 1 (or None to free-run), got {pulses!r}"
+            f"{port}: the number of pulses must be a whole number ≥ 1 (leave it out to free-run), got {pulses!r}"
         )
     limit = max_burst_pulses(rate_hz)
     if pulses > limit:
