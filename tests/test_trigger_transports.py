@@ -28,7 +28,14 @@ from trigger.rate_limited_log import RateLimitedLog
 from trigger.transitions import Transition, TransitionTable
 from trigger.triggerbox import TriggerBox
 from trigger.triggerbox_messages import Identity, Timing
-from trigger.triggerbox_wire import PROTOCOL_VERSION, Frame, FrameSplitter, MessageType, decode_frame, encode_frame
+from trigger.triggerbox_wire import (
+    PROTOCOL_VERSION,
+    Frame,
+    FrameSplitter,
+    MessageType,
+    decode_frame,
+    encode_frame,
+)
 
 FAST = 0.5
 GOOD_IDENTITY = Identity(PROTOCOL_VERSION, (1, 0, 0), 16_000_000, 239, 10_000_000, 4, "OMS-TriggerBox/hostile")
@@ -109,14 +116,17 @@ def ack(request: Frame, data: bytes = b"") -> tuple[MessageType, bytes]:
 
 
 def test_the_trigger_box_works_over_a_socket_url() -> None:
-    with TriggerBoxEmulator() as emulator, tcp_server(relay_to(emulator.port)) as url:
-        with TriggerBox(url, timeout_s=2.0) as box:
-            assert box.identify().startswith("OMS-TriggerBox/emulator")
-            box.configure(TriggerConfig(rate_hz=500.0))
-            box.arm()
-            box.start(pulses=5)
-            assert emulator.pulses.wait_until_idle(10.0)
-            assert box.status().pulses_emitted == 5
+    with (
+        TriggerBoxEmulator() as emulator,
+        tcp_server(relay_to(emulator.port)) as url,
+        TriggerBox(url, timeout_s=2.0) as box,
+    ):
+        assert box.identify().startswith("OMS-TriggerBox/emulator")
+        box.configure(TriggerConfig(rate_hz=500.0))
+        box.arm()
+        box.start(pulses=5)
+        assert emulator.pulses.wait_until_idle(10.0)
+        assert box.status().pulses_emitted == 5
 
 
 def test_the_33120a_driver_opens_a_loop_url_and_says_an_echo_is_no_33120a() -> None:
@@ -139,12 +149,12 @@ def test_a_box_acknowledging_a_rate_with_period_zero_is_a_clear_error() -> None:
             return ack(request, bytes(32))  # an idle box: no rate yet
         return ack(request)
 
-    with tcp_server(scripted_box(reply)) as url, TriggerBox(url, timeout_s=FAST) as box:
-        with pytest.raises(TriggerProtocolError, match=(
-            r"^trigger box on socket://127\.0\.0\.1:\d+: the reply to SET_RATE does not parse: "
-            r"SET_RATE acknowledgement period_cycles is 0, expected > 0; the output was stopped$"
-        )):
-            box.configure(TriggerConfig(rate_hz=30.0))
+    refused = pytest.raises(TriggerProtocolError, match=(
+        r"^trigger box on socket://127\.0\.0\.1:\d+: the reply to SET_RATE does not parse: "
+        r"SET_RATE acknowledgement period_cycles is 0, expected > 0; the output was stopped$"
+    ))
+    with tcp_server(scripted_box(reply)) as url, TriggerBox(url, timeout_s=FAST) as box, refused:
+        box.configure(TriggerConfig(rate_hz=30.0))
 
 
 @pytest.mark.parametrize(("identity", "message"), [
@@ -176,9 +186,12 @@ def test_a_flooding_port_logs_a_few_warnings_not_one_per_frame(caplog: pytest.Lo
             except OSError:  # the driver gave up and closed the connection
                 return
 
-    with caplog.at_level(logging.WARNING, logger="trigger.triggerbox_link"), tcp_server(flood) as url:
-        with pytest.raises(WrongInstrument):
-            TriggerBox(url, timeout_s=0.2, boot_timeout_s=0.6, identify_retry_s=0.2)
+    with (
+        caplog.at_level(logging.WARNING, logger="trigger.triggerbox_link"),
+        tcp_server(flood) as url,
+        pytest.raises(WrongInstrument),
+    ):
+        TriggerBox(url, timeout_s=0.2, boot_timeout_s=0.6, identify_retry_s=0.2)
     discarded = [r for r in caplog.records if "discarded a frame" in r.getMessage()]
     assert 1 <= len(discarded) <= 2, len(discarded)
 

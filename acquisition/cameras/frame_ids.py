@@ -41,11 +41,17 @@ class FrameIdUnwrapper:
 
     def __init__(self) -> None:
         self._newest: int | None = None
+        self._newest_raw = -1  # the device id behind the newest value
 
     def unwrap(self, frame_id: int) -> int:
+        newest = self._newest
+        if newest is not None and frame_id == self._newest_raw + 1 and (
+            frame_id <= GIGE_BLOCK_ID_MAX or newest == self._newest_raw
+        ):  # the common case, one frame after the newest: no candidates to weigh
+            self._newest, self._newest_raw = newest + 1, frame_id
+            return newest + 1
         if frame_id < 0:
             raise ValueError(f"frame ids must be >= 0, got {frame_id}")
-        newest = self._newest
         if newest is None or frame_id == 0 or frame_id > GIGE_BLOCK_ID_MAX:
             value = frame_id  # first id, or a counter that does not wrap at 16 bits
         else:  # id n of cycle c is c * 65535 + n; take the cycle nearest the newest id
@@ -53,7 +59,7 @@ class FrameIdUnwrapper:
             candidates = [(cycle + k) * GIGE_BLOCK_ID_MAX + frame_id for k in (-1, 0, 1) if cycle + k >= 0]
             value = min(candidates, key=lambda c: abs(c - newest))
         if newest is None or value > newest:
-            self._newest = value
+            self._newest, self._newest_raw = value, frame_id
         return value
 
 
