@@ -14,7 +14,8 @@ from global_server import cli
 from trigger.agilent33120a import Agilent33120A
 from trigger.emulators.agilent33120a import Agilent33120AEmulator
 from trigger.factory import generator_class, known_devices, open_generator
-from trigger.protocol import TriggerGenerator
+from trigger.protocol import TriggerGenerator, TriggerStatus
+from trigger.sim_bus import SimulatedTriggerBus
 
 
 def oms(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
@@ -153,6 +154,28 @@ def test_sim_start_runs_the_burst_in_the_foreground(capsys: pytest.CaptureFixtur
     first, last = out.splitlines()
     assert first.startswith("started sim: running: 1000 Hz, 5 pulses requested")
     assert last.startswith("done: configured: 1000 Hz, ") and "5 emitted" in last
+
+
+def test_sim_start_waits_on_the_burst_done_handshake_not_by_polling_status(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls = {"status": 0, "wait": 0}
+    status_of, wait_of = SimulatedTriggerBus.status, SimulatedTriggerBus.wait_until_stopped
+
+    def counted_status(self: SimulatedTriggerBus) -> TriggerStatus:
+        calls["status"] += 1
+        return status_of(self)
+
+    def counted_wait(self: SimulatedTriggerBus, timeout_s: float | None) -> bool:
+        calls["wait"] += 1
+        return wait_of(self, timeout_s)
+
+    monkeypatch.setattr(SimulatedTriggerBus, "status", counted_status)
+    monkeypatch.setattr(SimulatedTriggerBus, "wait_until_stopped", counted_wait)
+    status, out, _ = oms(capsys, "start", "--device", "sim", "--rate", "50", "--pulses", "20")
+    assert status == 0 and "20 emitted" in out.splitlines()[-1]
+    # the two lines printed read the status; the 0.4 s burst itself is one wait
+    assert calls == {"status": 2, "wait": 1}
 
 
 def test_unknown_device_is_refused_by_the_parser(capsys: pytest.CaptureFixture[str]) -> None:

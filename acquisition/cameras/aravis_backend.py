@@ -231,13 +231,15 @@ class AravisCamera(BaseCamera):
 
     def _device_health(self) -> DeviceHealth:
         access = self._access
-        link_mbps = read_optional(access, ("GevLinkSpeed",))  # Mbit/s
         stream = self._stream
-        return DeviceHealth(
-            packet_resends=None if stream is None or not self._is_gige else stream.info("n_resent_packets"),
-            temperature_c=read_optional(access, ("DeviceTemperature",)),
-            link_speed_mbps=link_mbps,
-        )
+        try:
+            return DeviceHealth(
+                packet_resends=None if stream is None or not self._is_gige else stream.info("n_resent_packets"),
+                temperature_c=read_optional(access, ("DeviceTemperature",)),
+                link_speed_mbps=read_optional(access, ("GevLinkSpeed",)),  # Mbit/s
+            )
+        except GLib.Error as exc:
+            raise CameraError(f"camera {self._info.serial}: reading health features failed: {exc.message}") from exc
 
     def _device_close(self, state: CameraState) -> None:
         try:

@@ -201,10 +201,14 @@ class HarvestersCamera(BaseCamera):
         return ticks * 1_000_000_000 // tick_hz if tick_hz else 0
 
     def _device_health(self) -> DeviceHealth:
-        link = read_optional(self._access, ("DeviceLinkSpeed",))  # bytes/s in SFNC
+        try:
+            link = read_optional(self._access, ("DeviceLinkSpeed",))  # bytes/s in SFNC
+            temperature = read_optional(self._access, ("DeviceTemperature",))
+        except _GENICAM_ERRORS as exc:
+            raise CameraError(f"camera {self._info.serial}: reading health features failed: {exc}") from exc
         return DeviceHealth(
             packet_resends=None,  # GenTL has no standard stream counter for it
-            temperature_c=read_optional(self._access, ("DeviceTemperature",)),
+            temperature_c=temperature,
             link_speed_mbps=None if link is None else link * 8 / 1e6,
         )
 
