@@ -173,6 +173,12 @@ class CameraContract:
         assert isinstance(camera, Camera)
         assert camera.info.serial == camera_serial
 
+    def test_opening_an_open_camera_again_is_an_error(
+        self, backend: CameraBackend, camera: Camera, camera_serial: str
+    ) -> None:
+        with pytest.raises(CameraError, match=rf"{camera_serial}.* is already open"):
+            backend.open(camera_serial)
+
     def test_open_by_user_id(self, backend: CameraBackend, camera_serial: str) -> None:
         info = next(i for i in backend.discover() if i.serial == camera_serial)
         if not info.user_id:

@@ -315,9 +315,10 @@ class AravisBackend:
     def open(self, serial_or_user_id: str) -> AravisCamera:
         """Open by serial or user id; a camera seen by the last discovery opens directly,
         and one that cannot be opened from there (it was lost, replugged, renumbered) is
-        discovered afresh once, while the others stream on."""
+        discovered afresh once, while the others stream."""
         known = self._match(serial_or_user_id)  # discovery costs a 1 s broadcast: reuse it
         if known is not None:
+            self._refuse_if_open(known[0])
             try:
                 return self._open_known(known)
             except CameraError:
@@ -330,13 +331,16 @@ class AravisBackend:
             raise CameraNotFound(
                 f"aravis backend: no camera with serial or user id {serial_or_user_id!r}; found: {listing}"
             )
+        self._refuse_if_open(known[0])
         return self._open_known(known)
 
-    def _open_known(self, known: tuple[DeviceInfo, str, str]) -> AravisCamera:
-        info, interface_name, device_id = known
+    def _refuse_if_open(self, info: DeviceInfo) -> None:
         with self._lock:
             if info.serial in self._open:
                 raise CameraError(f"aravis backend: camera {info.serial} is already open")
+
+    def _open_known(self, known: tuple[DeviceInfo, str, str]) -> AravisCamera:
+        info, interface_name, device_id = known
         try:
             device = INTERFACES[interface_name].get_instance().open_device(device_id)
             camera = Aravis.Camera.new_with_device(device)
