@@ -8,14 +8,15 @@ import pathlib
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO.parent / "shared" / "data"
+# Public reference data the tests need, kept in the repository (with its licence, see the
+# README there) so that a fresh clone with nothing beside it passes.
+REFERENCE_DATA = REPO / "tests" / "data" / "reference"
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> pathlib.Path:
-    if not SHARED_DATA.is_dir():
-        pytest.skip(f"reference data folder {SHARED_DATA} is absent")
-    return SHARED_DATA
+    """The in-repository reference data folder (tests/data/reference)."""
+    return REFERENCE_DATA
 
 
 # --- CI: a missing transport must not pass as a green run --------------------------------
