@@ -58,7 +58,7 @@ def test_round_trip_is_exact(tmp_path: pathlib.Path, distortion: tuple[float, ..
 
 
 def test_round_trip_of_extreme_floats(tmp_path: pathlib.Path) -> None:
-    cam = Camera("c", (640, 480), [[1e-300 + 500.0, 0, 320], [0, 5e2, 240], [0, 0, 1]], [1e-17, -3.3e-12, 0.0, -0.0], [1e-16, 0.0, 2.5], [1e20, -1e-20, 0.1 + 0.2])
+    cam = Camera("c", (640, 480), [[1e-300 + 500.0, 0, 320], [0, 5e2, 240], [0, 0, 1]], [1e-17, -3.3e-12, 0.0, -0.0], [1e-16, 0.0, 2.5], [1e8 + 1e-7, -1e-20, 0.1 + 0.2])
     save_calibration([cam], tmp_path / "c.toml")
     _assert_same(cam, load_calibration(tmp_path / "c.toml")[0])
 
@@ -283,7 +283,7 @@ def test_missing_file(tmp_path: pathlib.Path) -> None:
 
 
 def test_directory_instead_of_file(tmp_path: pathlib.Path) -> None:
-    with pytest.raises(ValueError, match=f"^{re.escape(str(tmp_path))}: cannot read the calibration file: Is a directory$"):
+    with pytest.raises(ValueError, match=f"^{re.escape(str(tmp_path))}: is a folder, not a calibration file$"):
         load_calibration(tmp_path)
 
 

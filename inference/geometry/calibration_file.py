@@ -16,7 +16,7 @@ The layout aniposelib and Pose2Sim write, so their files load as they are::
 
 Camera order is the file's order and is never re-sorted (aniposelib sorts table keys as
 text, putting ``cam_10`` before ``cam_2``). Every malformed file raises ``ValueError``
-naming the file, the camera and the key.
+naming the file, the camera and the key: a :class:`CalibrationError` (a ``ValueError``).
 """
 
 from __future__ import annotations
@@ -24,16 +24,26 @@ from __future__ import annotations
 import difflib
 import math
 import os
-import tomllib
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from inference.geometry.camera import FISHEYE_DISTORTION_SIZE, PINHOLE_DISTORTION_SIZES, Camera
+from inference.geometry.atomic_write import write_text_atomic
+from inference.geometry.camera import (
+    FISHEYE_DISTORTION_SIZE,
+    MAX_MAGNITUDE,
+    PINHOLE_DISTORTION_SIZES,
+    Camera,
+)
+from inference.geometry.toml_file import read_toml
 from inference.geometry.toml_format import format_key, format_value
 
 METADATA_TABLE = "metadata"
 CAMERA_KEYS = ("name", "size", "matrix", "distortions", "rotation", "translation", "fisheye")
 REQUIRED_KEYS = ("size", "matrix", "distortions", "rotation", "translation")
+
+
+class CalibrationError(ValueError):
+    """A calibration file that cannot be used; the message names the file, camera and key."""
 
 
 class _CameraTableError(ValueError):
@@ -58,8 +68,14 @@ def _kind(value: object) -> str:
 def _number(value: object, key: str, position: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise _CameraTableError(f"key {key!r} must hold numbers, got {_kind(value)} at {position}")
-    if not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         raise _CameraTableError(f"key {key!r} must hold finite numbers, got {value!r} at {position}")
+    if abs(value) > MAX_MAGNITUDE:  # compared exactly: a huge int never goes through float()
+        shown = f"{value:g}" if isinstance(value, float) else f"an integer of {len(str(abs(value)))} digits"
+        raise _CameraTableError(
+            f"key {key!r} holds {shown} at {position}, beyond any real calibration "
+            f"(at most {MAX_MAGNITUDE:g} in magnitude)"
+        )
     return float(value)
 
 
@@ -87,6 +103,15 @@ def _matrix(value: object) -> list[list[float]]:
         if len(row) != 3:
             raise _CameraTableError(f"{prefix} {len(row)} numbers in row {i}")
         rows.append([_number(v, key, f"[{i}][{j}]") for j, v in enumerate(row)])
+    # Only [[fx, s, cx], [0, fy, cy], [0, 0, 1]] is a camera matrix: projection reads the
+    # upper triangle alone, so anything else (a transposed matrix above all) would load
+    # and silently triangulate nothing.
+    if rows[2] != [0.0, 0.0, 1.0] or rows[1][0] != 0.0:
+        hint = " (it looks transposed)" if rows[0][1:] == [0.0, 0.0] and rows[2][2] == 1.0 else ""
+        raise _CameraTableError(
+            f"key {key!r} is not a camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]: "
+            f"got rows {rows[1]} and {rows[2]}{hint}"
+        )
     return rows
 
 
@@ -96,9 +121,10 @@ def _size(value: object) -> tuple[int, int]:
         got = f"{len(value)} numbers" if isinstance(value, list) else _kind(value)
         raise _CameraTableError(f"{prefix} {got}")
     out = []
-    for v in value:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+    for i, v in enumerate(value):
+        if isinstance(v, bool) or not isinstance(v, int | float):
             raise _CameraTableError(f"{prefix} {_kind(v)}")
+        _number(v, "size", f"[{i}]")  # finite and of sane magnitude
         if v <= 0 or v != int(v):
             raise _CameraTableError(f"{prefix} {v!r}")
         out.append(int(v))
@@ -145,56 +171,45 @@ def _parse_camera(name: str, table: Mapping[str, Any]) -> Camera:
     )
 
 
-def _read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
-    where = os.fspath(path)
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ValueError(f"{where}: no such calibration file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{where}: not a valid TOML file: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"{where}: not a valid TOML file: {exc.reason} at byte {exc.start}") from None
-    except OSError as exc:
-        raise ValueError(f"{where}: cannot read the calibration file: {exc.strerror}") from None
-
-
 def load_calibration_with_metadata(
     path: str | os.PathLike[str],
 ) -> tuple[list[Camera], dict[str, Any]]:
     """(cameras in file order, the ``[metadata]`` table or ``{}``) of a calibration TOML."""
     where = os.fspath(path)
-    document = _read_toml(path)
+    document = read_toml(path, "calibration file", CalibrationError)
     metadata = document.get(METADATA_TABLE, {})
     if not isinstance(metadata, dict):
-        raise ValueError(f"{where}: key {METADATA_TABLE!r} must be a table, got {_kind(metadata)}")
+        raise CalibrationError(f"{where}: key {METADATA_TABLE!r} must be a table, got {_kind(metadata)}")
     cameras: list[Camera] = []
     table_of: dict[str, str] = {}
     for table_key, table in document.items():
         if table_key == METADATA_TABLE:
             continue
         if not isinstance(table, dict):
-            raise ValueError(
+            raise CalibrationError(
                 f"{where}: top-level key {table_key!r} must be a camera table, got {_kind(table)}"
             )
         label = table_key
         try:
             label = _camera_name(table_key, table)
+            if label == METADATA_TABLE:
+                raise _CameraTableError(
+                    f"a camera may not be named {METADATA_TABLE!r}: that table holds metadata"
+                )
             camera = _parse_camera(label, table)
         except _CameraTableError as exc:
-            raise ValueError(f"{where}: camera {label!r}: {exc}") from None
+            raise CalibrationError(f"{where}: camera {label!r}: {exc}") from None
         except ValueError as exc:  # Camera's own checks already name the camera
-            raise ValueError(f"{where}: {exc}") from exc
+            raise CalibrationError(f"{where}: {exc}") from None
         if label in table_of:
-            raise ValueError(
+            raise CalibrationError(
                 f"{where}: camera {label!r}: name appears twice (tables {table_of[label]!r} "
                 f"and {table_key!r})"
             )
         table_of[label] = table_key
         cameras.append(camera)
     if not cameras:
-        raise ValueError(f"{where}: no camera tables (a calibration needs at least one camera)")
+        raise CalibrationError(f"{where}: no camera tables (a calibration needs at least one camera)")
     return cameras, metadata
 
 
@@ -242,15 +257,9 @@ def save_calibration(
     path: str | os.PathLike[str],
     metadata: Mapping[str, Any] | None = None,
 ) -> None:
-    """Write a calibration TOML; replaces ``path`` atomically (a reader never sees half a file)."""
-    text = format_calibration(cameras, metadata)
-    tmp = f"{os.fspath(path)}.tmp-{os.getpid()}"
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    """Write a calibration TOML; replaces ``path`` atomically (a reader never sees half a file).
+
+    Only a regular file is ever replaced, and the written file keeps the usual mode
+    (see :mod:`inference.geometry.atomic_write`); failures are ``OutputPathError``.
+    """
+    write_text_atomic(path, format_calibration(cameras, metadata))

@@ -16,6 +16,10 @@ PINHOLE_DISTORTION_SIZES = (4, 5)
 FISHEYE_DISTORTION_SIZE = 4
 # Newton iterations for undistortion; converged to ~1e-12 on real lenses after 6-8.
 UNDISTORT_ITERATIONS = 12
+# Larger than any focal length in pixels, distance in metres or millimetres, or lens
+# coefficient a real calibration holds; a bigger number is a corrupt file, whose arithmetic
+# would overflow or lose all precision (a rotation of 1e300 rad has no angle left).
+MAX_MAGNITUDE = 1e9
 
 
 def rodrigues_to_matrix(rvec: np.ndarray) -> np.ndarray:
@@ -76,6 +80,11 @@ class Camera:
             raise ValueError(f"{where}: size must be [width, height] > 0, got {self.size!r}")
         if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)):
             raise ValueError(f"{where}: matrix must be a finite 3x3 array, got shape {matrix.shape}")
+        if matrix[1, 0] != 0.0 or not np.array_equal(matrix[2], [0.0, 0.0, 1.0]):
+            raise ValueError(
+                f"{where}: matrix must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got rows "
+                f"{matrix[1].tolist()} and {matrix[2].tolist()}"
+            )
         if matrix[0, 0] <= 0 or matrix[1, 1] <= 0:
             raise ValueError(f"{where}: focal lengths must be > 0, got fx={matrix[0, 0]}, fy={matrix[1, 1]}")
         expected = (FISHEYE_DISTORTION_SIZE,) if self.fisheye else PINHOLE_DISTORTION_SIZES
@@ -88,6 +97,12 @@ class Camera:
         for key, value in (("rotation", rvec), ("translation", tvec)):
             if value.shape != (3,) or not np.all(np.isfinite(value)):
                 raise ValueError(f"{where}: {key} must be 3 finite numbers, got shape {value.shape}")
+        for key, value in (("matrix", matrix), ("distortion", dist), ("rotation", rvec), ("translation", tvec)):
+            if np.abs(value).max() > MAX_MAGNITUDE:
+                raise ValueError(
+                    f"{where}: {key} holds {np.abs(value).max():g}, beyond any real calibration "
+                    f"(at most {MAX_MAGNITUDE:g} in magnitude)"
+                )
         width, height = (round(float(s)) for s in self.size)
         for name, value in (
             ("size", (width, height)),
