@@ -13,7 +13,6 @@ import ipaddress
 import os
 import pathlib
 import re
-import tomllib
 from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
@@ -43,6 +42,7 @@ from acquisition.rig_model import (
     backend_counts,
     resolve_cti,
 )
+from inference.geometry.toml_file import read_toml
 from trigger.protocol import TriggerConfig
 
 __all__ = [
@@ -66,13 +66,14 @@ __all__ = [
 
 # -- checks used by the schema: each raises ValueError("<what the value must be>") ---------
 
-_ENDPOINT = re.compile(r"^(tcp://(\*|[A-Za-z0-9.-]+|\[[0-9A-Fa-f:.]+\]):(\d{1,5})|ipc://.+)$")
-_HOSTNAME = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?$")
+# Matched with fullmatch: "$" alone also matches before a trailing newline.
+_ENDPOINT = re.compile(r"tcp://(\*|[A-Za-z0-9.-]+|\[[0-9A-Fa-f:.]+\]):(\d{1,5})|ipc://.+")
+_HOSTNAME = re.compile(r"[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?")
 
 
 def _check_endpoint(value: str) -> None:
-    match = _ENDPOINT.match(value)
-    if not match or (match.group(3) and not 1 <= int(match.group(3)) <= 65535):
+    match = _ENDPOINT.fullmatch(value)
+    if not match or (match.group(2) and not 1 <= int(match.group(2)) <= 65535):
         raise ValueError("a ZeroMQ address such as 'tcp://10.0.0.1:5550' or 'ipc:///run/oms/control'")
 
 
@@ -87,7 +88,7 @@ def _check_host_address(value: str) -> None:
     try:
         ipaddress.ip_address(value)
     except ValueError:
-        if not _HOSTNAME.match(value):
+        if not _HOSTNAME.fullmatch(value):
             raise ValueError("an IP address or host name") from None
 
 
@@ -275,9 +276,32 @@ def _parse_storage(document: Mapping[str, Any], file: str) -> StorageSettings:
     return StorageSettings(**values)
 
 
+def _endpoint_identity(address: str) -> tuple[str, str]:
+    """(host or ipc path, port or '') of a checked endpoint."""
+    if address.startswith("ipc://"):
+        return address, ""
+    host, _, port = address.removeprefix("tcp://").rpartition(":")
+    return host, port
+
+
 def _parse_endpoints(document: Mapping[str, Any], file: str) -> Endpoints:
     where = f"{file}: [endpoints]"
-    return Endpoints(**parse_table(require_table(document["endpoints"], where), ENDPOINTS_SCHEMA, where))
+    values = parse_table(require_table(document["endpoints"], where), ENDPOINTS_SCHEMA, where)
+    # Two sockets cannot share an address: the second bind fails at start-up, on the
+    # global server, long after the rig file was accepted. A tcp port on "*" is every
+    # interface, so it clashes with the same port on any host.
+    seen: dict[tuple[str, str], str] = {}
+    for key, address in values.items():
+        host, port = _endpoint_identity(address)
+        for (other_host, other_port), other_key in seen.items():
+            same_port = port and port == other_port and "*" in (host, other_host)
+            if (host, port) == (other_host, other_port) or same_port:
+                raise ConfigError(
+                    f"{where}: key {key!r}: address {address!r} is already used by "
+                    f"{other_key!r} ({values[other_key]!r}); every endpoint needs its own"
+                )
+        seen[host, port] = key
+    return Endpoints(**values)
 
 
 def _table_label(key: str) -> str:
@@ -308,16 +332,4 @@ def parse_rig(document: Mapping[str, Any], path: str | os.PathLike[str]) -> RigF
 
 def load_rig_file(path: str | os.PathLike[str]) -> RigFile:
     """Read and validate a rig file; every problem is a :class:`ConfigError` naming the file."""
-    file = os.fspath(path)
-    try:
-        with open(path, "rb") as f:
-            document = tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{file}: no such rig file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{file}: not a valid TOML file: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{file}: not a valid TOML file: {exc.reason} at byte {exc.start}") from None
-    except OSError as exc:
-        raise ConfigError(f"{file}: cannot read the rig file: {exc.strerror}") from None
-    return parse_rig(document, path)
+    return parse_rig(read_toml(path, "rig file", ConfigError), path)

@@ -229,6 +229,12 @@ def _replace(old: str, new: str) -> str:
         (_replace('control = "tcp://10.0.0.1:5550"', 'control = "10.0.0.1:5550"'), "[endpoints]: key 'control' must be a ZeroMQ address such as 'tcp://10.0.0.1:5550' or 'ipc:///run/oms/control', got the string '10.0.0.1:5550'"),
         (_replace('telemetry = "tcp://10.0.0.1:5551"', 'telemetry = "tcp://10.0.0.1:70000"'), "[endpoints]: key 'telemetry' must be a ZeroMQ address such as 'tcp://10.0.0.1:5550' or 'ipc:///run/oms/control', got the string 'tcp://10.0.0.1:70000'"),
         (_replace('telemetry = "tcp://10.0.0.1:5551"\n', ""), "[endpoints]: missing key 'telemetry'"),
+        # "$" alone accepted a trailing newline; the whole string must match.
+        (_replace('control = "tcp://10.0.0.1:5550"', 'control = "tcp://10.0.0.1:5550\\n"'), "[endpoints]: key 'control' must be a ZeroMQ address such as 'tcp://10.0.0.1:5550' or 'ipc:///run/oms/control', got the string 'tcp://10.0.0.1:5550\\n'"),
+        (_replace('address = "local2.studio"', 'address = "local2.studio\\n"'), "host[1] 'local2': key 'address' must be an IP address or host name, got the string 'local2.studio\\n'"),
+        (_replace('telemetry = "tcp://10.0.0.1:5551"', 'telemetry = "tcp://10.0.0.1:5550"'), "[endpoints]: key 'telemetry': address 'tcp://10.0.0.1:5550' is already used by 'control' ('tcp://10.0.0.1:5550'); every endpoint needs its own"),
+        (_replace('telemetry = "tcp://10.0.0.1:5551"', 'telemetry = "tcp://*:5550"'), "[endpoints]: key 'telemetry': address 'tcp://*:5550' is already used by 'control' ('tcp://10.0.0.1:5550'); every endpoint needs its own"),
+        (_replace('pose_stream = "ipc:///run/oms/poses"', 'pose_stream = "ipc:///run/oms/poses"').replace('telemetry = "tcp://10.0.0.1:5551"', 'telemetry = "ipc:///run/oms/poses"'), "[endpoints]: key 'pose_stream': address 'ipc:///run/oms/poses' is already used by 'telemetry' ('ipc:///run/oms/poses'); every endpoint needs its own"),
         ("cameras = []\n" + _rig_text(), "top level: unknown key 'cameras' (did you mean 'camera'?)"),
         ("calibration = 3\n" + _rig_text(), "top level: key 'calibration' must be a path (a non-empty string), got the number 3"),
         (_replace('[trigger]\ndevice = "triggerbox"\nhost = "local2"\nport = "/dev/ttyACM0"\n', ""), "missing [trigger]"),
@@ -252,6 +258,23 @@ def test_sim_trigger_needs_no_port(tmp_path: pathlib.Path) -> None:
     text = _replace('device = "triggerbox"', 'device = "sim"').replace('port = "/dev/ttyACM0"\n', "")
     rig = load_rig_file(_write(tmp_path, text))
     assert rig.trigger.device is TriggerDevice.SIM and rig.trigger.port is None
+
+
+def test_same_port_on_different_hosts_is_fine(tmp_path: pathlib.Path) -> None:
+    rig = load_rig_file(_write(tmp_path, _replace('telemetry = "tcp://10.0.0.1:5551"', 'telemetry = "tcp://10.0.0.2:5550"')))
+    assert rig.endpoints.telemetry == "tcp://10.0.0.2:5550"
+
+
+def test_deeply_nested_rig_file_is_one_error(tmp_path: pathlib.Path) -> None:
+    path = tmp_path / "rig.toml"
+    path.write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(ConfigError, match=f"^{re.escape(str(path))}: not a valid rig file: arrays or tables nested too deeply$"):
+        load_rig_file(path)
+
+
+def test_a_device_is_not_read_as_a_rig_file() -> None:
+    with pytest.raises(ConfigError, match=r"^/dev/zero: not a regular file \(a rig file is read from a file, not a device or pipe\)$"):
+        load_rig_file("/dev/zero")
 
 
 def test_missing_file(tmp_path: pathlib.Path) -> None:
