@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import io
+import os
 import pathlib
+import re
+import stat
+import sys
 
 import cv2
 import numpy as np
@@ -42,9 +47,13 @@ def test_render_writes_frames_calibration_and_ground_truth(
         )
         == 0
     )
-    assert capsys.readouterr().out.startswith(
-        "wrote 4 frames x 3 cameras (160x128 " + pixel_format + ")"
-    )
+    line = capsys.readouterr().out
+    assert re.fullmatch(
+        re.escape(f"wrote 4 frames x 3 cameras (160x128 {pixel_format}) to {out} in ")
+        + r"\d+\.\d s \(\d+\.\d frames/s\): "
+        + re.escape("calibration.toml, ground_truth.npz, cam_1/ .. cam_3/ (PNG frames), overlay/\n"),
+        line,
+    ), line
     rig = Rig.load(out / "calibration.toml")
     assert rig.names == ["cam_1", "cam_2", "cam_3"] and rig[0].size == (160, 128)
     for name in rig.names:
@@ -98,11 +107,20 @@ def test_refuses_a_non_empty_folder_unless_forced(tmp_path: pathlib.Path, capsys
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--cameras", "1"], "--cameras must be an integer >= 2, got 1"),
-        (["--frames", "0"], "--frames must be an integer >= 1, got 0"),
-        (["--frames", "ten"], "--frames must be an integer >= 1, got 'ten'"),
+        (["--cameras", "1"], "--cameras must be an integer within 2..256, got 1"),
+        (["--cameras", str(10**18)], "--cameras must be an integer within 2..256, got 1000000000000000000"),
+        (["--cameras", "9" * 5000], "--cameras must be an integer within 2..256, got '99999999999999999999...(5000 characters)'"),
+        (["--frames", "0"], "--frames must be an integer within 1..18000, got 0"),
+        (["--frames", "18001"], "--frames must be an integer within 1..18000, got 18001"),
+        (["--frames", "ten"], "--frames must be an integer within 1..18000, got 'ten'"),
+        (
+            ["--frames", "18000", "--cameras", "62"],
+            "--frames x --cameras must be at most 500000 images, got 18000 x 62 = 1116000; render shorter runs",
+        ),
+        (["--seed", str(2**63)], "--seed must be an integer within 0..9223372036854775807, got 9223372036854775808"),
+        (["--seed", "1" + "0" * 60], "--seed must be an integer within 0..9223372036854775807, got a number of 61 digits"),
         (["--animals", "3"], "--animals must be 1 or 2, got 3"),
-        (["--seed", "-2"], "--seed must be an integer >= 0, got -2"),
+        (["--seed", "-2"], "--seed must be an integer within 0..9223372036854775807, got -2"),
         (["--downscale", "3"], "--downscale must be one of 1, 2, 4, 8, got 3"),
         (
             ["--pixel-format", "Mono12p"],
@@ -144,3 +162,44 @@ def test_camera_names_that_are_not_folder_names_are_refused(tmp_path: pathlib.Pa
     ):
         export_scene(simulate_scene(1), rig, tmp_path, pixel_format=PixelFormat.MONO8)
     assert not any(tmp_path.iterdir())
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_render_shows_a_progress_bar_on_a_terminal(
+    tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, quiet: bool
+) -> None:
+    terminal = _Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    args = [*TINY, "--cameras", "2", "--frames", "1", "--out", str(tmp_path / "r")]
+    assert run_cli([*args, "--quiet"] if quiet else args) == 0
+    if quiet:
+        assert terminal.getvalue() == ""
+    else:
+        assert "rendering:" in terminal.getvalue() and "0/2" in terminal.getvalue()
+
+
+def test_an_output_folder_that_cannot_be_created(tmp_path: pathlib.Path, capsys) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    out = blocker / "render"
+    assert run_cli([*TINY, "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (
+        f"oms sim: error: cannot create output folder {str(out)!r}: Not a directory\n"
+    )
+
+
+def test_rendered_files_have_the_usual_mode(tmp_path: pathlib.Path) -> None:
+    previous = os.umask(0o022)
+    try:
+        assert run_cli([*TINY, "--cameras", "2", "--frames", "1", "--out", str(tmp_path / "r")]) == 0
+    finally:
+        os.umask(previous)
+    for path in (tmp_path / "r").rglob("*"):
+        if path.is_file():
+            assert stat.S_IMODE(path.stat().st_mode) == 0o644, path
+    assert not list((tmp_path / "r").rglob(".*.tmp"))

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import pathlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -32,10 +33,16 @@ from acquisition.studio.ground_truth import (
 from acquisition.studio.overlay import draw_overlay, to_bgr
 from acquisition.studio.render import StudioRenderer
 from acquisition.studio.scene import Scene
+from inference.geometry.atomic_write import atomic_write, write_bytes_atomic
 from inference.geometry.rig import Rig
 from inference.geometry.skeleton import MACAQUE
 
 logger = logging.getLogger(__name__)
+
+
+CALIBRATION_NAME = "calibration.toml"
+GROUND_TRUTH_NAME = "ground_truth.npz"
+OVERLAY_FOLDER = "overlay"
 
 
 @dataclass(frozen=True)
@@ -43,6 +50,7 @@ class ExportSummary:
     frames: int
     cameras: int
     seconds: float
+    written: tuple[str, ...] = ()  # what was written into the folder, as the operator reads it
 
     @property
     def frames_per_second(self) -> float:
@@ -50,24 +58,31 @@ class ExportSummary:
 
 
 def prepare_output_folder(out: pathlib.Path, *, force: bool) -> None:
-    """Create ``out``; refuse a non-empty one unless ``force``."""
+    """Create ``out``; refuse a non-empty one unless ``force``. Every refusal is a ValueError."""
     if out.exists() and not out.is_dir():
         raise ValueError(f"output path {str(out)!r} exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not force:
         raise ValueError(f"output folder {str(out)!r} is not empty; pass --force to write into it")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create output folder {str(out)!r}: {exc.strerror}") from None
 
 
 def _check_folder_names(rig: Rig) -> None:
     """Camera names become folder names: refuse any that would leave the output folder."""
     for name in rig.names:
-        if name in (".", "..", "overlay") or "/" in name or "\\" in name or not name.isprintable():
+        if name in (".", "..", OVERLAY_FOLDER) or "/" in name or "\\" in name or not name.isprintable():
             raise ValueError(f"camera name {name!r} cannot be used as an output folder name")
 
 
 def _write_png(path: pathlib.Path, image: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), image):
-        raise OSError(f"could not write {str(path)!r}")
+    # Encoded in memory, then written whole: no half PNG for a reader that starts early.
+    # Frames can be rendered again, so they skip the fsync a calibration gets.
+    ok, encoded = cv2.imencode(".png", image)
+    if not ok:
+        raise RuntimeError(f"OpenCV could not encode {str(path)!r} as PNG")
+    write_bytes_atomic(path, encoded.tobytes(), durable=False)
 
 
 def save_ground_truth(
@@ -97,18 +112,29 @@ def save_ground_truth(
             "points3d_all": scene.points3d,
             "actions_all": scene.actions,
         }
-    np.savez_compressed(path, **arrays)
+    with atomic_write(path) as handle:  # a file object: np.savez adds no ".npz"
+        np.savez_compressed(handle, **arrays)
 
 
 def export_scene(
-    scene: Scene, rig: Rig, out: pathlib.Path, *, pixel_format: PixelFormat, overlay: bool = False
+    scene: Scene,
+    rig: Rig,
+    out: pathlib.Path,
+    *,
+    pixel_format: PixelFormat,
+    overlay: bool = False,
+    progress: Callable[[int], None] | None = None,
 ) -> ExportSummary:
-    """Render every frame of every camera into ``out`` (which must be prepared)."""
+    """Render every frame of every camera into ``out`` (which must be prepared).
+
+    ``progress(1)`` is called after each image (frames x cameras in all), for a progress
+    bar; the summary lists what was written.
+    """
     _check_folder_names(rig)
     started = time.perf_counter()
-    rig.save(out / "calibration.toml")
+    rig.save(out / CALIBRATION_NAME)
     points2d, visible = scene_ground_truth(scene, rig)
-    save_ground_truth(out / "ground_truth.npz", scene, rig, points2d, visible)
+    save_ground_truth(out / GROUND_TRUTH_NAME, scene, rig, points2d, visible)
     renderer = StudioRenderer(
         rig, scene.enclosure, pixel_format=pixel_format, noise_seed=scene.seed, cache_cameras=1
     )
@@ -116,7 +142,7 @@ def export_scene(
         folder = out / camera.name
         folder.mkdir(exist_ok=True)
         if overlay:
-            (out / "overlay" / camera.name).mkdir(parents=True, exist_ok=True)
+            (out / OVERLAY_FOLDER / camera.name).mkdir(parents=True, exist_ok=True)
         for f in range(scene.n_frames):
             image = renderer.render(scene, v, f)
             name = f"{f:06d}.png"
@@ -127,6 +153,13 @@ def export_scene(
                 bgr = draw_overlay(
                     to_bgr(image, renderer.pixel_format), points2d[f, v], visible[f, v]
                 )
-                _write_png(out / "overlay" / camera.name / name, bgr)
+                _write_png(out / OVERLAY_FOLDER / camera.name / name, bgr)
+            if progress is not None:
+                progress(1)
         logger.info("rendered %s: %d frames", camera.name, scene.n_frames)
-    return ExportSummary(scene.n_frames, len(rig), time.perf_counter() - started)
+    names = rig.names
+    frames = f"{names[0]}/" if len(names) == 1 else f"{names[0]}/ .. {names[-1]}/"
+    written = (CALIBRATION_NAME, GROUND_TRUTH_NAME, f"{frames} (PNG frames)")
+    if overlay:
+        written += (f"{OVERLAY_FOLDER}/",)
+    return ExportSummary(scene.n_frames, len(rig), time.perf_counter() - started, written)

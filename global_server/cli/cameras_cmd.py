@@ -27,7 +27,7 @@ from acquisition.cameras.protocol import (
     TriggerSource,
 )
 from acquisition.cameras.registry import backend_names, create_backend
-from global_server.cli.errors import CommandError
+from global_server.cli.errors import CommandError, operator_input
 
 log = logging.getLogger(__name__)
 
@@ -153,7 +153,8 @@ def format_summary(serial: str, summary: GrabSummary) -> str:
 def check_camera(args: argparse.Namespace) -> int:
     if args.frames < 2:
         raise CommandError(f"--frames must be at least 2, got {args.frames}")
-    settings = _settings(args)
+    with operator_input():  # CameraSettings range-checks the options
+        settings = _settings(args)
     searched = []
     backends = _backends(args)
     try:

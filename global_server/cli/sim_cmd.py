@@ -5,9 +5,18 @@ from __future__ import annotations
 import argparse
 import pathlib
 
+from global_server.cli.errors import CommandError, operator_input
+from global_server.cli.progress import add_quiet_option, progress_bar
 from inference.geometry.studio_rig import studio_rig
 
 DOWNSCALE_FACTORS = (1, 2, 4, 8)
+# Upper bounds on the counts that allocate: a typo such as --cameras 10**18 must be an
+# error, not a machine swapping until MemoryError. Far beyond any useful run: 62 cameras
+# render ~40 images/s here, so MAX_IMAGES is already about 3.5 hours.
+MAX_CAMERAS = 256
+MAX_FRAMES = 18_000  # ten minutes at 30 Hz
+MAX_IMAGES = 500_000  # frames x cameras
+MAX_SEED = 2**63 - 1  # stored as an int64 in ground_truth.npz
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -27,10 +36,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--cameras",
         default="62",
         metavar="N",
-        help="number of cameras (>= 2; 62 = the paper's rig)",
+        help=f"number of cameras (2..{MAX_CAMERAS}; 62 = the paper's rig)",
     )
-    add("--frames", required=True, metavar="F", help="number of frames at 30 Hz (>= 1)")
-    add("--seed", default="0", metavar="S", help="scene seed (>= 0); same seed, same bytes")
+    add("--frames", required=True, metavar="F", help=f"number of frames at 30 Hz (1..{MAX_FRAMES})")
+    add("--seed", default="0", metavar="S", help="scene seed (0..2**63-1); same seed, same bytes")
     add("--animals", default="1", metavar="A", help="1 or 2 animals")
     add("--pixel-format", default="Mono8", metavar="FORMAT", help="Mono8, BayerRG8 or RGB8")
     add("--fisheye", action="store_true", help="fisheye lenses instead of the 787 px pinhole")
@@ -46,16 +55,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add("--force", action="store_true", help="write into a non-empty DIR")
     add("--out", required=True, type=pathlib.Path, metavar="DIR", help="output folder")
+    add_quiet_option(render)
     render.set_defaults(func=run)
 
 
-def _integer(value: str, option: str, minimum: int) -> int:
+def _integer(value: str, option: str, minimum: int, maximum: int | None = None) -> int:
+    expected = f"an integer >= {minimum}" if maximum is None else f"an integer within {minimum}..{maximum}"
     try:
         number = int(value)
     except ValueError:
-        raise ValueError(f"{option} must be an integer >= {minimum}, got {value!r}") from None
-    if number < minimum:
-        raise ValueError(f"{option} must be an integer >= {minimum}, got {number}")
+        shown = value if len(value) <= 40 else f"{value[:20]}...({len(value)} characters)"
+        raise CommandError(f"{option} must be {expected}, got {shown!r}") from None
+    if number < minimum or (maximum is not None and number > maximum):
+        digits = len(str(abs(number)))
+        shown = str(number) if digits <= 40 else f"a number of {digits} digits"
+        raise CommandError(f"{option} must be {expected}, got {shown}")
     return number
 
 
@@ -67,30 +81,42 @@ def run(args: argparse.Namespace) -> int:
     from acquisition.studio.render import parse_pixel_format, scaled_rig
     from acquisition.studio.scene import simulate_scene
 
-    cameras = _integer(args.cameras, "--cameras", 2)
-    frames = _integer(args.frames, "--frames", 1)
-    seed = _integer(args.seed, "--seed", 0)
+    cameras = _integer(args.cameras, "--cameras", 2, MAX_CAMERAS)
+    frames = _integer(args.frames, "--frames", 1, MAX_FRAMES)
+    seed = _integer(args.seed, "--seed", 0, MAX_SEED)
+    if frames * cameras > MAX_IMAGES:
+        raise CommandError(
+            f"--frames x --cameras must be at most {MAX_IMAGES} images, got {frames} x {cameras} "
+            f"= {frames * cameras}; render shorter runs"
+        )
     animals = _integer(args.animals, "--animals", 1)
     if animals > 2:
-        raise ValueError(f"--animals must be 1 or 2, got {animals}")
+        raise CommandError(f"--animals must be 1 or 2, got {animals}")
     downscale = _integer(args.downscale, "--downscale", 1)
     if downscale not in DOWNSCALE_FACTORS:
-        raise ValueError(
+        raise CommandError(
             f"--downscale must be one of {', '.join(map(str, DOWNSCALE_FACTORS))}, got {downscale}"
         )
-    pixel_format = parse_pixel_format(args.pixel_format)
+    with operator_input():
+        pixel_format = parse_pixel_format(args.pixel_format)
     finishes = {f.value: f for f in WallFinish}
     if args.walls not in finishes:
-        raise ValueError(f"--walls must be one of {', '.join(finishes)}, got {args.walls!r}")
-    prepare_output_folder(args.out, force=args.force)
+        raise CommandError(f"--walls must be one of {', '.join(finishes)}, got {args.walls!r}")
+    with operator_input():  # its refusals are all about the --out the operator gave
+        prepare_output_folder(args.out, force=args.force)
     rig = scaled_rig(studio_rig(cameras, fisheye=args.fisheye), downscale)
     scene = simulate_scene(
         frames, n_animals=animals, seed=seed, enclosure=Enclosure(finish=finishes[args.walls])
     )
-    summary = export_scene(scene, rig, args.out, pixel_format=pixel_format, overlay=args.overlay)
+    with progress_bar(frames * cameras, "rendering", unit="image", quiet=args.quiet) as bar:
+        summary = export_scene(
+            scene, rig, args.out, pixel_format=pixel_format, overlay=args.overlay,
+            progress=bar.update,
+        )
     width, height = rig[0].size
     print(
         f"wrote {summary.frames} frames x {summary.cameras} cameras ({width}x{height} {pixel_format.value}) "
-        f"to {args.out} in {summary.seconds:.1f} s ({summary.frames_per_second:.1f} frames/s)"
+        f"to {args.out} in {summary.seconds:.1f} s ({summary.frames_per_second:.1f} frames/s): "
+        + ", ".join(summary.written)
     )
     return 0

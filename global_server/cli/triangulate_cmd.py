@@ -24,7 +24,7 @@ import zipfile
 
 import numpy as np
 
-from global_server.cli.errors import CommandError
+from global_server.cli.errors import CommandError, operator_input
 from inference.geometry import Rig, TriangulationResult, triangulate
 from inference.geometry.triangulation import DEFAULT_THRESHOLD_PX
 
@@ -159,12 +159,14 @@ def run(args: argparse.Namespace) -> int:
             )
     rig = Rig.load(args.calibration)
     points2d, confidence, names = _load_detections(args.detections)
-    result = triangulate(
-        points2d, rig, confidence, threshold_px=args.threshold_px, camera_names=names
-    )
+    with operator_input():  # triangulate() checks the detections and options against the rig
+        result = triangulate(
+            points2d, rig, confidence, threshold_px=args.threshold_px, camera_names=names
+        )
     points3d, error = result.points3d, result.reprojection_error
     if args.refine:
-        used = rig if names is None else rig.subset(names)
+        with operator_input():
+            used = rig if names is None else rig.subset(names)
         points3d, error = _refine(points2d, used, result, confidence)
     _write_npz(
         args.output,

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from types import FrameType
 from typing import Any
 
-from global_server.cli.errors import CommandError
+from global_server.cli.errors import CommandError, operator_input
 from trigger.factory import GENERATORS, known_devices, open_generator
 from trigger.protocol import TriggerConfig, TriggerError, TriggerGenerator, TriggerStatus
 
@@ -87,7 +87,8 @@ def _open(args: argparse.Namespace) -> TriggerGenerator:
     options: dict[str, Any] = {}
     if args.device in TIMEOUT_OPTION:
         options[TIMEOUT_OPTION[args.device]] = args.timeout
-    return open_generator(args.device, args.port, **options)
+    with operator_input():  # a port given to the sim bus, or none to a serial device
+        return open_generator(args.device, args.port, **options)
 
 
 def _describe(status: TriggerStatus) -> str:
@@ -113,7 +114,8 @@ def _identify(args: argparse.Namespace) -> int:
 
 
 def _start(args: argparse.Namespace) -> int:
-    config = TriggerConfig(rate_hz=args.rate, duty_cycle=args.duty)
+    with operator_input():
+        config = TriggerConfig(rate_hz=args.rate, duty_cycle=args.duty)
     generator = _open(args)
     try:
         generator.configure(config)
