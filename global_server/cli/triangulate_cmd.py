@@ -19,13 +19,13 @@ import difflib
 import os
 import pathlib
 import sys
-import tempfile
 import zipfile
 
 import numpy as np
 
 from global_server.cli.errors import CommandError, operator_input
 from inference.geometry import Rig, TriangulationResult, triangulate
+from inference.geometry.atomic_write import atomic_write
 from inference.geometry.triangulation import DEFAULT_THRESHOLD_PX
 
 DETECTION_KEYS = ("points2d", "confidence", "camera_names")
@@ -139,16 +139,13 @@ def _refine(
 
 
 def _write_npz(path: pathlib.Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write ``path`` whole, exactly under that name (np.savez would append .npz)."""
-    directory = path.parent if str(path.parent) else pathlib.Path(".")
-    fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez(handle, **arrays)
-        os.replace(temporary, path)
-    except BaseException:
-        os.unlink(temporary)
-        raise
+    """Write ``path`` whole, exactly under that name (np.savez would append .npz).
+
+    Through the shared atomic writer: only a regular file is replaced (never ``/dev/null``
+    or a FIFO), the file gets the usual mode, and a missing folder is named plainly.
+    """
+    with atomic_write(path) as handle:
+        np.savez(handle, **arrays)
 
 
 def run(args: argparse.Namespace) -> int:
