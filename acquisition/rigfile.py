@@ -1,4 +1,4 @@
-"""The rig file (``RIG.toml``, DESIGN.md "Rig file"; every key is documented in docs/rig.md).
+"""The rig file (``RIG.toml``, docs/architecture.md; every key is documented in docs/rig.md).
 
 Loaded once into frozen dataclasses; unknown keys, mistyped values, duplicate camera
 names or serials and references to undeclared hosts are :class:`ConfigError`\\ s naming

@@ -1,4 +1,4 @@
-"""Calibration files: TOML, one table per camera (DESIGN.md "Calibration file").
+"""Calibration files: TOML, one table per camera (docs/architecture.md, docs/geometry.md).
 
 The layout aniposelib and Pose2Sim write, so their files load as they are::
 
