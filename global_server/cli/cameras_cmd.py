@@ -28,6 +28,7 @@ from acquisition.cameras.protocol import (
 )
 from acquisition.cameras.registry import backend_names, create_backend
 from global_server.cli.errors import CommandError, operator_input
+from global_server.cli.progress import add_quiet_option, progress_bar
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     check.add_argument("--trigger", choices=sorted(TRIGGERS), default="off", help="off: free-run")
     check.add_argument("--packet-size", type=int, default=None, help="GigE stream packet size, bytes")
     check.add_argument("--timeout-s", type=float, default=5.0, help="longest wait for one frame")
+    add_quiet_option(check)
     check.set_defaults(func=run)
 
 
@@ -182,9 +184,11 @@ def _grab_and_report(camera: Camera, settings: CameraSettings, args: argparse.Na
         records = []
         camera.start()
         try:
-            for _ in range(args.frames):
-                with camera.fetch(args.timeout_s) as frame:
-                    records.append(FrameRecord.of(frame))
+            with progress_bar(args.frames, f"grabbing {serial}", unit="frame", quiet=args.quiet) as bar:
+                for _ in range(args.frames):
+                    with camera.fetch(args.timeout_s) as frame:
+                        records.append(FrameRecord.of(frame))
+                    bar.update(1)
         finally:
             camera.stop()
     except CameraError as exc:
