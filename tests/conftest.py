@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import stat
 
 import pytest
 
@@ -17,6 +18,18 @@ REFERENCE_DATA = REPO / "tests" / "data" / "reference"
 def shared_data() -> pathlib.Path:
     """The in-repository reference data folder (tests/data/reference)."""
     return REFERENCE_DATA
+
+
+@pytest.fixture
+def null_device(tmp_path: pathlib.Path) -> pathlib.Path:
+    """A character device to aim an output at. As root, a null device of the test's own (so
+    a regression could never replace the real /dev/null, which every process needs);
+    otherwise /dev/null itself, which a non-root process cannot replace."""
+    if os.geteuid() != 0:
+        return pathlib.Path("/dev/null")
+    node = tmp_path / "null"
+    os.mknod(node, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+    return node
 
 
 # --- CI: a missing transport must not pass as a green run --------------------------------

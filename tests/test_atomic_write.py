@@ -102,12 +102,14 @@ def test_only_a_regular_file_is_replaced(tmp_path: pathlib.Path, kind: str) -> N
     assert {p.name for p in tmp_path.iterdir()} <= {"out", "real"}
 
 
-def test_dev_null_is_never_replaced() -> None:
+def test_a_device_node_is_never_replaced(null_device: pathlib.Path) -> None:
     # Run as root, os.replace would turn the device node into a regular file.
-    before = os.lstat("/dev/null")
-    with pytest.raises(OutputPathError, match=r"^cannot write '/dev/null': it exists and is a character device; an output replaces only a regular file$"):
-        write_bytes_atomic("/dev/null", b"x")
-    after = os.lstat("/dev/null")
+    node = null_device
+    before = os.lstat(node)
+    message = f"cannot write {str(node)!r}: it exists and is a character device; an output replaces only a regular file"
+    with pytest.raises(OutputPathError, match=f"^{re.escape(message)}$"):
+        write_bytes_atomic(node, b"x")
+    after = os.lstat(node)
     assert stat.S_ISCHR(after.st_mode) and after.st_rdev == before.st_rdev
 
 
@@ -115,7 +117,7 @@ def test_a_predictable_temporary_name_is_not_followed(tmp_path: pathlib.Path) ->
     victim = tmp_path / "victim"
     victim.write_text("precious")
     target = tmp_path / "out.npz"
-    for name in (f"{target}.tmp-{os.getpid()}", f"{target}.tmp", f".{target.name}.tmp"):
-        os.symlink(victim, name)
+    for name in (f"{target.name}.tmp-{os.getpid()}", f"{target.name}.tmp", f".{target.name}.tmp"):
+        os.symlink(victim, tmp_path / name)
     write_bytes_atomic(target, b"data")
     assert victim.read_text() == "precious" and target.read_bytes() == b"data"

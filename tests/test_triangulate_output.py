@@ -31,15 +31,18 @@ def _run(inputs, output, capsys) -> tuple[int, str]:
     return status, capsys.readouterr().err
 
 
-def test_dev_null_is_not_replaced(inputs, capsys: pytest.CaptureFixture[str]) -> None:
-    before = os.lstat("/dev/null")
-    status, err = _run(inputs, "/dev/null", capsys)
+def test_a_device_node_is_not_replaced(inputs, null_device: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # `-o /dev/null` as root used to replace the device node with a regular file; the test
+    # aims at a null device of its own when root, so a regression cannot break /dev/null.
+    node = null_device
+    before = os.lstat(node)
+    status, err = _run(inputs, node, capsys)
     assert status == 2
     assert err == (
-        "oms triangulate: error: cannot write '/dev/null': it exists and is a character device; "
+        f"oms triangulate: error: cannot write {str(node)!r}: it exists and is a character device; "
         "an output replaces only a regular file\n"
     )
-    after = os.lstat("/dev/null")
+    after = os.lstat(node)
     assert stat.S_ISCHR(after.st_mode) and after.st_rdev == before.st_rdev
 
 
