@@ -32,7 +32,8 @@ from acquisition.cameras.protocol import (
     TriggerSource,
 )
 from acquisition.cameras.registry import backend_names, create_backend
-from global_server.cli.errors import CommandError
+from global_server.cli.errors import CommandError, operator_input
+from global_server.cli.progress import add_quiet_option, progress_bar
 from trigger.protocol import TriggerConfig
 from trigger.sim_bus import SimulatedTriggerBus
 
@@ -64,6 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     check.add_argument("--trigger", choices=sorted(TRIGGERS), default="off", help="off: free-run")
     check.add_argument("--packet-size", type=int, default=None, help="GigE stream packet size, bytes")
     check.add_argument("--timeout-s", type=float, default=5.0, help="longest wait for one frame")
+    add_quiet_option(check)
     check.set_defaults(func=run)
 
 
@@ -184,10 +186,8 @@ def check_camera(args: argparse.Namespace) -> int:
     for option, value, unit in (("--rate-hz", args.rate_hz, "Hz"), ("--timeout-s", args.timeout_s, "seconds")):
         if not (math.isfinite(value) and value > 0):
             raise CommandError(f"{option} must be a finite number of {unit} > 0, got {value!r}")
-    try:
+    with operator_input():  # CameraSettings range-checks the options
         settings = _settings(args)
-    except ValueError as exc:  # CameraSettings names the setting and the value
-        raise CommandError(str(exc)) from exc
     searched = []
     with _sim_trigger(args) as bus:
         backends = _backends(args, bus)
@@ -223,9 +223,11 @@ def _grab_and_report(
             bus.arm()
             bus.start()
         try:
-            for _ in range(args.frames):
-                with camera.fetch(args.timeout_s) as frame:
-                    records.append(FrameRecord.of(frame))
+            with progress_bar(args.frames, f"grabbing {serial}", unit="frame", quiet=args.quiet) as bar:
+                for _ in range(args.frames):
+                    with camera.fetch(args.timeout_s) as frame:
+                        records.append(FrameRecord.of(frame))
+                    bar.update(1)
         finally:
             if bus is not None:
                 bus.stop()

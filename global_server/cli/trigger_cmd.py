@@ -18,7 +18,7 @@ import threading
 from collections.abc import Callable
 from types import FrameType
 
-from global_server.cli.errors import CommandError
+from global_server.cli.errors import CommandError, operator_input
 from trigger.factory import GENERATORS, known_devices, open_generator
 from trigger.protocol import TriggerConfig, TriggerError, TriggerGenerator, TriggerStatus
 from trigger.sim_bus import SimulatedTriggerBus
@@ -121,7 +121,8 @@ def _open(args: argparse.Namespace) -> TriggerGenerator:
         raise CommandError(f"--device {args.device} needs --port, e.g. /dev/ttyUSB0 or socket://host:port")
     if not serial and args.timeout is not None:
         raise CommandError(f"--device {args.device} takes no --timeout (it answers at once)")
-    return open_generator(args.device, args.port, timeout_s=args.timeout)
+    with operator_input():  # e.g. a port that cannot be opened as given
+        return open_generator(args.device, args.port, timeout_s=args.timeout)
 
 
 def _describe(status: TriggerStatus) -> str:
@@ -147,10 +148,8 @@ def _identify(args: argparse.Namespace) -> int:
 
 
 def _start(args: argparse.Namespace) -> int:
-    try:
+    with operator_input():
         config = TriggerConfig(rate_hz=args.rate, duty_cycle=args.duty)
-    except ValueError as exc:  # names the setting and the value
-        raise CommandError(str(exc)) from exc
     generator = _open(args)
     try:
         # configure stops a running generator first: start while running is a restart
