@@ -1,0 +1,583 @@
+"""The ring-buffer writer: one per camera (``CameraWriter``) or per session (``SessionWriter``).
+
+Called from the daemon's encode-pool threads: ``write_frame`` encodes and checksums in
+the calling thread, then commits under the camera's lock (record write, then its index
+entry, then the live counters). A returned :class:`Commit` is the acknowledgement: the
+record is intact after a ``kill -9`` of the writer from then on, and after a power loss
+once ``synced_seq`` has passed its seq (``wait_durable``); a background thread syncs
+every ``sync_interval_s``. Gap records (missed pulse, transport loss) are the caller's
+to write, one per trigger index.
+"""
+
+from __future__ import annotations
+
+import enum
+import errno
+import json
+import logging
+import mmap
+import os
+import pathlib
+import threading
+import time
+import uuid
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from acquisition.rig_model import Encoding, StorageMode
+from acquisition.storage.checksum import payload_checksum
+from acquisition.storage.codecs import Encoder
+from acquisition.storage.format import (
+    BLOCK,
+    ENTRY_DTYPE,
+    FORMAT_VERSION,
+    NONE_I64,
+    PIXEL_FORMAT_CODES,
+    RECORD_HEADER_BYTES,
+    RECORD_HEADER_DTYPE,
+    RECORD_MAGIC,
+    STATUS_CODES,
+    EncodingCode,
+    EntryKind,
+    checked,
+    encode_name,
+    round_up,
+    seal,
+)
+from acquisition.storage.recovery import RecoveryReport, recover
+from acquisition.storage.ring_files import RingFiles, VolumeFull, create_files, mount_point
+from acquisition.storage.session_folder import (
+    RECOVERY_LOG,
+    camera_folder,
+    new_manifest,
+    read_archive_mark,
+    read_manifest,
+    write_json_atomically,
+)
+
+log = logging.getLogger(__name__)
+
+ENCODING_CODES = {
+    Encoding.RAW: EncodingCode.RAW,
+    Encoding.JPEG: EncodingCode.JPEG,
+    Encoding.LOSSLESS: EncodingCode.ZSTD_ROWDELTA,
+}
+DEFAULT_INDEX_ENTRIES = 1 << 19  # 4.85 h at 30 Hz
+CHANNELS = {"Mono8": 1, "BayerRG8": 1, "RGB8": 3}
+
+
+class GapKind(enum.Enum):
+    MISSED_PULSE = "missed_pulse"  # no exposure for this trigger index at this camera
+    TRANSPORT_LOSS = "transport_loss"  # exposed, but the frame never reached the host intact
+
+
+GAP_ENTRY_KINDS = {GapKind.MISSED_PULSE: EntryKind.MISSED_PULSE, GapKind.TRANSPORT_LOSS: EntryKind.TRANSPORT_LOSS}
+
+
+class WriterState(enum.Enum):
+    OPEN = "open"
+    STOPPED_FULL = "stopped_full"  # record mode ran out of unarchived space: refuses writes
+    CLOSED = "closed"
+
+
+class RecordingFull(OSError):
+    """Record mode: the ring holds only unarchived frames; the camera's recording stopped."""
+
+
+class WriterClosed(RuntimeError):
+    """A write after ``close()`` or after the camera's recording stopped."""
+
+
+@dataclass(frozen=True)
+class FrameMeta:
+    """What the daemon knows of one frame. Pixel format and status take the values of
+    ``acquisition.cameras.protocol.PixelFormat`` / ``FrameStatus`` (the enums or their values)."""
+
+    camera: str
+    trigger_index: int
+    device_frame_id: int | None
+    device_timestamp_ns: int | None
+    host_receive_ns: int
+    width: int
+    height: int
+    pixel_format: Any  # PixelFormat or its value, e.g. "Mono8"
+    stride: int  # bytes per row as delivered (the stored payload's rows are contiguous)
+    status: Any = "complete"  # FrameStatus or its value
+
+
+@dataclass(frozen=True)
+class Commit:
+    """The acknowledgement of one committed record."""
+
+    camera: str
+    seq: int
+    trigger_index: int
+    kind: EntryKind
+    offset: int  # logical offset in the ring (0 for gaps)
+    length: int  # bytes the record occupies (0 for gaps)
+    committed_ns: int  # time.monotonic_ns() at commit
+
+
+@dataclass(frozen=True)
+class RingConfig:
+    mode: StorageMode = StorageMode.RECORD
+    encoding: Encoding = Encoding.JPEG
+    jpeg_quality: int = 90
+    ring_bytes: int = 64 << 30  # data area per camera
+    index_entries: int = DEFAULT_INDEX_ENTRIES
+    block: int = BLOCK
+    sync_interval_s: float = 0.5  # what a power loss can lose at most
+    warn_fill: float = 0.9  # record mode: warn when this share of the ring is unarchived
+    direct_io: bool = True  # O_DIRECT where the file system takes it
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.mode, StorageMode):
+            raise ValueError(f"mode must be a StorageMode, got {self.mode!r}")
+        if not isinstance(self.encoding, Encoding):
+            raise ValueError(f"encoding must be an Encoding, got {self.encoding!r}")
+        if not self.sync_interval_s > 0:
+            raise ValueError(f"sync_interval_s must be > 0, got {self.sync_interval_s!r}")
+        if not 0 < self.warn_fill <= 1:
+            raise ValueError(f"warn_fill must be within (0, 1], got {self.warn_fill!r}")
+
+
+@dataclass(frozen=True)
+class WriterStatus:
+    camera: str
+    state: WriterState
+    mode: StorageMode
+    encoding: Encoding
+    direct_io: bool
+    frames: int  # committed by this writer since it opened
+    gaps: int
+    next_seq: int
+    synced_seq: int
+    fill: float  # record mode: unarchived share of the ring; ring mode: share used
+    capacity_bytes: int
+    newest_trigger: int | None
+    last_error: str | None
+
+
+def _value(x: Any) -> str:
+    return x.value if isinstance(x, enum.Enum) else x
+
+
+def _i64(x: int | None) -> int:
+    return NONE_I64 if x is None else int(x)
+
+
+def expected_shape(pixel_format: str, width: int, height: int) -> tuple[int, ...]:
+    if pixel_format in ("Mono12p", "BayerRG12p"):
+        return (width * height * 3 // 2,)
+    channels = CHANNELS[pixel_format]
+    return (height, width) if channels == 1 else (height, width, channels)
+
+
+def stored_stride(pixel_format: str, width: int) -> int:
+    if pixel_format in ("Mono12p", "BayerRG12p"):
+        return width * 3 // 2
+    return width * CHANNELS[pixel_format]
+
+
+class CameraWriter:
+    """The writer of one camera's ring. Use :meth:`create` or :meth:`open` (after a crash)."""
+
+    def __init__(self, session: pathlib.Path, camera: str, config: RingConfig, files: RingFiles,
+                 recovery: RecoveryReport) -> None:
+        self.session = pathlib.Path(session)
+        self.camera = camera
+        self.config = config
+        self.files = files
+        self.recovery = recovery
+        self._name = encode_name(camera)
+        self._session_bytes = files.session_id.bytes
+        self._encoding = ENCODING_CODES[config.encoding]
+        self._lock = threading.Lock()
+        self._synced = threading.Condition()
+        self._local = threading.local()
+        self._state = WriterState.OPEN
+        self._last_error: str | None = None
+        self._next_seq = recovery.next_seq
+        self._head = recovery.head
+        self._newest = recovery.newest_trigger
+        self._frames = 0
+        self._gaps = 0
+        self._warned = False
+        self._mark = read_archive_mark(files.folder)
+        self._mark_checked = time.monotonic()
+        self._buffer = mmap.mmap(-1, round_up(RECORD_HEADER_BYTES + 1, BLOCK))
+        self._fd, self.direct_io = self._open_data_fd()
+        live = files.live
+        live["next_seq"], live["head"], live["writer_pid"] = self._next_seq, self._head, os.getpid()
+        live["newest_trigger"] = _i64(self._newest)
+        self._synced_seq = int(live["synced_seq"][0])
+        self._stop = threading.Event()
+        self.sync()  # the recovered state is the first sync point
+        self._syncer = threading.Thread(target=self._sync_loop, name=f"ring-sync-{camera}", daemon=True)
+        self._syncer.start()
+
+    # --- opening ---------------------------------------------------------------------
+    @classmethod
+    def create(cls, session: pathlib.Path, camera: str, session_id: uuid.UUID,
+               config: RingConfig) -> CameraWriter:
+        folder = camera_folder(session, camera)
+        if folder.exists():
+            raise FileExistsError(f"{folder}: exists already (a session's recorded data is never replaced)")
+        create_files(folder, camera, session_id, capacity_bytes=config.ring_bytes,
+                     index_entries=config.index_entries, block=config.block)
+        files = RingFiles(folder, writable=True)
+        return cls(session, camera, config, files, recover(files))
+
+    @classmethod
+    def open(cls, session: pathlib.Path, camera: str, config: RingConfig) -> CameraWriter:
+        """Reopen after a stop or a crash: recover, drop torn records, log the report."""
+        files = RingFiles(camera_folder(session, camera), writable=True)
+        try:
+            report = recover(files)
+            for slot in report.dropped_slots:
+                files.entries[slot] = np.zeros((), ENTRY_DTYPE)
+            with open(files.folder / RECOVERY_LOG, "a", encoding="utf-8") as handle:
+                handle.write(json.dumps({"reopened_ns": time.time_ns(), **report.as_dict()}) + "\n")
+        except BaseException:
+            files.close()
+            raise
+        (log.info if report.clean else log.warning)("ring reopened: %s", report.summary())
+        return cls(session, camera, config, files, report)
+
+    def _open_data_fd(self) -> tuple[int, bool]:
+        if self.config.direct_io and self.files.block % BLOCK == 0 and hasattr(os, "O_DIRECT"):
+            try:
+                fd = os.open(self.files.data_path, os.O_WRONLY | os.O_DIRECT)
+            except OSError as exc:
+                if exc.errno != errno.EINVAL:
+                    raise
+            else:
+                try:  # some file systems open with O_DIRECT and refuse the write: probe
+                    header = os.pread(self.files.data_fd, BLOCK, 0)
+                    self._ensure_buffer(BLOCK)
+                    self._buffer[:BLOCK] = header
+                    os.pwrite(fd, memoryview(self._buffer)[:BLOCK], 0)
+                    return fd, True
+                except OSError as exc:
+                    os.close(fd)
+                    if exc.errno != errno.EINVAL:
+                        raise
+            log.warning("O_DIRECT is not supported on volume %s: camera %s writes through the page cache",
+                        mount_point(self.files.folder), self.camera)
+        return os.open(self.files.data_path, os.O_WRONLY), False
+
+    def _ensure_buffer(self, size: int) -> None:
+        if len(self._buffer) < size:
+            self._buffer.close()
+            self._buffer = mmap.mmap(-1, round_up(size, 1 << 20))
+
+    # --- writing ---------------------------------------------------------------------
+    def _encoder(self) -> Encoder:
+        encoder = getattr(self._local, "encoder", None)
+        if encoder is None:
+            encoder = self._local.encoder = Encoder(self._encoding, jpeg_quality=self.config.jpeg_quality)
+        return encoder
+
+    def write_frame(self, meta: FrameMeta, image: np.ndarray) -> Commit:
+        """Encode, checksum and commit one frame; thread-safe. Raises ValueError on bad
+        metadata, RecordingFull when record mode has no unarchived space left."""
+        pixel_format = _value(meta.pixel_format)
+        status = _value(meta.status)
+        self._check_meta(meta, pixel_format, status, image)
+        payload, rows = self._encoder().encode(image, pixel_format)
+        header = np.zeros(1, RECORD_HEADER_DTYPE)
+        stride = stored_stride(pixel_format, meta.width)  # the payload's rows are contiguous
+        header[0] = (
+            RECORD_MAGIC, FORMAT_VERSION, RECORD_HEADER_BYTES, 0, int(meta.trigger_index),
+            _i64(meta.device_frame_id), _i64(meta.device_timestamp_ns), int(meta.host_receive_ns),
+            meta.width, meta.height, stride, PIXEL_FORMAT_CODES[pixel_format], int(self._encoding),
+            STATUS_CODES[status], rows, len(payload), payload_checksum(payload), self._session_bytes,
+            self._name, b"", 0,
+        )
+        return self._commit(int(meta.trigger_index), EntryKind.FRAME, int(meta.host_receive_ns), header, payload)
+
+    def write_gap(self, trigger_index: int, kind: GapKind, host_receive_ns: int) -> Commit:
+        """Record that ``trigger_index`` has no frame at this camera, and why."""
+        if not isinstance(kind, GapKind):
+            raise ValueError(f"gap kind must be a GapKind, got {kind!r}")
+        self._check_trigger(trigger_index)
+        return self._commit(int(trigger_index), GAP_ENTRY_KINDS[kind], int(host_receive_ns), None, b"")
+
+    def _check_trigger(self, trigger_index: int) -> None:
+        if isinstance(trigger_index, bool) or not isinstance(trigger_index, int | np.integer) or trigger_index < 0:
+            raise ValueError(f"camera {self.camera}: trigger index must be an integer >= 0, got {trigger_index!r}")
+
+    def _check_meta(self, meta: FrameMeta, pixel_format: str, status: str, image: np.ndarray) -> None:
+        if meta.camera != self.camera:
+            raise ValueError(f"frame of camera {meta.camera!r} given to the writer of camera {self.camera!r}")
+        self._check_trigger(meta.trigger_index)
+        if pixel_format not in PIXEL_FORMAT_CODES:
+            raise ValueError(f"camera {self.camera}: unknown pixel format {pixel_format!r}, expected one of {sorted(PIXEL_FORMAT_CODES)}")
+        if status not in STATUS_CODES:
+            raise ValueError(f"camera {self.camera}: unknown frame status {status!r}, expected one of {sorted(STATUS_CODES)}")
+        shape = expected_shape(pixel_format, meta.width, meta.height)
+        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.shape != shape:
+            got = f"{image.shape} {image.dtype}" if isinstance(image, np.ndarray) else type(image).__name__
+            raise ValueError(f"camera {self.camera}: a {meta.width}x{meta.height} {pixel_format} frame must be a {shape} uint8 array, got {got}")
+
+    def _commit(self, trigger: int, kind: EntryKind, host_ns: int, header: np.ndarray | None,
+                payload: memoryview | bytes) -> Commit:
+        with self._lock:
+            if self._state is not WriterState.OPEN:
+                raise WriterClosed(self._last_error or f"camera {self.camera}: the writer is closed")
+            slot = trigger % self.files.index_entries
+            self._check_slot(trigger, slot)
+            seq = self._next_seq
+            offset = length = 0
+            if header is not None:
+                length = round_up(RECORD_HEADER_BYTES + len(payload), self.files.block)
+                offset = self._allocate(length)
+                header["seq"] = seq
+                seal(header)
+                self._ensure_buffer(length)
+                buffer = self._buffer
+                buffer[:RECORD_HEADER_BYTES] = header.tobytes()
+                end = RECORD_HEADER_BYTES + len(payload)
+                buffer[RECORD_HEADER_BYTES:end] = payload
+                buffer[end:length] = bytes(length - end)
+                written = os.pwrite(self._fd, memoryview(buffer)[:length], self.files.physical(offset))
+                if written != length:
+                    raise OSError(errno.EIO, f"{self.files.data_path}: short write ({written} of {length} bytes)")
+            entry = np.zeros(1, ENTRY_DTYPE)
+            entry[0] = (seq, trigger, int(kind), offset, length, host_ns,
+                        int(header["payload_xxh3"][0]) if header is not None else 0, 0)
+            self.files.entries[slot : slot + 1] = seal(entry)
+            self._next_seq = seq + 1
+            if header is not None:
+                self._head = offset + length
+                self._frames += 1
+            else:
+                self._gaps += 1
+            self._newest = trigger if self._newest is None else max(self._newest, trigger)
+            live = self.files.live
+            live["head"], live["newest_trigger"], live["next_seq"] = self._head, self._newest, seq + 1
+            return Commit(self.camera, seq, trigger, kind, offset, length, time.monotonic_ns())
+
+    def _check_slot(self, trigger: int, slot: int) -> None:
+        old = self.files.entries[slot : slot + 1]
+        if old["seq"][0] == 0 or old["check"][0] != checked(old)[0]:
+            return
+        held = int(old["trigger_index"][0])
+        if held == trigger:
+            raise ValueError(f"camera {self.camera}: trigger index {trigger} is already written (seq {int(old['seq'][0])})")
+        if held > trigger:
+            raise ValueError(
+                f"camera {self.camera}: trigger index {trigger} is older than the index keeps "
+                f"({self.files.index_entries} entries; its slot holds trigger index {held})"
+            )
+        if self.config.mode is StorageMode.RECORD and int(old["seq"][0]) >= self._archive_mark(force=True).seq:
+            self._stop_full(f"its index ({self.files.index_entries} entries) holds trigger index {held}, not yet archived")
+
+    def _archive_mark(self, *, force: bool = False):
+        now = time.monotonic()
+        if force or now - self._mark_checked > 1.0:
+            self._mark = read_archive_mark(self.files.folder)
+            self._mark_checked = now
+        return self._mark
+
+    def _allocate(self, length: int) -> int:
+        capacity = self.files.capacity_bytes
+        if length > capacity:
+            raise ValueError(f"camera {self.camera}: a record of {length} bytes is larger than the ring ({capacity} bytes)")
+        offset = self._head
+        if offset % capacity + length > capacity:
+            offset = round_up(offset, capacity)  # records never straddle the end: next lap
+        if self.config.mode is StorageMode.RECORD:
+            fill = (offset + length - self._archive_mark().end) / capacity
+            if fill > self.config.warn_fill or fill > 1:
+                fill = (offset + length - self._archive_mark(force=True).end) / capacity
+            if fill > 1:
+                self._stop_full(f"{capacity} bytes of ring hold frames not yet archived")
+            if fill >= self.config.warn_fill and not self._warned:
+                self._warned = True
+                log.warning("camera %s: ring %s is %.0f %% full of unarchived frames (record mode stops at 100 %%; "
+                            "run oms archive)", self.camera, self.files.data_path, 100 * fill)
+            elif fill < self.config.warn_fill:
+                self._warned = False
+        return offset
+
+    def _stop_full(self, why: str) -> None:
+        volume = mount_point(self.files.folder)
+        free = os.statvfs(volume)
+        free_bytes = free.f_bavail * free.f_frsize
+        self._state = WriterState.STOPPED_FULL
+        self._last_error = (
+            f"camera {self.camera}: ring {self.files.data_path} on volume {volume} is full in record mode "
+            f"({why}; {free_bytes} bytes ({free_bytes / 1e9:.2f} GB) free on the volume); "
+            f"recording of this camera stopped: archive the session (oms archive) to free ring space"
+        )
+        log.error("%s", self._last_error)
+        raise RecordingFull(errno.ENOSPC, self._last_error)
+
+    # --- syncing, status, closing ----------------------------------------------------
+    def _sync_loop(self) -> None:
+        while not self._stop.wait(self.config.sync_interval_s):
+            try:
+                self.sync()
+            except OSError as exc:  # reported in status; the next interval tries again
+                self._last_error = f"camera {self.camera}: sync failed: {exc}"
+                log.error("%s", self._last_error)
+
+    def sync(self) -> int:
+        """fdatasync data and index; returns the seq below which every record is durable."""
+        with self._lock:
+            upto = self._next_seq
+            fd, index_fd = self._fd, self.files.index_fd
+        if fd < 0:
+            return self._synced_seq
+        os.fdatasync(fd)
+        os.fdatasync(index_fd)
+        with self._synced:
+            if upto > self._synced_seq:
+                self._synced_seq = upto
+                if self.files.live is not None:
+                    self.files.live["synced_seq"] = upto
+            self._synced.notify_all()
+        return self._synced_seq
+
+    def wait_durable(self, seq: int, timeout_s: float) -> bool:
+        """Block until record ``seq`` is synced (True) or the timeout passes (False)."""
+        with self._synced:
+            return self._synced.wait_for(lambda: self._synced_seq > seq, timeout_s)
+
+    def status(self) -> WriterStatus:
+        with self._lock:
+            capacity = self.files.capacity_bytes
+            used = self._head - (self._mark.end if self.config.mode is StorageMode.RECORD else max(self._head - capacity, 0))
+            return WriterStatus(
+                self.camera, self._state, self.config.mode, self.config.encoding, self.direct_io,
+                self._frames, self._gaps, self._next_seq, self._synced_seq, min(used / capacity, 1.0),
+                capacity, self._newest, self._last_error,
+            )
+
+    def close(self) -> None:
+        """Final sync, then release the files; idempotent."""
+        if self._state is WriterState.CLOSED:
+            return
+        self._stop.set()
+        self._syncer.join()
+        try:
+            self.sync()
+        finally:
+            with self._lock:
+                self._state = WriterState.CLOSED
+                os.close(self._fd)
+                self._fd = -1
+                self.files.close()
+                self._buffer.close()
+
+    def __enter__(self) -> CameraWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """One camera of a new session; ``None`` fields take the session's RingConfig."""
+
+    name: str
+    ring_bytes: int | None = None
+    index_entries: int | None = None
+
+
+@dataclass
+class SessionWriter:
+    """The writers of every camera of one session folder, and its manifest."""
+
+    folder: pathlib.Path
+    session_id: uuid.UUID
+    writers: dict[str, CameraWriter] = field(default_factory=dict)
+
+    @classmethod
+    def create(cls, folder: pathlib.Path, cameras: Sequence[CameraSpec | str], config: RingConfig, *,
+               session_id: uuid.UUID | None = None, manifest: dict[str, Any] | None = None) -> SessionWriter:
+        """Make the session folder, preallocate every camera's ring, write the manifest.
+        Raises VolumeFull (naming the volume and its free space) before any frame is taken."""
+        folder = pathlib.Path(folder)
+        specs = [CameraSpec(c) if isinstance(c, str) else c for c in cameras]
+        names = [s.name for s in specs]
+        if not specs or len(set(names)) != len(names):
+            raise ValueError(f"a session needs one or more cameras with distinct names, got {names}")
+        if folder.exists() and any(folder.iterdir()):
+            raise FileExistsError(f"{folder}: not empty (a new session needs a new folder)")
+        session_id = session_id or uuid.uuid4()
+        folder.mkdir(parents=True, exist_ok=True)
+        session = cls(folder, session_id)
+        try:
+            entries = []
+            for spec in specs:
+                camera_config = replace(
+                    config,
+                    ring_bytes=spec.ring_bytes or config.ring_bytes,
+                    index_entries=spec.index_entries or config.index_entries,
+                )
+                session.writers[spec.name] = CameraWriter.create(folder, spec.name, session_id, camera_config)
+                entries.append({"name": spec.name, "ring_bytes": camera_config.ring_bytes,
+                                "index_entries": camera_config.index_entries, "block": camera_config.block})
+            write_json_atomically(folder / "manifest.json", new_manifest(
+                session_id, entries, mode=config.mode.value, encoding=config.encoding.value,
+                jpeg_quality=config.jpeg_quality, sync_interval_s=config.sync_interval_s, **(manifest or {})))
+        except BaseException:
+            session.close()
+            raise
+        return session
+
+    @classmethod
+    def open(cls, folder: pathlib.Path, config: RingConfig) -> SessionWriter:
+        """Reopen a session after a stop or crash (recovery runs per camera)."""
+        manifest = read_manifest(folder)
+        session = cls(pathlib.Path(folder), manifest.session_id)
+        try:
+            for name in manifest.cameras:
+                session.writers[name] = CameraWriter.open(folder, name, config)
+        except BaseException:
+            session.close()
+            raise
+        return session
+
+    def camera(self, name: str) -> CameraWriter:
+        try:
+            return self.writers[name]
+        except KeyError:
+            raise ValueError(f"session {self.folder} has no camera {name!r} (it has {sorted(self.writers)})") from None
+
+    def write_frame(self, meta: FrameMeta, image: np.ndarray) -> Commit:
+        return self.camera(meta.camera).write_frame(meta, image)
+
+    def write_gap(self, camera: str, trigger_index: int, kind: GapKind, host_receive_ns: int) -> Commit:
+        return self.camera(camera).write_gap(trigger_index, kind, host_receive_ns)
+
+    def status(self) -> dict[str, WriterStatus]:
+        return {name: writer.status() for name, writer in self.writers.items()}
+
+    def close(self) -> None:
+        errors = []
+        for writer in self.writers.values():
+            try:
+                writer.close()
+            except OSError as exc:
+                errors.append(exc)
+        if errors:
+            raise errors[0]
+
+    def __enter__(self) -> SessionWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+__all__ = [
+    "CameraSpec", "CameraWriter", "Commit", "FrameMeta", "GapKind", "RecordingFull", "RingConfig",
+    "SessionWriter", "VolumeFull", "WriterClosed", "WriterState", "WriterStatus",
+]
