@@ -1,0 +1,7 @@
+"""The live tap: each camera's newest raw frames in shared memory, for live-pose workers."""
+
+from acquisition.livetap.layout import tap_name
+from acquisition.livetap.reader import LiveTapReader, TapFrame, TapState
+from acquisition.livetap.writer import LiveTapWriter
+
+__all__ = ["LiveTapReader", "LiveTapWriter", "TapFrame", "TapState", "tap_name"]
