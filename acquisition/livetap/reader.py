@@ -8,6 +8,7 @@ returns checked private pixels instead.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import mmap
 import os
@@ -177,10 +178,8 @@ class LiveTapReader:
         for tap in self._taps.values():
             tap.slots = []
             tap.header = tap.memory = None
-            try:
+            with contextlib.suppress(BufferError):  # a caller still holds a zero-copy view: unmapped at exit
                 tap.map.close()
-            except BufferError:  # a caller still holds a zero-copy view: unmapped at exit
-                pass
         self._taps = {}
 
     def __enter__(self) -> LiveTapReader:

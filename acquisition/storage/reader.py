@@ -137,7 +137,7 @@ class CameraReader:
             return Record(self.camera, k, kind, seq, host_receive_ns=int(entry["host_receive_ns"]))
         offset, length = int(entry["offset"]), int(entry["length"])
         read = self.files.read_record(offset, length, payload=payload)
-        if self._overwritten(offset):
+        if self.overwritten(offset):
             return Record(self.camera, k, RecordKind.OVERWRITTEN, seq, detail="the ring has wrapped over it")
         header = read.header
         if header is None or int(header["seq"]) != seq or int(header["trigger_index"]) != k:
@@ -145,7 +145,7 @@ class CameraReader:
         if payload and read.payload is None:
             return Record(self.camera, k, RecordKind.CORRUPT, seq, detail="payload cut short")
         if payload and verify and payload_checksum(read.payload) != int(header["payload_xxh3"]):
-            if self._overwritten(offset):
+            if self.overwritten(offset):
                 return Record(self.camera, k, RecordKind.OVERWRITTEN, seq, detail="the ring has wrapped over it")
             return Record(self.camera, k, RecordKind.CORRUPT, seq, detail="payload checksum mismatch")
         return Record(
@@ -162,7 +162,7 @@ class CameraReader:
             payload=read.payload,
         )
 
-    def _overwritten(self, offset: int) -> bool:
+    def overwritten(self, offset: int) -> bool:
         if self.files.layout is not Layout.RING:
             return False
         return offset < int(self.files.live["head"][0]) - self.files.capacity_bytes

@@ -6,6 +6,7 @@ read-only and ``pread`` the data file: nothing they do takes a lock the writer w
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import mmap
 import os
@@ -215,10 +216,8 @@ class RingFiles:
             self.entries = None
             self.live = None
         if getattr(self, "_map", None) is not None:
-            try:
+            with contextlib.suppress(BufferError):  # a caller still holds a view; the OS unmaps at exit
                 self._map.close()
-            except BufferError:  # a caller still holds a view; the OS unmaps at exit
-                pass
             self._map = None
         if getattr(self, "_index_file", None) is not None:
             self._index_file.close()

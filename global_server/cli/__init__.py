@@ -23,6 +23,9 @@ COMMAND_MODULES = (
     "global_server.cli.sim_cmd",
     "global_server.cli.cameras_cmd",
     "global_server.cli.trigger_cmd",
+    "global_server.cli.session_cmd",
+    "global_server.cli.archive_cmd",
+    "global_server.cli.export_cmd",
 )
 
 EXIT_USER_ERROR = 2
