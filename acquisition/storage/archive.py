@@ -131,7 +131,7 @@ def archive_camera(source_dir: pathlib.Path, dest: pathlib.Path, camera: str,
                 break
             batch: list[np.void] = []
             last_source_end = mark.end
-            for entry in todo:
+            for position, entry in enumerate(todo):
                 kind = EntryKind(int(entry["kind"]))
                 copy = entry.copy()
                 keep = True
@@ -151,16 +151,18 @@ def archive_camera(source_dir: pathlib.Path, dest: pathlib.Path, camera: str,
                         batch.append(row[0])
                 done_seq = int(entry["seq"])
                 progress(1)
-                if len(batch) >= BATCH_RECORDS or entry is todo[-1]:
+                if len(batch) >= BATCH_RECORDS or position == todo.size - 1:
                     _flush_and_verify(target, fd, batch)
                     target.live["next_seq"], target.live["head"] = done_seq + 1, head
                     target.live["synced_seq"] = done_seq + 1
                     mark = ArchiveMark(done_seq + 1, last_source_end, str(dest))
                     write_archive_mark(reader.files.folder, mark)
                     batch = []
-        if todo.size == 0 and done_seq >= 1:
-            _flush_and_verify(target, fd, [])
-            target.live["next_seq"], target.live["head"], target.live["synced_seq"] = done_seq + 1, head, done_seq + 1
+        if done_seq + 1 > mark.seq:  # resumed after the copy was verified but before the mark
+            entries = reader.committed_entries()
+            done = entries[(entries["seq"] <= done_seq) & (entries["kind"] == EntryKind.FRAME)]
+            end = int((done["offset"] + done["length"]).max()) if done.size else 0
+            write_archive_mark(reader.files.folder, ArchiveMark(done_seq + 1, max(end, mark.end), str(dest)))
     finally:
         os.close(fd)
         target.close()

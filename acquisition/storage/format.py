@@ -89,7 +89,7 @@ INDEX_HEADER_DTYPE = np.dtype(
 LIVE_DTYPE = np.dtype(
     [
         ("next_seq", "<u8"),  # one more than the newest committed record's seq
-        ("head", "<u8"),  # logical end of the newest committed record
+        ("head", "<u8"),  # overwrite frontier: logical end of the record being or last written
         ("synced_seq", "<u8"),  # every record with seq < this had been synced to the device
         ("writer_pid", "<u8"),
         ("newest_trigger", "<i8"),

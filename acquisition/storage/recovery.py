@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from acquisition.storage.checksum import payload_checksum
-from acquisition.storage.format import RECORD_HEADER_BYTES, EntryKind, Layout, checked
+from acquisition.storage.format import RECORD_HEADER_BYTES, EntryKind, Layout, checked, round_up
 from acquisition.storage.ring_files import RingFiles
 
 
@@ -58,6 +58,7 @@ class RecoveryReport:
 
 
 NEWEST_VERIFIED = 32
+OLDEST_VERIFIED = 4
 GAP_NAMES = {EntryKind.MISSED_PULSE: "missed_pulse", EntryKind.TRANSPORT_LOSS: "transport_loss"}
 
 
@@ -99,19 +100,30 @@ def recover(files: RingFiles, *, verify_all: bool = False) -> RecoveryReport:
     bad = [int(i) for i in suspect if not record_intact(files, entries[i])]
     frame[bad] = False
     valid[bad] = False
-    head = 0
-    overwritten = 0
-    if frame.any():
-        ends = entries["offset"][frame] + entries["length"][frame]
-        head = int(ends.max())
-        if files.layout is Layout.RING:
-            stale = frame & (entries["offset"] < max(head - files.capacity_bytes, 0))
-            overwritten = int(stale.sum())
-            frame &= ~stale
+    head = int((entries["offset"][frame] + entries["length"][frame]).max()) if frame.any() else 0
     next_seq = int(entries["seq"][valid].max()) + 1 if valid.any() else 1
-    # A record written after the newest commit but never committed (killed in between).
+    # A record written after the newest commit but never committed (killed in between):
+    # in ring mode its write may have overwritten the oldest records.
     tail = files.read_record(head, RECORD_HEADER_BYTES, payload=False).header
     uncommitted = tail is not None and int(tail["seq"]) >= next_seq
+    overwritten = 0
+    bad_oldest: list[int] = []  # overwritten by the torn tail: their slots are cleared
+    if files.layout is Layout.RING and frame.any():
+        frontier = head + (round_up(RECORD_HEADER_BYTES + int(tail["payload_bytes"]), files.block) if uncommitted else files.block)
+        stale = frame & (entries["offset"] + files.capacity_bytes < frontier)
+        # Those the torn tail reached (past the committed head) are cleared from the
+        # index, so that a reader never judges them by a frontier that moved back.
+        bad_oldest.extend(int(i) for i in np.flatnonzero(stale & (entries["offset"] + files.capacity_bytes >= head)))
+        # The oldest survivors lie where a torn tail write may have reached: verify them.
+        survivors = np.flatnonzero(frame & ~stale)
+        oldest = survivors[np.argsort(entries["offset"][survivors])[:OLDEST_VERIFIED]]
+        for i in oldest:
+            if not record_intact(files, entries[i]):
+                stale[i] = True
+                bad_oldest.append(int(i))
+        overwritten = int(stale.sum())
+        frame &= ~stale
+        valid &= ~stale
     newest = int(entries["trigger_index"][valid].max()) if valid.any() else None
     gaps = {name: int((valid & (entries["kind"] == kind)).sum()) for kind, name in GAP_NAMES.items()}
     return RecoveryReport(
@@ -126,5 +138,5 @@ def recover(files: RingFiles, *, verify_all: bool = False) -> RecoveryReport:
         head=head,
         newest_trigger=newest,
         duration_s=time.perf_counter() - started,
-        dropped_slots=tuple(int(i) for i in np.flatnonzero(torn)) + tuple(bad),
+        dropped_slots=tuple(int(i) for i in np.flatnonzero(torn)) + tuple(bad) + tuple(bad_oldest),
     )

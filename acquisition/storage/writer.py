@@ -335,6 +335,9 @@ class CameraWriter:
             if header is not None:
                 length = round_up(RECORD_HEADER_BYTES + len(payload), self.files.block)
                 offset = self._allocate(length)
+                # Publish the overwrite frontier before writing: a reader then knows that
+                # records within one ring length behind it may be torn by this write.
+                self.files.live["head"] = offset + length
                 header["seq"] = seq
                 seal(header)
                 self._ensure_buffer(length)
