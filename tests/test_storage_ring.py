@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import logging
+import os
 import pathlib
 import sys
 
@@ -195,3 +197,20 @@ def test_a_garbled_payload_reads_as_corrupt(tmp_path):
     with CameraReader(folder) as reader:
         record = reader.read(0)
         assert record.kind is RecordKind.CORRUPT and record.detail == "payload checksum mismatch"
+
+
+def test_a_file_system_without_o_direct_falls_back_and_says_so(tmp_path, monkeypatch, caplog):
+    real_open = os.open
+
+    def no_direct(path, flags, *args):
+        if flags & os.O_DIRECT:
+            raise OSError(errno.EINVAL, "Invalid argument")
+        return real_open(path, flags, *args)
+
+    monkeypatch.setattr(os, "open", no_direct)
+    with SessionWriter.create(tmp_path / "s", ["cam"], small_config(block=BLOCK, ring_bytes=1 << 20, direct_io=True)) as session:
+        assert session.camera("cam").status().direct_io is False
+        session.write_frame(meta("cam", 0), pattern(0))
+    assert any(r.getMessage().startswith("O_DIRECT is not supported on volume") for r in caplog.records)
+    with SessionReader(tmp_path / "s") as reader:
+        assert np.array_equal(reader.read("cam", 0).image(), pattern(0))
