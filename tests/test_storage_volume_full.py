@@ -29,7 +29,7 @@ def volume(tmp_path):
     try:
         yield path
     finally:
-        subprocess.run(["umount", str(path)], check=True)
+        subprocess.run(["umount", "--lazy", str(path)], check=True)  # lazy: even if a failed test left a file open
 
 
 def test_a_ring_larger_than_the_volume_is_refused_naming_it(volume):

@@ -6,6 +6,7 @@ it never waits on a reader (there is nothing to wait on: readers only read).
 
 from __future__ import annotations
 
+import contextlib
 import mmap
 import os
 import pathlib
@@ -86,7 +87,8 @@ class LiveTapWriter:
         self._slots = []
         self._header = None
         self._memory = None
-        self._map.close()
+        with contextlib.suppress(BufferError):  # a caller still holds a view: unmapped at exit
+            self._map.close()
         self._map = None
         if unlink:
             self.path.unlink(missing_ok=True)
