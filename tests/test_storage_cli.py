@@ -105,7 +105,7 @@ def test_export_images_writes_pngs_and_a_frame_table(tmp_path, capsys):
     folder = tmp_path / "o" / "left"
     assert sorted(p.name for p in folder.iterdir())[:2] == ["00000000.png", "00000001.png"]
     assert np.array_equal(cv2.imread(str(folder / "00000007.png"), cv2.IMREAD_UNCHANGED), pattern(7))
-    rows = list(csv.DictReader(open(folder / "frames.csv", encoding="utf-8")))
+    rows = list(csv.DictReader((folder / "frames.csv").read_text(encoding="utf-8").splitlines()))
     assert len(rows) == 12 and rows[4]["kind"] == "missed_pulse" and rows[4]["file"] == ""
     assert rows[5] == {"trigger_index": "5", "kind": "frame", "device_frame_id": "6", "device_timestamp_ns": str(1_000_000 + 5 * 33_333_333),
                        "host_receive_ns": rows[5]["host_receive_ns"], "status": "complete", "file": "00000005.png"}
@@ -127,7 +127,7 @@ def test_export_video_through_ffmpeg_keeps_one_frame_per_trigger_index(tmp_path)
         count += 1
     capture.release()
     assert count == 12
-    rows = list(csv.DictReader(open(tmp_path / "v" / "right.frames.csv", encoding="utf-8")))
+    rows = list(csv.DictReader((tmp_path / "v" / "right.frames.csv").read_text(encoding="utf-8").splitlines()))
     assert [r["video_frame"] for r in rows] == [str(n) for n in range(12)]
 
 

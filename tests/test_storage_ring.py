@@ -30,7 +30,7 @@ from acquisition.storage.session_folder import camera_folder
 from tests.storage_helpers import meta, pattern, small_config
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "acquisition" / "storage"))
-import numpy_reader  # noqa: E402  (the standalone reader, imported as a lab would)
+import numpy_reader
 
 
 @pytest.mark.parametrize("encoding", list(Encoding))
@@ -63,7 +63,7 @@ def test_round_trip_every_encoding_and_numpy_reader_agrees(tmp_path, encoding):
     table = numpy_reader.frame_table(tmp_path / "s", "left")
     assert table["trigger_index"].tolist() == list(range(10))
     assert table["kind"].tolist() == [1, 1, 1, 3, 1, 1, 1, 1, 1, 1]
-    with pytest.raises(ValueError, match="^camera left: trigger index 3 is a transport_loss gap$"):
+    with pytest.raises(ValueError, match=r"^camera left: trigger index 3 is a transport_loss gap$"):
         numpy_reader.read_frame(tmp_path / "s", "left", 3)
 
 
@@ -76,7 +76,7 @@ def test_numpy_reader_dtypes_match_the_package():
     assert numpy_reader.INDEX_HEADER == fmt.INDEX_HEADER_DTYPE
     assert numpy_reader.LIVE == fmt.LIVE_DTYPE
     assert numpy_reader.VERSION == fmt.FORMAT_VERSION
-    assert numpy_reader.PIXEL_FORMATS == {v: k for k, v in fmt.PIXEL_FORMAT_CODES.items()}
+    assert {v: k for k, v in fmt.PIXEL_FORMAT_CODES.items()} == numpy_reader.PIXEL_FORMATS
 
 
 @pytest.mark.parametrize(
