@@ -50,12 +50,13 @@ def _child(session: pathlib.Path, write_fd: int, sync_after: int | None, config=
         os._exit(3)
 
 
-def _run_and_kill(session: pathlib.Path, delay_s: float, sync_after: int | None = None) -> list[tuple[int, int]]:
+def _run_and_kill(session: pathlib.Path, delay_s: float, sync_after: int | None = None,
+                  config=CONFIG) -> list[tuple[int, int]]:
     read_fd, write_fd = os.pipe()
     pid = os.fork()
     if pid == 0:
         os.close(read_fd)
-        _child(session, write_fd, sync_after)
+        _child(session, write_fd, sync_after, config)
     os.close(write_fd)
     raw = b""
     if sync_after is not None:  # handshake: kill only after the child reported its sync point
@@ -136,7 +137,7 @@ def test_power_loss_loses_at_most_what_followed_the_last_sync(tmp_path, trial):
     config = small_config(ring_bytes=256 * 3 * 400, index_entries=4096, sync_interval_s=3600.0)
     SessionWriter.create(session, ["cam"], config).close()
     rng = random.Random(trial)
-    reports = _run_and_kill(session, 0.002 + 0.01 * rng.random(), sync_after=20 + trial)
+    reports = _run_and_kill(session, 0.002 + 0.01 * rng.random(), sync_after=20 + trial, config=config)
     marks = {k: v for k, v in reports if k < 0}
     assert -1 in marks, "the child was killed before its sync point"
     synced_seq, synced_end = marks[-1], marks[-2]

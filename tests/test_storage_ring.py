@@ -192,7 +192,7 @@ def test_truncated_foreign_future_and_missing_files_are_named(tmp_path):
 def test_a_garbled_payload_reads_as_corrupt(tmp_path):
     folder = _session(tmp_path)
     with open(folder / "frames.omsr", "r+b") as handle:
-        handle.seek(4096 + 200)
+        handle.seek(4096 + 300)  # inside the payload (it starts one 256-byte block in)
         handle.write(b"\xff\x00\xff")
     with CameraReader(folder) as reader:
         record = reader.read(0)

@@ -89,10 +89,10 @@ def _copy_record(reader: CameraReader, entry: np.void, fd: int, target: RingFile
     intact = len(raw) == length >= RECORD_HEADER_BYTES
     if intact:
         header = np.frombuffer(raw[:RECORD_HEADER_BYTES], RECORD_HEADER_DTYPE)
-        end = RECORD_HEADER_BYTES + int(header["payload_bytes"][0])
+        end = reader.files.block + int(header["payload_bytes"][0])
         intact = (header["magic"][0] == RECORD_MAGIC and header["check"][0] == checked(header)[0]
                   and int(header["seq"][0]) == int(entry["seq"]) and end <= length
-                  and payload_checksum(raw[RECORD_HEADER_BYTES:end]) == int(entry["payload_xxh3"]))
+                  and payload_checksum(raw[reader.files.block : end]) == int(entry["payload_xxh3"]))
     if not intact:
         if reader.overwritten(offset):
             result.lost_to_ring += 1

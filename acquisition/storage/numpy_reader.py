@@ -116,7 +116,8 @@ def read_record(session, camera: str, trigger_index: int, *, verify: bool = True
     if (header.size != 1 or header["magic"][0] != RECORD_MAGIC or header["check"][0] != fold_check(header)[0]
             or int(header["seq"][0]) != int(entry["seq"])):
         raise ValueError(f"camera {camera}: trigger index {trigger_index}: record overwritten or corrupt")
-    payload = raw[RECORD_HEADER.itemsize : RECORD_HEADER.itemsize + int(header["payload_bytes"][0])]
+    start = int(data["block"])  # the payload starts one block into the record
+    payload = raw[start : start + int(header["payload_bytes"][0])]
     if verify:
         try:
             import xxhash

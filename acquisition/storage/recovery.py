@@ -109,7 +109,7 @@ def recover(files: RingFiles, *, verify_all: bool = False) -> RecoveryReport:
     overwritten = 0
     bad_oldest: list[int] = []  # overwritten by the torn tail: their slots are cleared
     if files.layout is Layout.RING and frame.any():
-        frontier = head + (round_up(RECORD_HEADER_BYTES + int(tail["payload_bytes"]), files.block) if uncommitted else files.block)
+        frontier = head + (files.block + round_up(int(tail["payload_bytes"]), files.block) if uncommitted else files.block)
         stale = frame & (entries["offset"] + files.capacity_bytes < frontier)
         # Those the torn tail reached (past the committed head) are cleared from the
         # index, so that a reader never judges them by a frontier that moved back.

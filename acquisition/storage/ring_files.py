@@ -206,10 +206,10 @@ class RingFiles:
             return RecordRead(None, None)
         if not payload:
             return RecordRead(header[0], None)
-        end = RECORD_HEADER_BYTES + int(header["payload_bytes"][0])
+        end = self.block + int(header["payload_bytes"][0])  # the payload starts one block in
         if end > len(raw):
             return RecordRead(header[0], None)
-        return RecordRead(header[0], raw[RECORD_HEADER_BYTES:end])
+        return RecordRead(header[0], raw[self.block : end])
 
     def close(self) -> None:
         if getattr(self, "entries", None) is not None:

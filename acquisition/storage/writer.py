@@ -176,6 +176,13 @@ def expected_shape(pixel_format: str, width: int, height: int) -> tuple[int, ...
     return (height, width) if channels == 1 else (height, width, channels)
 
 
+def page_aligned_empty(shape: tuple[int, ...]) -> np.ndarray:
+    """An uninitialised uint8 array on page-aligned memory: copy a camera's frame into one
+    and the O_DIRECT writer stores it without another copy."""
+    size = int(np.prod(shape))
+    return np.frombuffer(mmap.mmap(-1, max(size, 1)), np.uint8, size).reshape(shape)
+
+
 def stored_stride(pixel_format: str, width: int) -> int:
     if pixel_format in ("Mono12p", "BayerRG12p"):
         return width * 3 // 2
@@ -208,7 +215,9 @@ class CameraWriter:
         self._warned = False
         self._mark = read_archive_mark(files.folder)
         self._mark_checked = time.monotonic()
-        self._buffer = mmap.mmap(-1, round_up(RECORD_HEADER_BYTES + 1, BLOCK))
+        self._buffer = mmap.mmap(-1, 2 * BLOCK)  # staging buffer of unaligned payloads (O_DIRECT)
+        self._header_block = mmap.mmap(-1, BLOCK)  # page-aligned: the header block of every record
+        self._zeros = mmap.mmap(-1, BLOCK)  # padding source
         self._fd, self.direct_io = self._open_data_fd()
         live = files.live
         live["next_seq"], live["head"], live["writer_pid"] = self._next_seq, self._head, os.getpid()
@@ -333,22 +342,14 @@ class CameraWriter:
             seq = self._next_seq
             offset = length = 0
             if header is not None:
-                length = round_up(RECORD_HEADER_BYTES + len(payload), self.files.block)
+                block = self.files.block
+                length = block + round_up(len(payload), block)
                 offset = self._allocate(length)
                 # Publish the overwrite frontier before writing: a reader then knows that
                 # records within one ring length behind it may be torn by this write.
                 self.files.live["head"] = offset + length
                 header["seq"] = seq
-                seal(header)
-                self._ensure_buffer(length)
-                buffer = self._buffer
-                buffer[:RECORD_HEADER_BYTES] = header.tobytes()
-                end = RECORD_HEADER_BYTES + len(payload)
-                buffer[RECORD_HEADER_BYTES:end] = payload
-                buffer[end:length] = bytes(length - end)
-                written = os.pwrite(self._fd, memoryview(buffer)[:length], self.files.physical(offset))
-                if written != length:
-                    raise OSError(errno.EIO, f"{self.files.data_path}: short write ({written} of {length} bytes)")
+                self._write_record(seal(header), payload, length, self.files.physical(offset))
             entry = np.zeros(1, ENTRY_DTYPE)
             entry[0] = (seq, trigger, int(kind), offset, length, host_ns,
                         int(header["payload_xxh3"][0]) if header is not None else 0, 0)
@@ -363,6 +364,29 @@ class CameraWriter:
             live = self.files.live
             live["head"], live["newest_trigger"], live["next_seq"] = self._head, self._newest, seq + 1
             return Commit(self.camera, seq, trigger, kind, offset, length, time.monotonic_ns())
+
+    def _write_record(self, header: np.ndarray, payload: memoryview | bytes, length: int, position: int) -> None:
+        """Header block, payload, zero padding: one pwritev without copying the payload
+        where O_DIRECT allows (page-aligned pixels whose size is a block multiple, as
+        :func:`page_aligned_empty` gives), else through the aligned staging buffer."""
+        block = self.files.block
+        self._header_block[:RECORD_HEADER_BYTES] = header.tobytes()
+        n = len(payload)
+        aligned = n % block == 0 and np.frombuffer(payload, np.uint8).ctypes.data % BLOCK == 0
+        if not self.direct_io or aligned:
+            parts = [memoryview(self._header_block)[:block], payload]
+            if length - block - n:
+                parts.append(memoryview(self._zeros)[: length - block - n])
+            written = os.pwritev(self._fd, parts, position)
+        else:
+            self._ensure_buffer(length)
+            buffer = self._buffer
+            buffer[:block] = self._header_block[:block]
+            buffer[block : block + n] = payload
+            buffer[block + n : length] = self._zeros[: length - block - n]
+            written = os.pwrite(self._fd, memoryview(buffer)[:length], position)
+        if written != length:
+            raise OSError(errno.EIO, f"{self.files.data_path}: short write ({written} of {length} bytes)")
 
     def _check_slot(self, trigger: int, slot: int) -> None:
         old = self.files.entries[slot : slot + 1]
@@ -475,7 +499,8 @@ class CameraWriter:
                 os.close(self._fd)
                 self._fd = -1
                 self.files.close()
-                self._buffer.close()
+                for buffer in (self._buffer, self._header_block, self._zeros):
+                    buffer.close()
 
     def __enter__(self) -> CameraWriter:
         return self
@@ -581,6 +606,6 @@ class SessionWriter:
 
 
 __all__ = [
-    "CameraSpec", "CameraWriter", "Commit", "FrameMeta", "GapKind", "RecordingFull", "RingConfig",
+    "CameraSpec", "CameraWriter", "Commit", "page_aligned_empty", "FrameMeta", "GapKind", "RecordingFull", "RingConfig",
     "SessionWriter", "VolumeFull", "WriterClosed", "WriterState", "WriterStatus",
 ]
