@@ -39,7 +39,14 @@ import xxhash
 
 from acquisition.livetap import LiveTapReader, LiveTapWriter
 from acquisition.rig_model import Encoding, StorageMode
-from acquisition.storage import CameraReader, CameraWriter, FrameMeta, RecordKind, RingConfig, SessionWriter
+from acquisition.storage import (
+    CameraReader,
+    CameraWriter,
+    FrameMeta,
+    RecordKind,
+    RingConfig,
+    SessionWriter,
+)
 from acquisition.storage.checksum import payload_checksum
 from acquisition.storage.codecs import Encoder
 from acquisition.storage.format import (
@@ -56,6 +63,7 @@ from acquisition.storage.format import (
 )
 from acquisition.storage.ring_files import RingFiles, create_files
 from acquisition.storage.session_folder import camera_folder, new_manifest, write_json_atomically
+from acquisition.storage.writer import page_aligned_empty
 
 SEED = 10
 RATE = 330  # frames/s of one local server: 11 cameras at 30 Hz
@@ -63,12 +71,14 @@ W, H = 1280, 1024
 FRAME_BYTES = W * H
 
 
-def per_call_ms(fn, repeat: int) -> float:
+def per_call_ms(fn, repeat: int, clock=time.process_time) -> float:
+    """Mean cost of one call; CPU time by default (this machine's cores are shared, and
+    CPU time is what a share of a core means)."""
     fn()
-    started = time.perf_counter()
+    started = clock()
     for _ in range(repeat):
         fn()
-    return (time.perf_counter() - started) / repeat * 1e3
+    return (clock() - started) / repeat * 1e3
 
 
 def studio_frames(n: int) -> list[np.ndarray]:
@@ -101,7 +111,7 @@ def bench_checksums(frame: np.ndarray) -> None:
     except ImportError:
         pass
     candidates["memcpy (reference)"] = lambda: bytearray(data)
-    print("\n1. checksum of one 1.31 MB frame (one core)")
+    print("\n1. checksum of one 1.31 MB frame (CPU time, one thread)")
     for name, fn in candidates.items():
         ms = per_call_ms(fn, 200)
         print(f"   {name:24s} {ms:7.3f} ms   {ms * RATE / 10:5.2f} % of one core at {RATE} frames/s")
@@ -134,14 +144,14 @@ def bench_encodings(frames: list[np.ndarray]) -> None:
         table["lossless JPEG (libjpeg-turbo)"] = lambda f: imagecodecs.jpeg8_encode(f, lossless=True)
     except ImportError:
         print("   (imagecodecs not installed: JPEG-XL and lossless JPEG skipped)")
-    print(f"\n2. encodings of {len(frames)} rendered studio frames (1280x1024 Mono8, one core)")
+    print(f"\n2. encodings of {len(frames)} rendered studio frames (1280x1024 Mono8, CPU time, one thread)")
     print(f"   {'encoding':38s} {'ms/frame':>9s} {'MB/frame':>9s} {'ratio':>6s} {'cores at 330/s':>15s}")
     for name, fn in table.items():
         sizes = [len(fn(f)) for f in frames]
-        started = time.perf_counter()
+        started = time.process_time()
         for f in frames:
             fn(f)
-        ms = (time.perf_counter() - started) / len(frames) * 1e3
+        ms = (time.process_time() - started) / len(frames) * 1e3
         mb = np.mean(sizes) / 1e6
         print(f"   {name:38s} {ms:9.2f} {mb:9.3f} {FRAME_BYTES / 1e6 / mb:6.2f} {ms * RATE / 1e3:15.2f}")
     decoder = zstandard.ZstdDecompressor()
@@ -171,71 +181,108 @@ def bare_odirect_loop(path: pathlib.Path, size: int, chunk: int, total: int) -> 
     return (total // chunk) * chunk / elapsed
 
 
-def ring_writer_rate(folder: pathlib.Path, ring_bytes: int, total: int, frame: np.ndarray) -> tuple[float, bool]:
+def ring_writer_rate(folder: pathlib.Path, ring_bytes: int, total: int, frame: np.ndarray,
+                     cameras: int = 1) -> tuple[float, bool]:
+    """Bytes/s of ``cameras`` rings (``ring_bytes`` in all) written at once, one thread each,
+    as the daemon's encode pool writes its cameras; ``total`` bytes in all."""
     record = BLOCK + FRAME_BYTES  # header block + payload
-    config = RingConfig(mode=StorageMode.RING, encoding=Encoding.RAW, ring_bytes=ring_bytes // BLOCK * BLOCK,
-                        index_entries=1 << 16, sync_interval_s=0.5)
-    n = total // record
-    with SessionWriter.create(folder / "write", ["cam"], config) as session:
-        writer = session.camera("cam")
+    config = RingConfig(mode=StorageMode.RING, encoding=Encoding.RAW,
+                        ring_bytes=ring_bytes // cameras // record * record, index_entries=1 << 16,
+                        sync_interval_s=0.5)
+    names = [f"cam{c:02d}" for c in range(cameras)]
+    n = total // record // cameras
+    with SessionWriter.create(folder / "write", names, config) as session:
+
+        def write(name: str) -> None:
+            writer = session.camera(name)
+            for k in range(n):
+                writer.write_frame(FrameMeta(name, k, k, k, time.time_ns(), W, H, "Mono8", W), frame)
+            writer.sync()
+
         started = time.perf_counter()
-        for k in range(n):
-            writer.write_frame(FrameMeta("cam", k, k, k, time.time_ns(), W, H, "Mono8", W), frame)
-        writer.sync()
+        with ThreadPoolExecutor(cameras) as pool:
+            list(pool.map(write, names))
         elapsed = time.perf_counter() - started
-        direct = writer.status().direct_io
+        direct = session.camera(names[0]).status().direct_io
     shutil.rmtree(folder / "write")
-    return n * record / elapsed, direct
+    return n * cameras * record / elapsed, direct
 
 
-def bench_sustained_write(folder: pathlib.Path, ring_bytes: int, total: int, frame: np.ndarray, rounds: int) -> None:
-    """Alternates bare loop and ring writer (this machine's disk is shared): medians."""
+def bench_sustained_write(folder: pathlib.Path, ring_bytes: int, total: int, frame: np.ndarray, rounds: int,
+                          cameras: int) -> None:
+    """Alternates bare loop and ring writer (this machine's disk and cores are shared): medians."""
     record = BLOCK + FRAME_BYTES
-    bare, ours = [], []
+    aligned = page_aligned_empty(frame.shape)  # as the daemon copies frames out of the camera buffer
+    aligned[:] = frame
+    spare = np.empty(frame.size + 2 * BLOCK, np.uint8)
+    start = (-spare.ctypes.data) % BLOCK + 64  # 64 bytes past a page boundary
+    unaligned = spare[start : start + frame.size].reshape(frame.shape)
+    unaligned[:] = frame
+    runs: dict[str, list[float]] = {"bare": [], "pool": [], "one": [], "copy": []}
     for _ in range(rounds):
-        bare.append(bare_odirect_loop(folder / "bare.bin", ring_bytes, record, total))
-        rate, direct = ring_writer_rate(folder, ring_bytes, total, frame)
-        ours.append(rate)
-    b, o = float(np.median(bare)), float(np.median(ours))
-    print(f"\n3. sustained raw write, ring mode, {ring_bytes / 2**30:.2f} GiB ring, {total / 2**30:.2f} GiB written a "
-          f"run, {rounds} alternating runs (O_DIRECT {'on' if direct else 'off'})")
-    print(f"   bare O_DIRECT loop : median {b / 1e6:7.1f} MB/s ({b / record:5.0f} frames/s); runs "
-          + ", ".join(f"{x / 1e6:.0f}" for x in bare))
-    print(f"   ring writer        : median {o / 1e6:7.1f} MB/s ({o / record:5.0f} frames/s); runs "
-          + ", ".join(f"{x / 1e6:.0f}" for x in ours))
-    print(f"   ratio              : {o / b:.3f}  (goal >= 0.85); design rate {RATE} frames/s = "
-          f"{RATE * FRAME_BYTES / 1e6:.0f} MB/s")
+        runs["bare"].append(bare_odirect_loop(folder / "bare.bin", ring_bytes, record, total))
+        rate, direct = ring_writer_rate(folder, ring_bytes, total, aligned, cameras)
+        runs["pool"].append(rate)
+        runs["one"].append(ring_writer_rate(folder, ring_bytes, total, aligned, 1)[0])
+        runs["copy"].append(ring_writer_rate(folder, ring_bytes, total, unaligned, 1)[0])
+    median = {k: float(np.median(v)) for k, v in runs.items()}
+    b = median["bare"]
+    print(f"\n3. sustained raw write, ring mode, {ring_bytes / 2**30:.2f} GiB of ring, {total / 2**30:.2f} GiB written "
+          f"a run, {rounds} alternating runs, medians (O_DIRECT {'on' if direct else 'off'})")
+    labels = {
+        "bare": "bare O_DIRECT loop (one file, one thread)",
+        "pool": f"ring writers, {cameras} cameras x 1 thread, page-aligned frames",
+        "one": "ring writer, 1 camera, page-aligned frame (no copy)",
+        "copy": "ring writer, 1 camera, unaligned frame (staging copy)",
+    }
+    for key, label in labels.items():
+        rate = median[key]
+        print(f"   {label:55s} {rate / 1e6:7.1f} MB/s {rate / record:6.0f} frames/s  ratio {rate / b:.3f}  runs "
+              + ", ".join(f"{x / 1e6:.0f}" for x in runs[key]))
+    print(f"   goal: ratio >= 0.85; design rate {RATE} frames/s = {RATE * record / 1e6:.0f} MB/s")
 
 
 # --- 4. JPEG through the storage path vs bare imencode --------------------------------------
-def bench_jpeg_path(folder: pathlib.Path, frames: list[np.ndarray], n: int, threads: int) -> None:
+def bench_jpeg_path(folder: pathlib.Path, frames: list[np.ndarray], n: int, threads: int, rounds: int) -> None:
     cv2.setNumThreads(1)
+    cameras = [f"cam{c:02d}" for c in range(11)]  # one local server: 11 cameras, one writer each
+    config = RingConfig(mode=StorageMode.RING, encoding=Encoding.JPEG, jpeg_quality=90, ring_bytes=64 << 20,
+                        index_entries=1 << 14)
 
     def bare(i: int) -> int:
         return len(cv2.imencode(".jpg", frames[i % len(frames)], [cv2.IMWRITE_JPEG_QUALITY, 90])[1])
 
-    with ThreadPoolExecutor(threads) as pool:
-        list(pool.map(bare, range(threads * 2)))
-        started = time.perf_counter()
-        list(pool.map(bare, range(n)))
-        bare_fps = n / (time.perf_counter() - started)
-    config = RingConfig(mode=StorageMode.RING, encoding=Encoding.JPEG, jpeg_quality=90, ring_bytes=256 << 20,
-                        index_entries=1 << 16)
-    with SessionWriter.create(folder / "jpeg", ["cam"], config) as session:
-        writer = session.camera("cam")
-
-        def stored(i: int) -> None:
-            writer.write_frame(FrameMeta("cam", i, i, i, time.time_ns(), W, H, "Mono8", W), frames[i % len(frames)])
-
+    bare_runs, ours_runs, bare_cpu, ours_cpu = [], [], [], []
+    for r in range(rounds):  # alternating: this machine's cores are shared
         with ThreadPoolExecutor(threads) as pool:
-            started = time.perf_counter()
-            list(pool.map(stored, range(n)))
-            ours_fps = n / (time.perf_counter() - started)
-    shutil.rmtree(folder / "jpeg")
-    print(f"\n4. JPEG q90 of rendered studio frames, {threads} threads, {n} frames")
-    print(f"   bare cv2.imencode  : {bare_fps:7.1f} frames/s")
-    print(f"   storage path       : {ours_fps:7.1f} frames/s (encode + checksum + commit to the ring)")
-    print(f"   ratio              : {ours_fps / bare_fps:.3f}  (goal >= 0.9)")
+            list(pool.map(bare, range(threads * 2)))
+            started, cpu = time.perf_counter(), time.process_time()
+            list(pool.map(bare, range(n)))
+            bare_runs.append(n / (time.perf_counter() - started))
+            bare_cpu.append((time.process_time() - cpu) / n * 1e3)
+        with SessionWriter.create(folder / f"jpeg{r}", cameras, config) as session:
+
+            def stored(i: int, session=session) -> None:
+                camera = cameras[i % len(cameras)]
+                session.write_frame(FrameMeta(camera, i // len(cameras), i, i, time.time_ns(), W, H, "Mono8", W),
+                                    frames[i % len(frames)])
+
+            with ThreadPoolExecutor(threads) as pool:
+                started, cpu = time.perf_counter(), time.process_time()
+                list(pool.map(stored, range(n)))
+                ours_runs.append(n / (time.perf_counter() - started))
+                ours_cpu.append((time.process_time() - cpu) / n * 1e3)
+        shutil.rmtree(folder / f"jpeg{r}")
+    b, o = float(np.median(bare_runs)), float(np.median(ours_runs))
+    print(f"\n4. JPEG q90 of rendered studio frames, {threads} threads, {n} frames a run, {rounds} alternating runs")
+    print(f"   bare cv2.imencode  : median {b:7.1f} frames/s; runs " + ", ".join(f"{x:.0f}" for x in bare_runs))
+    print(f"   storage path       : median {o:7.1f} frames/s (encode + checksum + commit, 11 cameras' rings); runs "
+          + ", ".join(f"{x:.0f}" for x in ours_runs))
+    print(f"   ratio              : {o / b:.3f}  (goal >= 0.9); pairwise " + ", ".join(
+        f"{x / y:.2f}" for x, y in zip(ours_runs, bare_runs, strict=True)))
+    bc, oc = float(np.median(bare_cpu)), float(np.median(ours_cpu))
+    print(f"   CPU per frame      : bare {bc:.2f} ms, storage path {oc:.2f} ms: CPU-bound throughput ratio "
+          f"{bc / oc:.3f} (robust to the machine's other load)")
 
 
 # --- 5./6. latencies and live-tap cost -----------------------------------------------------
@@ -274,13 +321,15 @@ def bench_live_tap(n: int) -> None:
     print(f"\n5a. live tap, commit-to-visible in another process ({lat.size} of {n} frames at 100 Hz)")
     print(f"   p50 {np.percentile(lat, 50):.3f} ms, p99 {np.percentile(lat, 99):.3f} ms  (goal p99 <= 1 ms)")
     frame = np.random.default_rng(SEED).integers(0, 255, (H, W), np.uint8)
-    target = np.empty_like(frame)
+    targets = [np.empty_like(frame) for _ in range(8)]  # as many destinations as the tap has slots
+    rotation = iter(range(10**9))
     with LiveTapWriter("bench-cost", "cam", slot_bytes=FRAME_BYTES, n_slots=8, directory=directory) as tap:
         counter = iter(range(10**9))
         publish_ms = per_call_ms(lambda: tap.publish(next(counter), frame, pixel_format="Mono8", width=W,
                                                      height=H, stride=W), 300)
-    copy_ms = per_call_ms(lambda: np.copyto(target, frame), 300)
-    print(f"6. live tap publish of a 1.31 MB frame: {publish_ms:.3f} ms; bare memcpy {copy_ms:.3f} ms; "
+    copy_ms = per_call_ms(lambda: np.copyto(targets[next(rotation) % 8], frame), 300)
+    print(f"6. live tap publish of a 1.31 MB frame (CPU time): {publish_ms:.3f} ms; bare memcpy into 8 rotating "
+          f"buffers {copy_ms:.3f} ms; "
           f"ratio {publish_ms / copy_ms:.2f}")
 
 
@@ -420,8 +469,8 @@ def main() -> None:
         frames = studio_frames(4 if args.quick else 8)
         bench_checksums(frames[0])
         bench_encodings(frames)
-        bench_sustained_write(folder, ring_bytes, total, frames[0], 1 if args.quick else 3)
-        bench_jpeg_path(folder, frames, 100 if args.quick else 400, args.threads)
+        bench_sustained_write(folder, ring_bytes, total, frames[0], 1 if args.quick else 3, args.threads)
+        bench_jpeg_path(folder, frames, 100 if args.quick else 400, args.threads, 1 if args.quick else 5)
         bench_live_tap(200 if args.quick else 1000)
         bench_ring_latency(folder, 60 if args.quick else 300)
         bench_recovery(folder, 20_000 if args.quick else 432_000, 2 if args.quick else 11)

@@ -214,3 +214,27 @@ def test_a_file_system_without_o_direct_falls_back_and_says_so(tmp_path, monkeyp
     assert any(r.getMessage().startswith("O_DIRECT is not supported on volume") for r in caplog.records)
     with SessionReader(tmp_path / "s") as reader:
         assert np.array_equal(reader.read("cam", 0).image(), pattern(0))
+
+
+def test_the_rig_file_takes_the_lossless_encoding(tmp_path):
+    import re
+
+    from acquisition.rigfile import load_rig_file
+
+    docs = pathlib.Path(__file__).resolve().parents[1] / "docs" / "rig.md"
+    minimal = re.findall(r"```toml\n(.*?)```", docs.read_text(), flags=re.DOTALL)[-1]
+    path = tmp_path / "rig.toml"
+    path.write_text(minimal.replace('encoding = "raw"', 'encoding = "lossless"'))
+    assert load_rig_file(path).storage.encoding is Encoding.LOSSLESS
+
+
+def test_the_format_doc_matches_the_code():
+    from acquisition.storage import format as fmt
+
+    text = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "storage.md").read_text()
+    assert f"(format version {fmt.FORMAT_VERSION})" in text.splitlines()[0]
+    assert f"Record header ({fmt.RECORD_HEADER_BYTES} bytes)" in text
+    assert f"Entry ({fmt.ENTRY_BYTES} bytes)" in text
+    for name in fmt.RECORD_HEADER_DTYPE.names + fmt.ENTRY_DTYPE.names + fmt.LIVE_DTYPE.names:
+        assert f"| {name} |" in text or f"| {name}," in text or f", {name} |" in text, name
+    assert "`OMSRING\\0`" in text and "`OMSINDEX`" in text and "0x46534D4F" in text

@@ -62,6 +62,8 @@ class LiveTapWriter:
         """Copy one frame into the tap; returns its publication number."""
         if self._map is None:
             raise RuntimeError(f"live tap {self.path} is closed")
+        if isinstance(trigger_index, bool) or not isinstance(trigger_index, int | np.integer) or trigger_index < 0:
+            raise ValueError(f"live tap {self.path}: trigger index must be an integer >= 0, got {trigger_index!r}")
         flat = image.reshape(-1) if image.flags.c_contiguous else np.ascontiguousarray(image).reshape(-1)
         if flat.dtype != np.uint8 or flat.size > self.slot_bytes:
             raise ValueError(f"live tap {self.path}: frame of {flat.size} {flat.dtype} values does not fit a {self.slot_bytes}-byte uint8 slot")

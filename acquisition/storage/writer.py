@@ -606,6 +606,17 @@ class SessionWriter:
 
 
 __all__ = [
-    "CameraSpec", "CameraWriter", "Commit", "page_aligned_empty", "FrameMeta", "GapKind", "RecordingFull", "RingConfig",
-    "SessionWriter", "VolumeFull", "WriterClosed", "WriterState", "WriterStatus",
+    "CameraSpec",
+    "CameraWriter",
+    "Commit",
+    "FrameMeta",
+    "GapKind",
+    "RecordingFull",
+    "RingConfig",
+    "SessionWriter",
+    "VolumeFull",
+    "WriterClosed",
+    "WriterState",
+    "WriterStatus",
+    "page_aligned_empty",
 ]
