@@ -145,6 +145,10 @@ class StorageFormatError(ValueError):
     """A file that is not, or no longer, what the format says; the message names it."""
 
 
+class UnknownCamera(ValueError):
+    """A camera name the session folder does not hold; the message lists the ones it has."""
+
+
 def fold_check(words: np.ndarray) -> np.ndarray:
     """The structure check of headers and entries: (N, W) uint64 words -> (N,) uint64.
 

@@ -26,6 +26,7 @@ from acquisition.storage.format import (
     EntryKind,
     Layout,
     StorageFormatError,
+    UnknownCamera,
     checked,
 )
 from acquisition.storage.recovery import valid_entries
@@ -212,7 +213,7 @@ class SessionReader:
         names = list(self.manifest.cameras if cameras is None else cameras)
         unknown = [n for n in names if n not in self.manifest.cameras]
         if unknown:
-            raise ValueError(
+            raise UnknownCamera(
                 f"{self.folder}: no camera named {', '.join(map(repr, unknown))} "
                 f"(the session has {', '.join(self.manifest.cameras)})"
             )
@@ -235,7 +236,7 @@ class SessionReader:
         try:
             return self.cameras[name]
         except KeyError:
-            raise ValueError(f"{self.folder}: no camera named {name!r} (it has {', '.join(self.cameras)})") from None
+            raise UnknownCamera(f"{self.folder}: no camera named {name!r} (it has {', '.join(self.cameras)})") from None
 
     def read(self, camera: str, trigger_index: int) -> Record:
         return self.camera(camera).read(trigger_index)

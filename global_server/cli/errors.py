@@ -27,6 +27,10 @@ from collections.abc import Iterator
 from acquisition.cameras.protocol import CameraNotFound, ConfigurationRefused
 from acquisition.cameras.registry import BackendUnavailable
 from acquisition.config_schema import ConfigError
+from acquisition.storage.export import ExportError
+from acquisition.storage.format import StorageFormatError, UnknownCamera
+from acquisition.storage.ring_files import VolumeFull
+from acquisition.storage.writer import RecordingFull
 from inference.geometry.atomic_write import OutputPathError
 from inference.geometry.calibration_file import CalibrationError
 from trigger.protocol import TriggerConfigurationError, WrongInstrument
@@ -56,6 +60,11 @@ LAYER_OPERATOR_ERRORS: tuple[type[BaseException], ...] = (
     BackendUnavailable,
     TriggerConfigurationError,
     WrongInstrument,
+    StorageFormatError,  # a ring, index or manifest that is not what the format says
+    UnknownCamera,
+    ExportError,
+    VolumeFull,
+    RecordingFull,
 )
 # The machine, not the program: a full disk or a read-only mount.
 ENVIRONMENT_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
