@@ -64,7 +64,9 @@ def make_stream(
     frame_id = np.zeros(n_pulses, np.int64)
     offsets = rng.integers(10**9, 10**12, size=len(reconnects) + 1)
     device_ts = np.zeros(n_pulses, np.int64)
-    quiet = np.zeros(n_pulses, bool)  # pulses whose delivery must be on time (anchors, segment ends)
+    quiet = np.zeros(
+        n_pulses, bool
+    )  # pulses whose delivery must be on time (anchors, segment ends)
     for s in range(len(reconnects) + 1):
         sel = (segment == s) & exposed
         count = np.cumsum(sel)[sel] - 1
@@ -85,7 +87,9 @@ def make_stream(
     very_late = (rng.random(n_pulses) < p_very_late) & ~quiet & ~late
     recv[very_late] += 600_000_000  # 18 periods: past an 8-pulse reorder window
     reorder = (rng.random(n_pulses) < p_reorder) & ~quiet & ~late & ~very_late
-    recv[reorder] += (rng.integers(1, 4, int(reorder.sum())) * period_ns).astype(np.int64) + 1_000_000
+    recv[reorder] += (rng.integers(1, 4, int(reorder.sum())) * period_ns).astype(
+        np.int64
+    ) + 1_000_000
     dup = delivered & (rng.random(n_pulses) < p_duplicate) & ~quiet
     idx = np.concatenate([np.flatnonzero(delivered), np.flatnonzero(dup)])
     is_dup = np.concatenate([np.zeros(int(delivered.sum()), bool), np.ones(int(dup.sum()), bool)])

@@ -63,7 +63,11 @@ def check_against_truth(stream, out, gaps, n_pulses):
     covered = set().union(*sets.values())
     assert covered == set(range(n_pulses)) - filed  # every unfiled index has exactly one gap...
     assert sum(g.length for g in gaps) == len(covered)  # ...and no index has two
-    missed, lost, gone = set(stream.missed.tolist()), set(stream.lost.tolist()), set(stream.disconnected.tolist())
+    missed, lost, gone = (
+        set(stream.missed.tolist()),
+        set(stream.lost.tolist()),
+        set(stream.disconnected.tolist()),
+    )
     very_late = set(stream.true_index[stream.very_late].tolist())
     assert sets[GapKind.MISSED_PULSE] <= missed
     assert sets[GapKind.TRANSPORT_LOSS] <= lost | very_late
@@ -79,7 +83,9 @@ def check_against_truth(stream, out, gaps, n_pulses):
 @pytest.mark.parametrize("drift_ppm", [100.0, -100.0])
 def test_200k_frames_with_drift_wraps_faults_and_a_reconnect_are_all_filed_right(drift_ppm):
     n = 200_000
-    stream = make_stream(n, seed=7 if drift_ppm > 0 else 8, drift_ppm=drift_ppm, reconnects=((120_000, 90),))
+    stream = make_stream(
+        n, seed=7 if drift_ppm > 0 else 8, drift_ppm=drift_ppm, reconnects=((120_000, 90),)
+    )
     assert stream.wraps >= 3 and len(stream.frame_id) >= 100_000
     assert len(stream.missed) > 100 and len(stream.lost) > 100 and stream.duplicate.sum() > 50
     assert np.sum(np.diff(stream.true_index) < 0) > 100  # out-of-order deliveries
@@ -90,7 +96,9 @@ def test_200k_frames_with_drift_wraps_faults_and_a_reconnect_are_all_filed_right
     snap = a.snapshot()
     assert snap.drift_ppm == pytest.approx(drift_ppm, abs=1.0)
     assert snap.reanchors == 1 and snap.basis is Basis.TIMESTAMP
-    assert snap.pulses_missed >= len(stream.missed) - 2  # missed pulses next to a loss may count as mixed
+    assert (
+        snap.pulses_missed >= len(stream.missed) - 2
+    )  # missed pulses next to a loss may count as mixed
 
 
 def test_frame_id_basis_without_timestamps_files_100k_frames_right_when_no_pulse_is_missed():
@@ -112,7 +120,9 @@ def test_frame_id_basis_infers_missed_pulses_from_receive_times_within_confirm_f
     wrong = int(np.sum(index != stream.true_index))
     inferred = [al for x in out for al in x.alarms if al.kind is AlarmKind.MISSED_PULSE_INFERRED]
     assert len(inferred) == len(stream.missed) > 10
-    assert wrong <= 2 * len(stream.missed)  # the documented limit: confirm_frames - 1 per missed pulse
+    assert wrong <= 2 * len(
+        stream.missed
+    )  # the documented limit: confirm_frames - 1 per missed pulse
 
 
 def test_first_frame_anchors_to_the_nearest_pulse_and_later_frames_follow_timestamps():
@@ -124,7 +134,9 @@ def test_first_frame_anchors_to_the_nearest_pulse_and_later_frames_follow_timest
         (Decision.FILED, 5, Basis.TIMESTAMP),
     ]
     assert out[1].lag_ns == 5_500_000
-    assert abs(out[1].exposure_ns - edge(4)) < 5_000  # 100 ppm not yet fitted after one period: 3.3 µs
+    assert (
+        abs(out[1].exposure_ns - edge(4)) < 5_000
+    )  # 100 ppm not yet fitted after one period: 3.3 µs
     assert out[0].gaps == ()
     assert [(g.kind, g.first_index, g.last_index, g.after_index) for g in a.finish(6)] == [
         (GapKind.UNDELIVERED, 0, 2, 3)  # before the camera's first frame: cause unknown
@@ -145,12 +157,19 @@ def test_missed_pulse_and_transport_loss_are_told_apart_with_their_evidence():
     # pulse 2 missed (id does not skip); pulse 5 exposed as id 105, lost (id skips)
     out = feed(a, [(100, 0, 0), (101, 1, 0), (102, 3, 0), (103, 4, 0), (105, 6, 0), (106, 7, 0)])
     gaps = [g for x in out for g in x.gaps] + list(a.finish(8))
-    assert [(g.kind, g.first_index, g.last_index, g.frames_lost, g.pulses_missed) for g in gaps] == [
+    assert [
+        (g.kind, g.first_index, g.last_index, g.frames_lost, g.pulses_missed) for g in gaps
+    ] == [
         (GapKind.MISSED_PULSE, 2, 2, 0, 1),
         (GapKind.TRANSPORT_LOSS, 5, 5, 1, 0),
     ]
     missed = gaps[0]
-    assert (missed.before_index, missed.before_frame_id, missed.after_index, missed.after_frame_id) == (1, 101, 3, 102)
+    assert (
+        missed.before_index,
+        missed.before_frame_id,
+        missed.after_index,
+        missed.after_frame_id,
+    ) == (1, 101, 3, 102)
     assert missed.device_dt_ns == ts_of(3) - ts_of(1) and missed.basis == "timestamp"
 
 
@@ -158,7 +177,13 @@ def test_a_run_with_both_is_mixed():
     a = assigner(reorder_window=1)
     out = feed(a, [(100, 0, 0), (102, 4, 0)])  # 3 indices, 1 frame lost, 2 pulses missed
     (g,) = [g for x in out for g in x.gaps] + list(a.finish(5))
-    assert (g.kind, g.first_index, g.last_index, g.frames_lost, g.pulses_missed) == (GapKind.MIXED, 1, 3, 1, 2)
+    assert (g.kind, g.first_index, g.last_index, g.frames_lost, g.pulses_missed) == (
+        GapKind.MIXED,
+        1,
+        3,
+        1,
+        2,
+    )
 
 
 def test_out_of_order_frame_fills_its_hole_within_the_window_and_later_is_late():
@@ -173,10 +198,12 @@ def test_out_of_order_frame_fills_its_hole_within_the_window_and_later_is_late()
 
 def test_duplicate_delivery_is_flagged_before_and_after_its_index_is_final():
     a = assigner(reorder_window=2)
-    out = feed(a, [(100, 0, 0), (100, 0, 100_000), (101, 1, 0), (102, 2, 0), (103, 3, 0), (101, 1, 0)])
-    assert [x.decision for x in out] == [Decision.FILED, Decision.DUPLICATE] + [Decision.FILED] * 3 + [
-        Decision.DUPLICATE
-    ]
+    out = feed(
+        a, [(100, 0, 0), (100, 0, 100_000), (101, 1, 0), (102, 2, 0), (103, 3, 0), (101, 1, 0)]
+    )
+    assert [x.decision for x in out] == [Decision.FILED, Decision.DUPLICATE] + [
+        Decision.FILED
+    ] * 3 + [Decision.DUPLICATE]
     assert a.snapshot().duplicates == 2
 
 
@@ -196,7 +223,10 @@ def test_off_grid_timestamps_are_unassignable_and_a_clock_jump_reanchors():
     bad = a.assign(102, ts_of(2) + half, edge(2) + 5_500_000)
     assert bad.decision is Decision.UNASSIGNABLE and bad.alarms[0].kind is AlarmKind.OFF_GRID
     # the device clock restarted (no reconnect): frames 3.. carry timestamps half a period off
-    out = [a.assign(100 + k, ts_of(k, offset=5_000_000_000 + half), edge(k) + 5_500_000) for k in (3, 4)]
+    out = [
+        a.assign(100 + k, ts_of(k, offset=5_000_000_000 + half), edge(k) + 5_500_000)
+        for k in (3, 4)
+    ]
     assert out[0].decision is Decision.UNASSIGNABLE  # the second in a row
     assert out[1].decision is Decision.FILED and out[1].index == 4 and out[1].basis is Basis.ANCHOR
     assert [al.kind for al in out[1].alarms] == [AlarmKind.OFF_GRID, AlarmKind.CLOCK_JUMP]
@@ -212,7 +242,10 @@ def test_reconnect_reanchors_and_the_missed_interval_is_one_disconnected_gap():
     feed(a, [(100 + k, k, 0) for k in range(5)])
     gaps = list(a.reanchor())
     # reopened: counter restarts at 1, device clock restarts
-    out = [a.assign(1 + j, 1_000 + round(j * P), edge(k) + 5_500_000) for j, k in enumerate(range(40, 44))]
+    out = [
+        a.assign(1 + j, 1_000 + round(j * P), edge(k) + 5_500_000)
+        for j, k in enumerate(range(40, 44))
+    ]
     assert [x.index for x in out] == [40, 41, 42, 43]
     gaps += [g for x in out for g in x.gaps] + list(a.finish(44))
     (g,) = gaps
@@ -229,7 +262,7 @@ def test_finish_closes_the_head_and_tail_as_undelivered():
         (GapKind.UNDELIVERED, 0, 2),
         (GapKind.UNDELIVERED, 5, 9),
     ]
-    with pytest.raises(RuntimeError, match="^camera 'cam_1': assigner already finished$"):
+    with pytest.raises(RuntimeError, match=r"^camera 'cam_1': assigner already finished$"):
         a.assign(102, ts_of(5), edge(5) + 5_500_000)
 
 
@@ -250,15 +283,23 @@ def test_frame_counter_advancing_without_a_pulse_raises_counter_ahead():
     a = assigner(reorder_window=1)
     out = feed(a, [(100, 0, 0), (102, 1, 0), (103, 2, 0)])
     alarms = [al for x in out for al in x.alarms]
-    assert [(al.kind, al.trigger_index, al.value) for al in alarms] == [(AlarmKind.COUNTER_AHEAD, 1, 1.0)]
+    assert [(al.kind, al.trigger_index, al.value) for al in alarms] == [
+        (AlarmKind.COUNTER_AHEAD, 1, 1.0)
+    ]
 
 
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
         ({"reorder_window": 0}, "^assigner reorder_window must be an integer >= 1, got 0$"),
-        ({"receive_latency_ns": -1}, "^assigner receive_latency_ns must be an integer >= 0, got -1$"),
-        ({"max_residual": 0.5}, r"^assigner max_residual must be within \(0, 0.5\) periods, got 0.5$"),
+        (
+            {"receive_latency_ns": -1},
+            "^assigner receive_latency_ns must be an integer >= 0, got -1$",
+        ),
+        (
+            {"max_residual": 0.5},
+            r"^assigner max_residual must be within \(0, 0.5\) periods, got 0.5$",
+        ),
         ({"memory": 2}, "^assigner memory must be an integer >= 16, got 2$"),
     ],
 )
@@ -269,21 +310,30 @@ def test_bad_assigner_settings_are_named(kwargs, message):
 
 def test_bad_frames_and_counts_are_named():
     a = assigner()
-    with pytest.raises(ValueError, match="^camera 'cam_1': frame id must be an integer >= 0, got -3$"):
+    with pytest.raises(
+        ValueError, match=r"^camera 'cam_1': frame id must be an integer >= 0, got -3$"
+    ):
         a.assign(-3, None, T0)
-    with pytest.raises(ValueError, match="^camera 'cam_1': device timestamp must be >= 0 ns or None, got -5$"):
+    with pytest.raises(
+        ValueError, match=r"^camera 'cam_1': device timestamp must be >= 0 ns or None, got -5$"
+    ):
         a.assign(1, -5, T0)
-    with pytest.raises(ValueError, match="^pulse count must be an integer >= 0, got -1$"):
+    with pytest.raises(ValueError, match=r"^pulse count must be an integer >= 0, got -1$"):
         a.check_pulse_count(-1, T0)
-    with pytest.raises(ValueError, match="^pulses_emitted must be an integer >= 0, got 1.5$"):
+    with pytest.raises(ValueError, match=r"^pulses_emitted must be an integer >= 0, got 1.5$"):
         a.finish(1.5)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="^camera must be a non-empty string, got ''$"):
+    with pytest.raises(ValueError, match=r"^camera must be a non-empty string, got ''$"):
         TriggerIndexAssigner("", PulseTimeline(T0, P))
 
 
 def test_pulse_timeline_follows_noted_pulses_and_the_authoritative_count():
     tl = PulseTimeline(1_000, 100.0)
-    assert (tl.edge_ns(3), tl.index_near(1_260), tl.emitted_by(1_250), tl.emitted_by(999)) == (1_300, 3, 3, 0)
+    assert (tl.edge_ns(3), tl.index_near(1_260), tl.emitted_by(1_250), tl.emitted_by(999)) == (
+        1_300,
+        3,
+        3,
+        0,
+    )
     tl.note_pulse(10, 2_010)
     tl.note_pulse(20, 3_030)
     assert tl.period_ns == pytest.approx(102.0) and tl.edge_ns(20) == 3_030
@@ -291,11 +341,13 @@ def test_pulse_timeline_follows_noted_pulses_and_the_authoritative_count():
     assert shifted.note_count(4, 1_350) == 0
     assert shifted.note_count(2, 1_350) == 2  # the box started two pulses later than scheduled
     assert shifted.first_edge_ns == 1_200 and shifted.pulses_counted == 2
-    with pytest.raises(ValueError, match="^pulse timeline period_ns must be a finite number > 0, got 0$"):
+    with pytest.raises(
+        ValueError, match=r"^pulse timeline period_ns must be a finite number > 0, got 0$"
+    ):
         PulseTimeline(0, 0)
     tl2 = PulseTimeline(1_000, 100.0)
     tl2.note_pulse(10, 2_010)
-    with pytest.raises(ValueError, match="^pulse 12 at 1900 ns is not after pulse 10 at 2010 ns$"):
+    with pytest.raises(ValueError, match=r"^pulse 12 at 1900 ns is not after pulse 10 at 2010 ns$"):
         tl2.note_pulse(12, 1_900)
 
 
@@ -308,7 +360,7 @@ def test_clock_fit_estimates_drift_and_ignores_an_outlier():
         fit.add(k, ts if k != 2_000 else ts + 10_000_000)
     assert fit.drift_ppm == pytest.approx(37.0, abs=0.5)
     assert fit.locate(1_000 + round(90_000 * P * (1 + 37e-6)))[0] == 90_000
-    with pytest.raises(ValueError, match="^clock fit samples must be >= 4, got 2$"):
+    with pytest.raises(ValueError, match=r"^clock fit samples must be >= 4, got 2$"):
         DeviceClockFit(P, samples=2)
 
 
@@ -317,7 +369,9 @@ def test_records_round_trip_as_maps_and_reject_unknown_kinds():
     assert Gap.from_dict({**g.to_dict(), "future_field": 1}) == g
     al = SyncAlarm(AlarmKind.SKEW, "cam_2", 9, 1.5e6, 1e6, "skew")
     assert SyncAlarm.from_dict(al.to_dict()) == al
-    with pytest.raises(ValueError, match="^gap kind must be one of .*, got 'lost'$"):
+    with pytest.raises(ValueError, match=r"^gap kind must be one of .*, got 'lost'$"):
         Gap.from_dict({**g.to_dict(), "kind": "lost"})
-    with pytest.raises(ValueError, match=r"^gap of 'cam_2' must have 0 <= first_index <= last_index, got 5..4$"):
+    with pytest.raises(
+        ValueError, match=r"^gap of 'cam_2' must have 0 <= first_index <= last_index, got 5..4$"
+    ):
         Gap("cam_2", GapKind.MIXED, 5, 4, 0, 0)

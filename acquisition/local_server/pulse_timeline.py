@@ -16,9 +16,13 @@ import math
 class PulseTimeline:
     def __init__(self, first_edge_ns: int, period_ns: float) -> None:
         if not isinstance(first_edge_ns, int) or isinstance(first_edge_ns, bool):
-            raise ValueError(f"pulse timeline first_edge_ns must be an integer, got {first_edge_ns!r}")
+            raise ValueError(
+                f"pulse timeline first_edge_ns must be an integer, got {first_edge_ns!r}"
+            )
         if not (isinstance(period_ns, int | float) and math.isfinite(period_ns) and period_ns > 0):
-            raise ValueError(f"pulse timeline period_ns must be a finite number > 0, got {period_ns!r}")
+            raise ValueError(
+                f"pulse timeline period_ns must be a finite number > 0, got {period_ns!r}"
+            )
         self._first_ns = first_edge_ns
         self._period_ns = float(period_ns)
         self._seen: tuple[int, int] | None = None  # (index, edge) of the first pulse noted
@@ -55,7 +59,9 @@ class PulseTimeline:
             first_index, first_edge = self._seen
             period = (edge_ns - first_edge) / (index - first_index)
             if period <= 0:
-                later, earlier = ((index, edge_ns), (first_index, first_edge))[:: 1 if index > first_index else -1]
+                later, earlier = ((index, edge_ns), (first_index, first_edge))[
+                    :: 1 if index > first_index else -1
+                ]
                 raise ValueError(
                     f"pulse {later[0]} at {later[1]} ns is not after pulse {earlier[0]} at {earlier[1]} ns"
                 )

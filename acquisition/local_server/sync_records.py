@@ -70,7 +70,9 @@ class Gap:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Gap:
-        return cls(**{**_known(cls, data, "gap"), "kind": _enum(GapKind, data.get("kind"), "gap kind")})
+        return cls(
+            **{**_known(cls, data, "gap"), "kind": _enum(GapKind, data.get("kind"), "gap kind")}
+        )
 
 
 class AlarmKind(enum.Enum):

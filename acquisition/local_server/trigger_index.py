@@ -154,7 +154,9 @@ class TriggerIndexAssigner:
             if not isinstance(value, int) or isinstance(value, bool) or value < least:
                 raise ValueError(f"assigner {name} must be an integer >= {least}, got {value!r}")
         if not 0 < max_residual < 0.5:
-            raise ValueError(f"assigner max_residual must be within (0, 0.5) periods, got {max_residual!r}")
+            raise ValueError(
+                f"assigner max_residual must be within (0, 0.5) periods, got {max_residual!r}"
+            )
         self.camera = camera
         self.timeline = timeline
         self.receive_latency_ns = receive_latency_ns
@@ -169,18 +171,24 @@ class TriggerIndexAssigner:
         self._finished = False
         self._segment_floor = 0  # lowest index the current segment may still file
         self._segment_kind = GapKind.UNDELIVERED  # what a hole before its first frame is
-        self._segment_before: tuple[int, int] | None = None  # (index, uid) of the last final frame before it
+        self._segment_before: tuple[int, int] | None = (
+            None  # (index, uid) of the last final frame before it
+        )
         self._recent: dict[int, int] = {}  # final filed index -> uid (the newest ``memory``)
         self._start_segment()
 
     # -- public verbs ------------------------------------------------------------------
 
-    def assign(self, frame_id: int, device_timestamp_ns: int | None, host_receive_ns: int) -> Assignment:
+    def assign(
+        self, frame_id: int, device_timestamp_ns: int | None, host_receive_ns: int
+    ) -> Assignment:
         """Decide one delivered frame (call in delivery order)."""
         if self._finished:
             raise RuntimeError(f"camera {self.camera!r}: assigner already finished")
         if not isinstance(frame_id, int) or frame_id < 0:
-            raise ValueError(f"camera {self.camera!r}: frame id must be an integer >= 0, got {frame_id!r}")
+            raise ValueError(
+                f"camera {self.camera!r}: frame id must be an integer >= 0, got {frame_id!r}"
+            )
         if device_timestamp_ns is not None and device_timestamp_ns < 0:
             raise ValueError(
                 f"camera {self.camera!r}: device timestamp must be >= 0 ns or None, got {device_timestamp_ns!r}"
@@ -191,7 +199,9 @@ class TriggerIndexAssigner:
         if not self._anchored:
             return self._anchor(frame_id, uid, device_timestamp_ns, host_receive_ns, gaps, alarms)
         if device_timestamp_ns is not None and self._has_ts:
-            located = self._by_timestamp(frame_id, uid, device_timestamp_ns, host_receive_ns, gaps, alarms)
+            located = self._by_timestamp(
+                frame_id, uid, device_timestamp_ns, host_receive_ns, gaps, alarms
+            )
             if isinstance(located, Assignment):
                 return located
             index, residual = located
@@ -199,7 +209,17 @@ class TriggerIndexAssigner:
         else:
             index, residual = self._by_frame_id(uid, host_receive_ns, alarms), None
             basis = Basis.FRAME_ID
-        return self._place(frame_id, uid, device_timestamp_ns, host_receive_ns, index, residual, basis, gaps, alarms)
+        return self._place(
+            frame_id,
+            uid,
+            device_timestamp_ns,
+            host_receive_ns,
+            index,
+            residual,
+            basis,
+            gaps,
+            alarms,
+        )
 
     def reanchor(self) -> tuple[Gap, ...]:
         """The camera was reopened (or its clock restarted): close what is pending; the
@@ -250,7 +270,9 @@ class TriggerIndexAssigner:
         return AssignerSnapshot(
             camera=self.camera,
             anchored=self._anchored,
-            basis=None if not self._anchored else (Basis.TIMESTAMP if self._has_ts else Basis.FRAME_ID),
+            basis=None
+            if not self._anchored
+            else (Basis.TIMESTAMP if self._has_ts else Basis.FRAME_ID),
             newest_index=self._newest,
             filed=c.filed,
             duplicates=c.duplicates,
@@ -296,7 +318,13 @@ class TriggerIndexAssigner:
     # -- the three ways to an index ----------------------------------------------------------
 
     def _anchor(
-        self, frame_id: int, uid: int, ts: int | None, recv: int, gaps: list[Gap], alarms: list[SyncAlarm]
+        self,
+        frame_id: int,
+        uid: int,
+        ts: int | None,
+        recv: int,
+        gaps: list[Gap],
+        alarms: list[SyncAlarm],
     ) -> Assignment:
         timeline = self.timeline
         index = timeline.index_near(recv - self.receive_latency_ns)
@@ -471,7 +499,9 @@ class TriggerIndexAssigner:
         for k in sorted(self._pending):
             self._finalize(k, self._pending.pop(k), gaps, alarms)
 
-    def _finalize(self, index: int, filed: _Filed, gaps: list[Gap], alarms: list[SyncAlarm]) -> None:
+    def _finalize(
+        self, index: int, filed: _Filed, gaps: list[Gap], alarms: list[SyncAlarm]
+    ) -> None:
         last = self._last_final
         if last is None:
             if index > self._segment_floor:
@@ -486,7 +516,12 @@ class TriggerIndexAssigner:
             del recent[next(iter(recent))]
 
     def _check_run(
-        self, last: tuple[int, int, int | None], index: int, filed: _Filed, gaps: list[Gap], alarms: list[SyncAlarm]
+        self,
+        last: tuple[int, int, int | None],
+        index: int,
+        filed: _Filed,
+        gaps: list[Gap],
+        alarms: list[SyncAlarm],
     ) -> None:
         """Between two consecutive filed frames: a gap of missed pulses and/or lost frames."""
         last_index, last_uid, last_ts = last
@@ -511,7 +546,11 @@ class TriggerIndexAssigner:
             lost, missed = 0, run
         if run == 0:
             return
-        kind = GapKind.MIXED if lost and missed else (GapKind.TRANSPORT_LOSS if lost else GapKind.MISSED_PULSE)
+        kind = (
+            GapKind.MIXED
+            if lost and missed
+            else (GapKind.TRANSPORT_LOSS if lost else GapKind.MISSED_PULSE)
+        )
         dt = None if last_ts is None or filed.ts is None else filed.ts - last_ts
         gaps.append(self._gap(kind, last_index + 1, index - 1, lost, missed, before=(last_index, last_uid),
                               after=(index, filed.uid), device_dt_ns=dt))  # fmt: skip
