@@ -83,6 +83,32 @@ class Endpoints:
 
 
 @dataclass(frozen=True)
+class SyncSettings:
+    """Thresholds of the live sync health and the trigger-index assigner (``[sync]``)."""
+
+    skew_alarm_ms: float = 1.0  # spread of clock-corrected exposures at one trigger index
+    stall_timeout_s: float = 2.0  # no frame from a camera for this long while pulses run
+    frame_wait_ms: float = 500.0  # after a pulse's edge, how long its frames may take to arrive
+    reorder_window_pulses: int = 8  # a run of missing indices is final this far behind the newest
+    counter_tolerance_frames: int = 0  # device counter vs pulse count, beyond explained gaps
+    gap_report_timeout_s: float = 5.0  # how long a missing frame may wait for its gap record
+    receive_latency_ms: float | None = None  # pulse edge to host receive; None: from the exposure
+
+    def __post_init__(self) -> None:
+        for key in ("skew_alarm_ms", "stall_timeout_s", "frame_wait_ms", "gap_report_timeout_s"):
+            value = getattr(self, key)
+            if not (isinstance(value, int | float) and not isinstance(value, bool) and value > 0):
+                raise ValueError(f"sync setting {key} must be a number > 0, got {value!r}")
+        for key, least in (("reorder_window_pulses", 1), ("counter_tolerance_frames", 0)):
+            value = getattr(self, key)
+            if not isinstance(value, int) or isinstance(value, bool) or value < least:
+                raise ValueError(f"sync setting {key} must be an integer >= {least}, got {value!r}")
+        latency = self.receive_latency_ms
+        if latency is not None and not (isinstance(latency, int | float) and latency >= 0):
+            raise ValueError(f"sync setting receive_latency_ms must be a number >= 0, got {latency!r}")
+
+
+@dataclass(frozen=True)
 class RigFile:
     path: pathlib.Path
     cameras: tuple[RigCamera, ...]  # file order
@@ -91,6 +117,7 @@ class RigFile:
     storage: StorageSettings
     endpoints: Endpoints
     calibration: pathlib.Path | None  # resolved against the rig file's folder
+    sync: SyncSettings = SyncSettings()  # the optional [sync] table
 
     @property
     def camera_names(self) -> list[str]:

@@ -38,6 +38,7 @@ from acquisition.rig_model import (
     RigHost,
     StorageMode,
     StorageSettings,
+    SyncSettings,
     TriggerDevice,
     TriggerSettings,
     backend_counts,
@@ -56,6 +57,7 @@ __all__ = [
     "RigHost",
     "StorageMode",
     "StorageSettings",
+    "SyncSettings",
     "TriggerDevice",
     "TriggerSettings",
     "backend_counts",
@@ -128,7 +130,10 @@ STORAGE_SCHEMA = {
 ENDPOINTS_SCHEMA = {
     key: Field(str, check=_check_endpoint) for key in ("control", "telemetry", "pose_stream")
 }
-TOP_LEVEL_KEYS = ("calibration", "defaults", "host", "camera", "trigger", "storage", "endpoints")
+SYNC_SCHEMA = dataclass_fields(SyncSettings)
+TOP_LEVEL_KEYS = (
+    "calibration", "defaults", "host", "camera", "trigger", "storage", "endpoints", "sync",
+)  # fmt: skip
 REQUIRED_TABLES = ("host", "camera", "trigger", "storage", "endpoints")
 
 
@@ -280,6 +285,15 @@ def _parse_endpoints(document: Mapping[str, Any], file: str) -> Endpoints:
     return Endpoints(**parse_table(require_table(document["endpoints"], where), ENDPOINTS_SCHEMA, where))
 
 
+def _parse_sync(document: Mapping[str, Any], file: str) -> SyncSettings:
+    """The optional ``[sync]`` table: thresholds of sync health (every key has a default)."""
+    where = f"{file}: [sync]"
+    if "sync" not in document:
+        return SyncSettings()
+    values = parse_table(require_table(document["sync"], where), SYNC_SCHEMA, where)
+    return _with_settings_errors(where, lambda: SyncSettings(**values))
+
+
 def _table_label(key: str) -> str:
     return f"[[{key}]]" if key in ("host", "camera") else f"[{key}]"
 
@@ -303,7 +317,8 @@ def parse_rig(document: Mapping[str, Any], path: str | os.PathLike[str]) -> RigF
         where = f"{file}: top level"
         relative = parse_value("calibration", document["calibration"], Field(pathlib.Path), where)
         calibration = pathlib.Path(file).parent / relative  # an absolute path stays as it is
-    return RigFile(pathlib.Path(file), cameras, hosts, trigger, storage, endpoints, calibration)
+    sync = _parse_sync(document, file)
+    return RigFile(pathlib.Path(file), cameras, hosts, trigger, storage, endpoints, calibration, sync)
 
 
 def load_rig_file(path: str | os.PathLike[str]) -> RigFile:
