@@ -1,0 +1,190 @@
+"""Live sync health: missing frames, skew, stalls and frame counters, per trigger index."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acquisition.local_server import AlarmKind, Gap, GapKind, PulseTimeline
+from acquisition.rig_model import SyncSettings
+from global_server.sync_health import SyncHealth
+
+T0 = 1_000_000_000
+P = 1e9 / 30
+CAMS = ["cam_1", "cam_2", "cam_3"]
+
+
+def edge(k) -> np.ndarray:
+    return T0 + np.round(np.asarray(k) * P)
+
+
+def health(**settings) -> SyncHealth:
+    return SyncHealth(CAMS, PulseTimeline(T0, P), SyncSettings(**settings), window=1024)
+
+
+def deliver(
+    h: SyncHealth, camera: str, ks, *, skew_ns: float = 0.0, ids=None, lag_ns: int = 6_000_000
+):
+    ks = np.asarray(ks)
+    return h.record_frames(camera, ks, edge(ks) + skew_ns, edge(ks).astype(np.int64) + lag_ns, ids)
+
+
+def kinds(alarms):
+    return [(a.kind, a.camera, a.trigger_index) for a in alarms]
+
+
+def test_every_camera_on_time_raises_nothing_and_counts_frames():
+    h = health()
+    for cam in CAMS:
+        deliver(h, cam, range(100), ids=np.arange(100) + 7)
+    assert h.advance(int(edge(100))) == ()
+    snap = h.snapshot()
+    assert snap.final_upto == 84  # 500 ms of frame wait behind the newest pulse
+    assert [c.frames for c in snap.cameras] == [100, 100, 100]
+    assert snap.cameras[0].lag_ms == pytest.approx(6.0)
+    assert snap.spread_max_ns == 0.0
+    ih = h.index_health(10)
+    assert ih.final and ih.delivered == tuple(CAMS) and ih.missing == () and ih.spread_ns == 0.0
+
+
+def test_a_missing_frame_alarms_once_per_run_and_a_gap_record_explains_it():
+    h = health()
+    deliver(h, "cam_1", range(40))
+    deliver(h, "cam_2", [k for k in range(40) if k not in (5, 6, 7)])
+    deliver(h, "cam_3", [k for k in range(40) if k != 20])
+    h.record_gap(Gap("cam_2", GapKind.TRANSPORT_LOSS, 5, 7, 3, 0))
+    alarms = h.advance(int(edge(40)) + 500_000_000)
+    assert kinds(alarms) == [
+        (AlarmKind.MISSING_FRAME, "cam_2", 5),
+        (AlarmKind.MISSING_FRAME, "cam_3", 20),
+    ]
+    assert (
+        alarms[0].message
+        == "camera 'cam_2' has no frame for trigger index 5 (a gap record explains it)"
+    )
+    assert alarms[1].message == "camera 'cam_3' has no frame for trigger index 20"
+    assert h.index_health(6).explained == ("cam_2",)
+    h.close(40)
+    cams = {c.name: c for c in h.snapshot().cameras}
+    assert (
+        cams["cam_2"].missing,
+        cams["cam_2"].unexplained,
+        cams["cam_2"].gaps["transport_loss"],
+    ) == (3, 0, 1)
+    assert (cams["cam_3"].missing, cams["cam_3"].unexplained) == (1, 1)
+
+
+def test_skew_above_the_rig_threshold_names_the_camera_farthest_off():
+    h = health(skew_alarm_ms=1.0)
+    deliver(h, "cam_1", range(20))
+    deliver(h, "cam_2", range(20), skew_ns=200_000)
+    deliver(h, "cam_3", range(10))
+    deliver(h, "cam_3", [10], skew_ns=2_500_000)
+    deliver(h, "cam_3", range(11, 20))
+    alarms = h.advance(int(edge(19)) + 500_000_000)
+    assert kinds(alarms) == [(AlarmKind.SKEW, "cam_3", 10)]
+    assert (alarms[0].value, alarms[0].threshold) == (2_500_000.0, 1_000_000.0)
+    assert alarms[0].message == (
+        "trigger index 10: exposures spread 2.500 ms across cameras (alarm above 1 ms); "
+        "farthest from the median: 'cam_3'"
+    )
+    assert h.index_health(10).spread_ns == 2_500_000.0
+    assert health(skew_alarm_ms=5.0).advance(0) == ()  # a loose rig (fake GigE cameras)
+
+
+def test_a_stalled_camera_alarms_once_and_clears_when_it_delivers():
+    h = health(stall_timeout_s=1.0)
+    for cam in CAMS:
+        deliver(h, cam, range(30))
+    for cam in ("cam_1", "cam_3"):
+        deliver(h, cam, range(30, 90))
+    now = int(edge(89)) + 6_000_000
+    stalled = [a for a in h.advance(now) if a.kind is AlarmKind.STALLED]
+    assert kinds(stalled) == [(AlarmKind.STALLED, "cam_2", 29)]
+    assert stalled[0].threshold == 1.0 and stalled[0].value == pytest.approx(2.0, abs=0.01)
+    assert [a for a in h.advance(now + 100_000_000) if a.kind is AlarmKind.STALLED] == []
+    assert h.snapshot().cameras[1].stalled
+    deliver(h, "cam_2", range(90, 95))
+    assert not h.snapshot().cameras[1].stalled
+
+
+def test_a_frame_counter_running_ahead_of_the_pulses_alarms():
+    h = health()
+    deliver(h, "cam_1", range(10), ids=np.arange(10) + 100)
+    alarms = deliver(
+        h, "cam_1", range(10, 20), ids=np.arange(10, 20) + 102
+    )  # 2 exposures without a pulse
+    assert kinds(alarms) == [(AlarmKind.COUNTER_AHEAD, "cam_1", 19)]
+    assert alarms[0].value == 2.0
+
+
+def test_a_counter_behind_the_pulses_alarms_unless_gap_records_explain_the_missed_pulses():
+    for explained in (False, True):
+        h = health(gap_report_timeout_s=1.0)
+        ks = [k for k in range(200) if k not in (50, 51)]
+        ids = np.arange(len(ks)) + 1  # the counter did not advance for the two missed pulses
+        deliver(h, "cam_1", ks, ids=ids)
+        if explained:
+            h.record_gap(Gap("cam_1", GapKind.MISSED_PULSE, 50, 51, 0, 2))
+        h.advance(int(edge(199)))
+        alarms = h.advance(int(edge(199)) + 1_100_000_000)
+        behind = [a for a in alarms if a.kind is AlarmKind.COUNTER_BEHIND]
+        if explained:
+            assert behind == []
+        else:
+            assert (
+                kinds(behind) == [(AlarmKind.COUNTER_BEHIND, "cam_1", 199)]
+                and behind[0].value == 2.0
+            )
+
+
+def test_trigger_box_count_flags_cameras_ahead_of_it():
+    h = health()
+    deliver(h, "cam_1", range(12))
+    deliver(h, "cam_2", range(10))
+    alarms = h.note_pulse_count(10, int(edge(12)) + 10_000_000)
+    assert kinds(alarms) == [(AlarmKind.COUNTER_AHEAD, "cam_1", 11)]
+    assert h.snapshot().alarms["counter_ahead"] == 1
+
+
+def test_window_stays_bounded_over_many_pulses():
+    h = health()
+    for start in range(0, 20_000, 300):
+        for cam in CAMS:
+            deliver(h, cam, range(start, start + 300))
+        h.advance(int(edge(start + 300)))
+    h.close(20_200)
+    snap = h.snapshot()
+    assert snap.final_upto == 20_199
+    assert [c.missing for c in snap.cameras] == [100, 100, 100]  # the tail nobody delivered
+    assert [c.unexplained for c in snap.cameras] == [100, 100, 100]
+    assert h._delivered.shape == (1024, 3)
+
+
+def test_bad_input_is_named():
+    with pytest.raises(
+        ValueError, match=r"^sync health camera names must be unique, got 'a' twice$"
+    ):
+        SyncHealth(["a", "a"], PulseTimeline(T0, P))
+    with pytest.raises(
+        ValueError, match=r"^sync health window must be an integer >= 330 pulses .*, got 100$"
+    ):
+        SyncHealth(CAMS, PulseTimeline(T0, P), window=100)
+    h = health()
+    with pytest.raises(
+        ValueError, match=r"^unknown camera 'cam_9' \(this session has 3 cameras\)$"
+    ):
+        deliver(h, "cam_9", [1])
+    with pytest.raises(ValueError, match=r"^trigger indices must be >= 0, got -1$"):
+        deliver(h, "cam_1", [-1])
+    with pytest.raises(
+        ValueError,
+        match=r"^record_frames needs one exposure and receive time per index, got 2 indices, 1 exposures and 2 receive times$",
+    ):
+        h.record_frames("cam_1", [1, 2], [0.0], [5, 6])
+    with pytest.raises(ValueError, match=r"^camera columns must be within 0..2, got 0..3$"):
+        h.record_frames(np.array([0, 3]), [1, 2], [0.0, 0.0], [5, 6])
+    with pytest.raises(
+        ValueError, match=r"^trigger index 5000 is outside the sync-health window 0..1023$"
+    ):
+        h.index_health(5000)
