@@ -73,6 +73,10 @@ class SyncSnapshot:
 class SyncHealth:
     """Sync health of one session's cameras (in the rig's order)."""
 
+    CHECK_NS = (
+        100_000_000  # stall and counter checks have second-scale thresholds: 10 a second is plenty
+    )
+
     def __init__(
         self,
         cameras: Sequence[str],
@@ -135,6 +139,8 @@ class SyncHealth:
         self._alarm_counts = {k.value: 0 for k in AlarmKind}
         self._recent_alarms: deque[SyncAlarm] = deque(maxlen=keep_alarms)
         self._started_ns: int | None = None
+        self._pulse_total: int | None = None  # set by end_pulses: the generator stopped
+        self._checked_ns: int | None = None  # last stall/counter check (they run every CHECK_NS)
 
     # -- input -----------------------------------------------------------------------------
 
@@ -226,21 +232,30 @@ class SyncHealth:
         s = self.settings
         wait_ns = round(s.frame_wait_ms * 1e6)
         final = self.timeline.emitted_by(now_ns - wait_ns) - 1
-        counted = self.timeline.pulses_counted
-        if counted is not None and counted > 0:
-            final = min(final, counted - 1)
+        if self._pulse_total is not None:
+            final = min(final, self._pulse_total - 1)
         alarms: list[SyncAlarm] = []
         while final > self._final:  # in steps that never overrun the window
             upto = min(final, self._base + self.window - 1)
             self._finalize(self._final + 1, upto, alarms)
             self._final = upto
             self._retire(self._final + 1 - self.window // 2)
-        self._check_stalls(now_ns, alarms)
-        self._check_counters_behind(now_ns, alarms)
-        return self._raise(alarms)
+        if self._checked_ns is None or now_ns - self._checked_ns >= self.CHECK_NS:
+            self._checked_ns = now_ns
+            self._check_stalls(now_ns, alarms)
+            self._check_counters_behind(now_ns, alarms)
+        return self._raise(alarms) if alarms else _NO_ALARMS
+
+    def end_pulses(self, pulses_emitted: int) -> None:
+        """The generator stopped after ``pulses_emitted`` pulses: no index past them is
+        awaited, and a camera is no longer stalled for want of frames."""
+        if not isinstance(pulses_emitted, int) or pulses_emitted < 0:
+            raise ValueError(f"pulses_emitted must be an integer >= 0, got {pulses_emitted!r}")
+        self._pulse_total = pulses_emitted
 
     def close(self, pulses_emitted: int) -> tuple[SyncAlarm, ...]:
         """End of session: every index below ``pulses_emitted`` final, then all retired."""
+        self.end_pulses(pulses_emitted)
         alarms: list[SyncAlarm] = []
         while pulses_emitted - 1 > self._final:
             upto = min(pulses_emitted - 1, self._base + self.window - 1)
@@ -400,7 +415,10 @@ class SyncHealth:
             return
         timeout_ns = round(self.settings.stall_timeout_s * 1e9)
         since = np.maximum(self._last_recv, self._started_ns)
-        running = self.timeline.emitted_by(now_ns) > self.timeline.emitted_by(now_ns - timeout_ns)
+        emitted_now = self.timeline.emitted_by(now_ns)
+        if self._pulse_total is not None:
+            emitted_now = min(emitted_now, self._pulse_total)
+        running = emitted_now > self.timeline.emitted_by(now_ns - timeout_ns)
         stalled = (now_ns - since > timeout_ns) & running
         for c in np.flatnonzero(stalled & ~self._stalled):
             quiet_s = (now_ns - int(since[c])) / 1e9
