@@ -3,7 +3,8 @@
 The local servers report their filed frames (trigger index, clock-corrected exposure
 time, host receive time, unwrapped device frame id) and their gap records; the global
 server feeds them here and calls :meth:`SyncHealth.advance` with the time. An index is
-*final* once ``frame_wait_ms`` has passed since its pulse's edge: a camera without a
+*final* once ``frame_wait_ms`` has passed since its pulse's edge (indices are finalised in
+batches, at most ``CHECK_NS`` = 100 ms later than that): a camera without a
 frame for it then raises a missing-frame alarm (once per run of missing indices), and
 the spread of the delivered cameras' exposure times is checked against
 ``skew_alarm_ms``. An index *retires* from the bounded window ``window`` pulses later;
@@ -73,9 +74,10 @@ class SyncSnapshot:
 class SyncHealth:
     """Sync health of one session's cameras (in the rig's order)."""
 
-    CHECK_NS = (
-        100_000_000  # stall and counter checks have second-scale thresholds: 10 a second is plenty
-    )
+    # Stall and counter checks have second-scale thresholds: ten a second is plenty.
+    CHECK_NS = 100_000_000
+    FINALIZE_BATCH = 16  # indices finalised together at most this late (or CHECK_NS)
+    MAX_QUEUED = 65_536  # frames queued by record_frames before they are taken in regardless
 
     def __init__(
         self,
@@ -141,6 +143,11 @@ class SyncHealth:
         self._started_ns: int | None = None
         self._pulse_total: int | None = None  # set by end_pulses: the generator stopped
         self._checked_ns: int | None = None  # last stall/counter check (they run every CHECK_NS)
+        self._queue: list[
+            tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]
+        ] = []
+        self._queued = 0
+        self._alarms_pending: list[SyncAlarm] = []  # raised while taking in a full queue
 
     # -- input -----------------------------------------------------------------------------
 
@@ -151,10 +158,14 @@ class SyncHealth:
         exposure_ns: Sequence[float] | np.ndarray,
         receive_ns: Sequence[int] | np.ndarray,
         frame_id: Sequence[int] | np.ndarray | None = None,
-    ) -> tuple[SyncAlarm, ...]:
+    ) -> None:
         """Filed frames: one camera name for all rows, or one name (or column number) per
         row. ``exposure_ns`` may be NaN where a camera has no timestamps; ``frame_id`` is
-        the unwrapped device frame id (enables the counter checks)."""
+        the unwrapped device frame id (enables the counter checks).
+
+        Frames are queued and taken in by the next :meth:`advance` (or any query), in
+        one vectorised pass however many calls brought them; their alarms come from there.
+        """
         k = np.asarray(index, dtype=np.int64).ravel()
         cols = self._columns(camera, len(k))
         exposure = np.asarray(exposure_ns, dtype=np.float64).ravel()
@@ -164,22 +175,55 @@ class SyncHealth:
                 f"record_frames needs one exposure and receive time per index, got {len(k)} indices, "
                 f"{len(exposure)} exposures and {len(recv)} receive times"
             )
+        uid = None if frame_id is None else np.asarray(frame_id, dtype=np.int64).ravel()
+        if uid is not None and len(uid) != len(k):
+            raise ValueError(
+                f"record_frames needs one frame id per index, got {len(uid)} for {len(k)}"
+            )
         if len(k) == 0:
-            return _NO_ALARMS
+            return
         if k.min() < 0:
             raise ValueError(f"trigger indices must be >= 0, got {int(k.min())}")
+        self._queue.append((cols, k, exposure, recv, uid))
+        self._queued += len(k)
+        if self._queued >= self.MAX_QUEUED:
+            self._alarms_pending.extend(self._take_in())
+
+    def _absorb(self) -> None:
+        """Take in queued frames now (their alarms wait for the next advance)."""
+        if self._queue:
+            self._alarms_pending.extend(self._take_in())
+
+    def _take_in(self) -> list[SyncAlarm]:
+        """Apply the queued frames (one pass over all of them)."""
+        queue, self._queue, self._queued = self._queue, [], 0
+        if not queue:
+            return []
+        if len(queue) == 1:
+            cols, k, exposure, recv, uid_one = queue[0]
+            with_ids = [] if uid_one is None else [(cols, k, uid_one)]
+        else:
+            cols = np.concatenate([q[0] for q in queue])
+            k = np.concatenate([q[1] for q in queue])
+            exposure = np.concatenate([q[2] for q in queue])
+            recv = np.concatenate([q[3] for q in queue])
+            with_ids = [(q[0], q[1], q[4]) for q in queue if q[4] is not None]
         n = len(self.names)
         edge = self.timeline.first_edge_ns + np.round(k * self.timeline.period_ns)
         if self._started_ns is None:
             self._started_ns = int(recv.min())
-        self._late += np.bincount(cols[k <= self._final], minlength=n)
-        live = (k >= self._base) & (k < self._base + self.window)
-        if not live.all():
+        k_low, k_high = int(k.min()), int(k.max())
+        if k_low <= self._final:
+            self._late += np.bincount(cols[k <= self._final], minlength=n)
+        if k_low >= self._base and k_high < self._base + self.window:
+            slots, lc, offsets = k % self.window, cols, exposure - edge
+        else:
+            live = (k >= self._base) & (k < self._base + self.window)
             self._out_of_window += int(np.sum(k >= self._base + self.window))
-        slots, lc = k[live] % self.window, cols[live]
+            slots, lc, offsets = k[live] % self.window, cols[live], (exposure - edge)[live]
         new = ~self._delivered[slots, lc]
         self._delivered[slots, lc] = True
-        self._offset[slots, lc] = exposure[live] - edge[live]
+        self._offset[slots, lc] = offsets
         self._frames += np.bincount(lc[new], minlength=n)
         np.maximum.at(self._last_index, cols, k)
         np.maximum.at(self._last_recv, cols, recv)
@@ -189,12 +233,19 @@ class SyncHealth:
         old = self._lag[seen]
         self._lag[seen] = np.where(np.isnan(old), mean_lag, 0.9 * old + 0.1 * mean_lag)
         self._stalled[seen] = False
-        if frame_id is None:
-            return _NO_ALARMS
-        return self._check_counters_ahead(cols, k, np.asarray(frame_id, dtype=np.int64).ravel())
+        if not with_ids:
+            return []
+        if len(with_ids) == 1:
+            c_ids, k_ids, uid = with_ids[0]
+        else:
+            c_ids = np.concatenate([w[0] for w in with_ids])
+            k_ids = np.concatenate([w[1] for w in with_ids])
+            uid = np.concatenate([w[2] for w in with_ids])
+        return self._check_counters_ahead(c_ids, k_ids, uid)
 
     def record_gap(self, gap: Gap) -> None:
         """A local server's gap record: its indices are explained, its counts kept."""
+        self._absorb()
         c = self._column_of(gap.camera)
         kind_col = list(GapKind).index(gap.kind)
         self._gap_records[c, kind_col] += 1
@@ -211,6 +262,7 @@ class SyncHealth:
 
     def note_pulse_count(self, count: int, at_ns: int) -> tuple[SyncAlarm, ...]:
         """The trigger box's (authoritative) count: a camera with a frame at or past it is ahead."""
+        self._absorb()
         if not isinstance(count, int) or count < 0:
             raise ValueError(f"pulse count must be an integer >= 0, got {count!r}")
         ahead = np.flatnonzero((self._last_index >= count) & (self._last_recv <= at_ns))
@@ -234,13 +286,20 @@ class SyncHealth:
         final = self.timeline.emitted_by(now_ns - wait_ns) - 1
         if self._pulse_total is not None:
             final = min(final, self._pulse_total - 1)
-        alarms: list[SyncAlarm] = []
-        while final > self._final:  # in steps that never overrun the window
-            upto = min(final, self._base + self.window - 1)
-            self._finalize(self._final + 1, upto, alarms)
-            self._final = upto
-            self._retire(self._final + 1 - self.window // 2)
-        if self._checked_ns is None or now_ns - self._checked_ns >= self.CHECK_NS:
+        due_ns = self._checked_ns is None or now_ns - self._checked_ns >= self.CHECK_NS
+        # Work in batches (every CHECK_NS, or FINALIZE_BATCH indices due): the NumPy work per
+        # call is the same for 1 index or 30, and nothing waits more than CHECK_NS longer.
+        if not due_ns and final - self._final < self.FINALIZE_BATCH:
+            return _NO_ALARMS
+        alarms = self._alarms_pending + self._take_in()
+        self._alarms_pending = []
+        if final > self._final:
+            while final > self._final:  # in steps that never overrun the window
+                upto = min(final, self._base + self.window - 1)
+                self._finalize(self._final + 1, upto, alarms)
+                self._final = upto
+                self._retire(self._final + 1 - self.window // 2)
+        if due_ns:
             self._checked_ns = now_ns
             self._check_stalls(now_ns, alarms)
             self._check_counters_behind(now_ns, alarms)
@@ -256,7 +315,8 @@ class SyncHealth:
     def close(self, pulses_emitted: int) -> tuple[SyncAlarm, ...]:
         """End of session: every index below ``pulses_emitted`` final, then all retired."""
         self.end_pulses(pulses_emitted)
-        alarms: list[SyncAlarm] = []
+        alarms = self._alarms_pending + self._take_in()
+        self._alarms_pending = []
         while pulses_emitted - 1 > self._final:
             upto = min(pulses_emitted - 1, self._base + self.window - 1)
             self._finalize(self._final + 1, upto, alarms)
@@ -268,6 +328,7 @@ class SyncHealth:
     # -- output ----------------------------------------------------------------------------
 
     def index_health(self, index: int) -> IndexHealth:
+        self._absorb()
         if not self._base <= index < self._base + self.window:
             raise ValueError(
                 f"trigger index {index} is outside the sync-health window "
@@ -288,6 +349,7 @@ class SyncHealth:
         )
 
     def snapshot(self) -> SyncSnapshot:
+        self._absorb()
         lo = max(self._base, self._final + 1 - self.window)
         spreads = (
             self._spread[np.arange(lo, self._final + 1) % self.window]
@@ -463,7 +525,7 @@ class SyncHealth:
                     f"at trigger index {int(newest[0])} (exposures without a pulse)",
                 ))  # fmt: skip
             self._ahead[c] = ahead > tol
-        return self._raise(alarms)
+        return alarms
 
     def _check_counters_behind(self, now_ns: int, alarms: list[SyncAlarm]) -> None:
         base, newest = self._counter_base, self._counter_newest

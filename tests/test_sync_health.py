@@ -111,9 +111,9 @@ def test_a_stalled_camera_alarms_once_and_clears_when_it_delivers():
 def test_a_frame_counter_running_ahead_of_the_pulses_alarms():
     h = health()
     deliver(h, "cam_1", range(10), ids=np.arange(10) + 100)
-    alarms = deliver(
-        h, "cam_1", range(10, 20), ids=np.arange(10, 20) + 102
-    )  # 2 exposures without a pulse
+    assert h.advance(int(edge(10))) == ()
+    deliver(h, "cam_1", range(10, 20), ids=np.arange(10, 20) + 102)  # 2 exposures, no pulse
+    alarms = [a for a in h.advance(int(edge(20))) if a.camera == "cam_1"]
     assert kinds(alarms) == [(AlarmKind.COUNTER_AHEAD, "cam_1", 19)]
     assert alarms[0].value == 2.0
 
