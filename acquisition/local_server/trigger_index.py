@@ -124,7 +124,9 @@ class TriggerIndexAssigner:
 
     ``receive_latency_ns``: expected delay from a pulse's edge to the host receiving the
     frame (exposure, readout, transfer); only the anchor uses it. ``max_delivery_ns``:
-    the oldest a frame may be on arrival and still be placed by its timestamp.
+    the oldest a frame may be on arrival and still be placed by its timestamp (a host
+    holds ``n_buffers`` frames at most: older means the device clock jumped).
+    Not thread-safe: one assigner per camera, called from that camera's grab thread.
     """
 
     def __init__(
@@ -137,7 +139,7 @@ class TriggerIndexAssigner:
         max_residual: float = 0.25,
         reanchor_after: int = 8,
         confirm_frames: int = 3,
-        max_delivery_ns: int = 2_000_000_000,
+        max_delivery_ns: int = 10_000_000_000,
         memory: int = 4096,
     ) -> None:
         if not isinstance(camera, str) or not camera:
