@@ -14,6 +14,9 @@
    soak (RSS, and tracemalloc of the assigners and sync health with ``--tracemalloc``).
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/sync_health_bench.py [--pulses 432000] [--cameras 11]
+        [--tracemalloc] [--cost-seconds 60]
+
+``--pulses 0`` measures the costs only.
 
 Fixed seeds throughout.
 """
@@ -232,8 +235,9 @@ def main() -> None:
     print(
         f"2. TriggerIndexAssigner.assign: {assigner_cost(100_000):.2f} µs a frame (100,000 frames)"
     )
-    print("3. soak")
-    soak(args.pulses, args.cameras, args.tracemalloc)
+    if args.pulses > 0:  # --pulses 0: the cost figures only
+        print("3. soak")
+        soak(args.pulses, args.cameras, args.tracemalloc)
 
 
 if __name__ == "__main__":
