@@ -16,6 +16,7 @@ from acquisition.local_server import (
     PulseTimeline,
     SyncAlarm,
     TriggerIndexAssigner,
+    receive_latency_ns,
 )
 
 T0 = 10_000_000_000
@@ -375,3 +376,14 @@ def test_records_round_trip_as_maps_and_reject_unknown_kinds():
         ValueError, match=r"^gap of 'cam_2' must have 0 <= first_index <= last_index, got 5..4$"
     ):
         Gap("cam_2", GapKind.MIXED, 5, 4, 0, 0)
+
+
+def test_receive_latency_is_exposure_plus_transfer_unless_the_rig_says():
+    from acquisition.cameras.protocol import CameraSettings
+    from acquisition.rig_model import SyncSettings
+
+    full = CameraSettings(exposure_us=5000.0)  # 1280 x 1024 Mono8 over 1 Gb/s: 10.5 ms
+    assert receive_latency_ns(full) == 5_000_000 + 10_485_760 + 1_000_000
+    assert receive_latency_ns(full, SyncSettings(receive_latency_ms=12.5)) == 12_500_000
+    with pytest.raises(ValueError, match=r"^link_bits_per_s must be > 0, got 0$"):
+        receive_latency_ns(full, link_bits_per_s=0)

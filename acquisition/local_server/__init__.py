@@ -2,6 +2,7 @@
 gap and alarm records it writes (the daemon itself wires them to cameras and storage)."""
 
 from acquisition.local_server.clock_fit import DeviceClockFit
+from acquisition.local_server.latency import receive_latency_ns
 from acquisition.local_server.pulse_timeline import PulseTimeline
 from acquisition.local_server.sync_records import AlarmKind, Gap, GapKind, SyncAlarm
 from acquisition.local_server.trigger_index import (
@@ -24,4 +25,5 @@ __all__ = [
     "PulseTimeline",
     "SyncAlarm",
     "TriggerIndexAssigner",
+    "receive_latency_ns",
 ]
