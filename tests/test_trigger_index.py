@@ -387,3 +387,18 @@ def test_receive_latency_is_exposure_plus_transfer_unless_the_rig_says():
     assert receive_latency_ns(full, SyncSettings(receive_latency_ms=12.5)) == 12_500_000
     with pytest.raises(ValueError, match=r"^link_bits_per_s must be > 0, got 0$"):
         receive_latency_ns(full, link_bits_per_s=0)
+
+
+def test_records_from_the_wire_name_a_missing_or_mistyped_field():
+    g = Gap("cam_2", GapKind.MIXED, 4, 6, 1, 2).to_dict()
+    del g["first_index"]
+    with pytest.raises(ValueError, match=r"^gap record lacks field 'first_index'$"):
+        Gap.from_dict(g)
+    with pytest.raises(ValueError, match=r"^gap field 'last_index' must be int, got '6'$"):
+        Gap.from_dict({**Gap("c", GapKind.MIXED, 4, 6, 1, 2).to_dict(), "last_index": "6"})
+    with pytest.raises(ValueError, match=r"^alarm field 'value' must be a number, got 'x'$"):
+        SyncAlarm.from_dict(
+            {**SyncAlarm(AlarmKind.SKEW, None, None, 1.0, 1.0, "m").to_dict(), "value": "x"}
+        )
+    with pytest.raises(ValueError, match=r"^alarm record must be a map, got list$"):
+        SyncAlarm.from_dict([])  # type: ignore[arg-type]

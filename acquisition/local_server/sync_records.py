@@ -12,6 +12,7 @@ sit in the manifest's JSON as they are.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
@@ -116,8 +117,31 @@ def _known(cls: type, data: Mapping[str, Any], what: str) -> dict[str, Any]:
     """The fields of ``cls`` found in ``data`` (unknown keys tolerated, as on the wire)."""
     if not isinstance(data, Mapping):
         raise ValueError(f"{what} record must be a map, got {type(data).__name__}")
-    names = cls.__dataclass_fields__  # type: ignore[attr-defined]
-    return {k: v for k, v in data.items() if k in names}
+    fields = cls.__dataclass_fields__  # type: ignore[attr-defined]
+    for name, f in fields.items():
+        if name not in data and f.default is dataclasses.MISSING:
+            raise ValueError(f"{what} record lacks field {name!r}")
+    out = {k: v for k, v in data.items() if k in fields}
+    for name, value in out.items():
+        expected = _FIELD_TYPES.get(name)
+        if (
+            expected is not None
+            and value is not None
+            and (isinstance(value, bool) or not isinstance(value, expected))
+        ):
+            raise ValueError(
+                f"{what} field {name!r} must be {expected.__name__ if isinstance(expected, type) else 'a number'}, got {value!r}"
+            )
+    return out
+
+
+# Wire types of the record fields (ints may be None where the field allows it).
+_FIELD_TYPES: dict[str, type | tuple[type, ...]] = {
+    "camera": str, "first_index": int, "last_index": int, "frames_lost": int, "pulses_missed": int,
+    "before_index": int, "before_frame_id": int, "after_index": int, "after_frame_id": int,
+    "device_dt_ns": int, "basis": str, "trigger_index": int, "value": (int, float),
+    "threshold": (int, float), "message": str,
+}  # fmt: skip
 
 
 def _enum(kind: type[enum.Enum], value: object, what: str) -> Any:
