@@ -9,6 +9,7 @@ and device clock restart; the assigner must be told to re-anchor).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,6 +50,7 @@ def make_stream(
     p_reorder: float = 0.002,
     reconnects: tuple[tuple[int, int], ...] = (),  # (first pulse gone, pulses gone)
     latency_ns: int = 5_000_000,
+    late_anchor_ns: int = 0,  # the first frame after each reconnect this late (order kept)
 ) -> Stream:
     rng = np.random.default_rng(seed)
     k = np.arange(n_pulses, dtype=np.int64)
@@ -101,6 +103,12 @@ def make_stream(
         in_segment = np.flatnonzero(segment[idx] == s)
         if in_segment.size:
             firsts.append(int(in_segment[0]))
+    for p in firsts:  # a late first frame holds up the ones behind it (order kept)
+        recv_all[p] += late_anchor_ns
+        q = p + 1
+        while late_anchor_ns and q < len(recv_all) and recv_all[q] <= recv_all[q - 1]:
+            recv_all[q] = recv_all[q - 1] + 100_000
+            q += 1
     ids_exposed = frame_id[exposed]
     wraps = int(np.sum(np.diff(ids_exposed) < -GIGE_MAX // 2))
     return Stream(
@@ -119,17 +127,28 @@ def make_stream(
 
 
 def run_stream(assigner, stream: Stream):
-    """Feed every delivery; returns (assignments, gaps) with ``finish`` applied."""
+    """Feed every delivery as a daemon would (moving refiled frames); returns
+    (assignments, gaps) without ``finish``."""
     ids = stream.frame_id.tolist()
     ts = [None] * len(ids) if stream.device_ts is None else stream.device_ts.tolist()
     recv = stream.recv_ns.tolist()
     reanchor_at = stream.reanchor_at
     out = []
     gaps = []
+    filed_at: dict[int, int] = {}  # index -> position, the last 64 filed
     for i in range(len(ids)):
         if i in reanchor_at:
             gaps.extend(assigner.reanchor())
         a = assigner.assign(ids[i], ts[i], recv[i])
+        if a.refiled:
+            moved = [(filed_at.pop(old), new) for old, new in a.refiled]
+            for pos, new in moved:
+                out[pos] = dataclasses.replace(out[pos], index=new)
+                filed_at[new] = pos
         out.append(a)
+        if a.decision.value == "filed":
+            filed_at[a.index] = i
+            if len(filed_at) > 64:
+                del filed_at[next(iter(filed_at))]
         gaps.extend(a.gaps)
     return out, gaps

@@ -85,8 +85,9 @@ def check_against_truth(stream, out, gaps, n_pulses):
 def test_200k_frames_with_drift_wraps_faults_and_a_reconnect_are_all_filed_right(drift_ppm):
     n = 200_000
     stream = make_stream(
-        n, seed=7 if drift_ppm > 0 else 8, drift_ppm=drift_ppm, reconnects=((120_000, 90),)
-    )
+        n, seed=7 if drift_ppm > 0 else 8, drift_ppm=drift_ppm,
+        reconnects=((120_000, 90), (160_000, 30)), late_anchor_ns=35_000_000,
+    )  # fmt: skip
     assert stream.wraps >= 3 and len(stream.frame_id) >= 100_000
     assert len(stream.missed) > 100 and len(stream.lost) > 100 and stream.duplicate.sum() > 50
     assert np.sum(np.diff(stream.true_index) < 0) > 100  # out-of-order deliveries
@@ -96,7 +97,9 @@ def test_200k_frames_with_drift_wraps_faults_and_a_reconnect_are_all_filed_right
     check_against_truth(stream, out, gaps, n)
     snap = a.snapshot()
     assert snap.drift_ppm == pytest.approx(drift_ppm, abs=1.0)
-    assert snap.reanchors == 1 and snap.basis is Basis.TIMESTAMP
+    assert snap.reanchors == 2 and snap.basis is Basis.TIMESTAMP
+    shifted = [al for x in out for al in x.alarms if al.kind is AlarmKind.ANCHOR_SHIFT]
+    assert len(shifted) == 2  # both reconnects' first frames came 35 ms late and were refiled
     assert (
         snap.pulses_missed >= len(stream.missed) - 2
     )  # missed pulses next to a loss may count as mixed
@@ -104,7 +107,14 @@ def test_200k_frames_with_drift_wraps_faults_and_a_reconnect_are_all_filed_right
 
 def test_frame_id_basis_without_timestamps_files_100k_frames_right_when_no_pulse_is_missed():
     n = 120_000
-    stream = make_stream(n, seed=11, timestamps=False, p_missed=0.0, reconnects=((70_000, 45),))
+    stream = make_stream(
+        n,
+        seed=11,
+        timestamps=False,
+        p_missed=0.0,
+        reconnects=((70_000, 45),),
+        late_anchor_ns=35_000_000,
+    )
     assert stream.wraps >= 1
     a = assigner("viky")
     out, gaps = run_stream(a, stream)
@@ -402,3 +412,22 @@ def test_records_from_the_wire_name_a_missing_or_mistyped_field():
         )
     with pytest.raises(ValueError, match=r"^alarm record must be a map, got list$"):
         SyncAlarm.from_dict([])  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("timestamps", [True, False])
+def test_a_late_anchor_frame_is_caught_by_the_next_frame_and_refiled(timestamps):
+    a = assigner(reorder_window=4)
+    stamp = ts_of if timestamps else (lambda k: None)
+    late = 35_000_000  # after pulse 4's edge: the anchor takes pulse 4
+    first = a.assign(100, stamp(3), edge(3) + 5_500_000 + late)
+    assert first.index == 4 and first.refiled == ()
+    second = a.assign(101, stamp(4), edge(4) + 5_500_000)
+    assert (second.decision, second.index, second.refiled) == (Decision.FILED, 4, ((4, 3),))
+    (alarm,) = second.alarms
+    assert (alarm.kind, alarm.trigger_index, alarm.value) == (AlarmKind.ANCHOR_SHIFT, 3, -1.0)
+    assert alarm.message == "camera 'cam_1': its anchor frame arrived late; frames refiled (4 -> 3)"
+    out = [a.assign(100 + k - 3, stamp(k), edge(k) + 5_500_000) for k in range(5, 12)]
+    assert [x.index for x in out] == list(range(5, 12)) and all(x.refiled == () for x in out)
+    assert all(x.alarms == () for x in out)
+    gaps = [g for x in out for g in x.gaps] + list(a.finish(12))
+    assert [(g.kind, g.first_index, g.last_index) for g in gaps] == [(GapKind.UNDELIVERED, 0, 2)]

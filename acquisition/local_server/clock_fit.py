@@ -62,6 +62,13 @@ class DeviceClockFit:
         self._since_sample = 0
         self._newest_k = index
 
+    def shift_index(self, shift: int) -> None:
+        """Renumber the line: every index on it moves by ``shift`` (the anchor was wrong)."""
+        if self._k_ref is None:
+            raise RuntimeError("clock fit used before anchor()")
+        self._k_ref += shift
+        self._newest_k += shift
+
     def locate(self, ts_ns: int) -> tuple[int, float]:
         """(nearest trigger index, residual in periods, within ±0.5) of a device timestamp."""
         if self._k_ref is None:

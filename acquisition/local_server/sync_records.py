@@ -86,6 +86,7 @@ class AlarmKind(enum.Enum):
     INDEX_COLLISION = "index_collision"  # two different frames claim one trigger index
     OFF_GRID = "off_grid"  # a device timestamp falls between pulses
     CLOCK_JUMP = "clock_jump"  # timestamps left the clock fit: the camera was re-anchored
+    ANCHOR_SHIFT = "anchor_shift"  # the anchor frame came late: the segment's frames were refiled
     MISSED_PULSE_INFERRED = "missed_pulse_inferred"  # no timestamps: receive times show a shift
     UNASSIGNABLE = "unassignable"  # a frame could not be given a trigger index
 

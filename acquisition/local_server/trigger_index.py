@@ -67,7 +67,10 @@ class Assignment:
     ``residual`` is the timestamp's offset from the fitted pulse grid in periods;
     ``lag_ns`` host receive time less the pulse's edge; ``exposure_ns`` the exposure on
     the host clock, corrected through the camera's clock fit (timestamp basis only).
-    ``gaps`` and ``alarms`` are those this frame made final.
+    ``gaps`` and ``alarms`` are those this frame made final. ``refiled`` is non-empty only
+    when this frame showed that the segment's anchor frame had arrived late (more than
+    half a period): the frames filed since the anchor (all still inside the reorder
+    window) move from the old to the new index, and an ``anchor_shift`` alarm says so.
     """
 
     decision: Decision
@@ -81,6 +84,7 @@ class Assignment:
     reason: str = ""
     gaps: tuple[Gap, ...] = NO_GAPS
     alarms: tuple[SyncAlarm, ...] = NO_ALARMS
+    refiled: tuple[tuple[int, int], ...] = ()  # (old index, new index) of earlier frames to move
 
 
 @dataclass(frozen=True)
@@ -304,6 +308,9 @@ class TriggerIndexAssigner:
         self._newest_by = _NewestBy()
         self._id_base = 0
         self._off_grid_run = 0
+        self._segment_filed = 0
+        self._segment_started_ns = 0
+        self._refiled: tuple[tuple[int, int], ...] = ()
         self._late_run: list[int] = []
         self._lag_base: float | None = None
 
@@ -340,6 +347,7 @@ class TriggerIndexAssigner:
             )
             return self._unassignable(frame_id, uid, Basis.ANCHOR, why, alarms, index=None)
         self._anchored = True
+        self._segment_started_ns = recv
         self._has_ts = ts is not None
         if ts is not None:
             self._fit.anchor(index, ts)
@@ -357,8 +365,14 @@ class TriggerIndexAssigner:
         if abs(residual) > self.max_residual:
             why = f"device timestamp {ts} ns is {residual:+.3f} periods off the pulse grid"
             kind = AlarmKind.OFF_GRID
-        elif edge > recv + self.timeline.period_ns / 2 or edge < recv - self.max_delivery_ns:
-            why = f"timestamp places it at trigger index {index}, implausible for its receive time {recv} ns"
+        elif edge > recv + self.timeline.period_ns / 2:
+            shift = self._anchor_shift(index, recv, alarms)
+            if shift:
+                return index + shift, residual
+            why = f"timestamp places it at trigger index {index}, after its receive time {recv} ns"
+            kind = AlarmKind.OFF_GRID
+        elif edge < recv - self.max_delivery_ns:
+            why = f"timestamp places it at trigger index {index}, implausibly old for its receive time {recv} ns"
             kind = AlarmKind.OFF_GRID
         if not why:
             self._off_grid_run = 0
@@ -387,6 +401,9 @@ class TriggerIndexAssigner:
             return index
         excess = recv - self.timeline.edge_ns(index) - base
         if excess < -period / 2:
+            shift = self._anchor_shift(index, recv, alarms)
+            if shift:
+                return index + shift
             # Arrived before its pulse could have been: the counter ran ahead of the pulses.
             shift = round(excess / period)
             self._id_base += shift
@@ -415,6 +432,38 @@ class TriggerIndexAssigner:
         else:
             self._late_run.clear()
         return index
+
+    def _anchor_shift(self, index: int, recv: int, alarms: list[SyncAlarm]) -> int:
+        """A frame arrived before the pulse its index names. In a young segment (nothing
+        final yet) that means the anchor frame itself came late: move the segment back
+        (returns the shift, < 0; 0 where it does not apply)."""
+        if self._last_final is not None or self._segment_filed > self.reorder_window:
+            return 0
+        timeline = self.timeline
+        target = timeline.index_near(recv - self.receive_latency_ns)
+        if timeline.edge_ns(target) > recv:
+            target -= 1
+        shift = target - index
+        lowest = min(self._pending, default=index)
+        if shift >= 0 or lowest + shift < self._segment_floor:
+            return 0
+        self._pending = {k + shift: v for k, v in self._pending.items()}
+        self._refiled = tuple((k - shift, k) for k in sorted(self._pending))
+        if self._has_ts:
+            self._fit.shift_index(shift)
+        self._id_base += shift
+        if self._newest is not None:
+            self._newest += shift
+        self._newest_by.shift_since(self._segment_started_ns, shift)
+        self._lag_base = float(
+            recv - timeline.edge_ns(target)
+        )  # this frame was on time, the anchor was not
+        moved = ", ".join(f"{old} -> {new}" for old, new in self._refiled)
+        alarms.append(SyncAlarm(
+            AlarmKind.ANCHOR_SHIFT, self.camera, lowest + shift, float(shift), 0.0,
+            f"camera {self.camera!r}: its anchor frame arrived late; frames refiled ({moved})",
+        ))  # fmt: skip
+        return shift
 
     # -- filing ---------------------------------------------------------------------------
 
@@ -455,6 +504,7 @@ class TriggerIndexAssigner:
                               tuple(alarms))  # fmt: skip
         self._pending[index] = _Filed(uid, ts)
         self._counts.filed += 1
+        self._segment_filed += 1
         self._newest_by.note(recv, index)
         if self._newest is None or index > self._newest:
             self._newest = index
@@ -466,8 +516,10 @@ class TriggerIndexAssigner:
                 if abs(excess) < period / 4:  # lateness is not latency: ignore late frames
                     self._lag_base += 0.05 * excess
             self._advance(self._newest - self.reorder_window + 1, gaps, alarms)
+        refiled, self._refiled = self._refiled, ()
         return Assignment(Decision.FILED, index, frame_id, uid, basis, residual, lag, exposure, "",
-                          tuple(gaps) if gaps else NO_GAPS, tuple(alarms) if alarms else NO_ALARMS)  # fmt: skip
+                          tuple(gaps) if gaps else NO_GAPS, tuple(alarms) if alarms else NO_ALARMS,
+                          refiled)  # fmt: skip
 
     def _unassignable(
         self,
@@ -604,6 +656,15 @@ class _NewestBy:
         newest.append(top)
         if len(times) > 2 * self.KEEP:
             del times[: self.KEEP], newest[: self.KEEP]
+
+    def shift_since(self, since_ns: int, shift: int) -> None:
+        """The indices noted at or after ``since_ns`` were ``shift`` off (an anchor moved)."""
+        start = bisect.bisect_left(self._times, since_ns)
+        newest = self._newest
+        for i in range(start, len(newest)):
+            newest[i] += shift
+        for i in range(max(start, 1), len(newest)):  # keep it a running maximum
+            newest[i] = max(newest[i], newest[i - 1])
 
     def get(self, at_ns: int) -> int | None:
         i = bisect.bisect_right(self._times, at_ns)
