@@ -34,6 +34,7 @@ indices remembered for duplicate detection, ``reorder_window`` pending, a bounde
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import enum
 from dataclasses import dataclass, field
 
@@ -215,17 +216,12 @@ class TriggerIndexAssigner:
         else:
             index, residual = self._by_frame_id(uid, host_receive_ns, alarms), None
             basis = Basis.FRAME_ID
-        return self._place(
-            frame_id,
-            uid,
-            device_timestamp_ns,
-            host_receive_ns,
-            index,
-            residual,
-            basis,
-            gaps,
-            alarms,
-        )
+        result = self._place(frame_id, uid, device_timestamp_ns, host_receive_ns, index, residual,
+                             basis, gaps, alarms)  # fmt: skip
+        if self._refiled:  # this frame moved the young segment: say so, whatever its own fate
+            result = dataclasses.replace(result, refiled=self._refiled)
+            self._refiled = ()
+        return result
 
     def reanchor(self) -> tuple[Gap, ...]:
         """The camera was reopened (or its clock restarted): close what is pending; the
@@ -455,9 +451,8 @@ class TriggerIndexAssigner:
         if self._newest is not None:
             self._newest += shift
         self._newest_by.shift_since(self._segment_started_ns, shift)
-        self._lag_base = float(
-            recv - timeline.edge_ns(target)
-        )  # this frame was on time, the anchor was not
+        # This frame was on time (the anchor was not): its lag is the camera's latency.
+        self._lag_base = float(recv - timeline.edge_ns(target))
         moved = ", ".join(f"{old} -> {new}" for old, new in self._refiled)
         alarms.append(SyncAlarm(
             AlarmKind.ANCHOR_SHIFT, self.camera, lowest + shift, float(shift), 0.0,
@@ -516,10 +511,8 @@ class TriggerIndexAssigner:
                 if abs(excess) < period / 4:  # lateness is not latency: ignore late frames
                     self._lag_base += 0.05 * excess
             self._advance(self._newest - self.reorder_window + 1, gaps, alarms)
-        refiled, self._refiled = self._refiled, ()
         return Assignment(Decision.FILED, index, frame_id, uid, basis, residual, lag, exposure, "",
-                          tuple(gaps) if gaps else NO_GAPS, tuple(alarms) if alarms else NO_ALARMS,
-                          refiled)  # fmt: skip
+                          tuple(gaps) if gaps else NO_GAPS, tuple(alarms) if alarms else NO_ALARMS)  # fmt: skip
 
     def _unassignable(
         self,
