@@ -123,17 +123,18 @@ def test_frame_id_basis_without_timestamps_files_100k_frames_right_when_no_pulse
     assert a.snapshot().basis is Basis.FRAME_ID
 
 
-def test_frame_id_basis_infers_missed_pulses_from_receive_times_within_confirm_frames():
+def test_frame_id_basis_infers_missed_pulses_from_receive_times_and_refiles_the_frames_between():
     stream = make_stream(30_000, seed=3, timestamps=False, p_missed=0.001, p_very_late=0.0)
     a = assigner("viky", confirm_frames=3)
-    out, _ = run_stream(a, stream)
-    index = np.array([a.index for a in out])
-    wrong = int(np.sum(index != stream.true_index))
+    out, gaps = run_stream(a, stream)
+    gaps += a.finish(30_000)
+    index = np.array([x.index for x in out])
     inferred = [al for x in out for al in x.alarms if al.kind is AlarmKind.MISSED_PULSE_INFERRED]
     assert len(inferred) == len(stream.missed) > 10
-    assert wrong <= 2 * len(
-        stream.missed
-    )  # the documented limit: confirm_frames - 1 per missed pulse
+    assert sum(len(x.refiled) for x in out) == 2 * len(stream.missed)  # confirm_frames - 1 each
+    assert int(np.sum(index != stream.true_index)) == 0
+    missed = index_sets(gaps)[GapKind.MISSED_PULSE]
+    assert missed == set(stream.missed.tolist())
 
 
 def test_first_frame_anchors_to_the_nearest_pulse_and_later_frames_follow_timestamps():

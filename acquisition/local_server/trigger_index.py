@@ -17,8 +17,9 @@ DESIGN.md "The unit that ties everything together is the trigger index". Per cam
   id (16-bit GigE wrap to 1 handled). A missed pulse does not advance a frame counter, so
   the receive times are watched: ``confirm_frames`` frames in a row arriving one period
   (or more) later than usual, all by the same amount, shift the base: the pulse was
-  missed. The frames before the shift is confirmed are filed one index low (at most
-  ``confirm_frames - 1``); only device timestamps avoid that.
+  missed. The frames filed one index low before the shift was confirmed are still
+  inside the reorder window and are refiled (``Assignment.refiled``), so no frame stays
+  under a wrong index as long as ``confirm_frames <= reorder_window``.
 - **Gaps.** A run of indices with no frame is final once the newest filed index is
   ``reorder_window`` past it (a late frame inside the window still fills it). The frame
   ids either side tell a missed pulse (counter did not advance) from a transport loss
@@ -307,7 +308,7 @@ class TriggerIndexAssigner:
         self._segment_filed = 0
         self._segment_started_ns = 0
         self._refiled: tuple[tuple[int, int], ...] = ()
-        self._late_run: list[int] = []
+        self._late_run: list[tuple[int, int, int]] = []  # (excess lag, uid, recv) of late frames
         self._lag_base: float | None = None
 
     def _close_segment(self, kind: GapKind) -> None:
@@ -411,16 +412,20 @@ class TriggerIndexAssigner:
             self._late_run.clear()
             return index + shift
         if excess > period / 2:
-            self._late_run.append(int(excess))
             run = self._late_run
-            if len(run) >= self.confirm_frames and max(run) - min(run) < period / 2:
-                shift = round(sorted(run)[len(run) // 2] / period)
+            run.append((int(excess), uid, recv))
+            lates = [r[0] for r in run]
+            if len(run) >= self.confirm_frames and max(lates) - min(lates) < period / 2:
+                shift = round(sorted(lates)[len(lates) // 2] / period)
                 self._id_base += shift
+                moved = self._refile_since(run[0][1], run[0][2], shift)
+                first = index + shift - len(moved)
                 run.clear()
                 alarms.append(SyncAlarm(
-                    AlarmKind.MISSED_PULSE_INFERRED, self.camera, index + shift, float(shift), 0.0,
+                    AlarmKind.MISSED_PULSE_INFERRED, self.camera, first, float(shift), 0.0,
                     f"camera {self.camera!r} (no device timestamps): frames arrive {shift} period(s) "
-                    f"late by their frame ids: {shift} pulse(s) missed before trigger index {index + shift}",
+                    f"late by their frame ids: {shift} pulse(s) missed before trigger index {first}"
+                    + (f"; {len(moved)} frame(s) refiled" if moved else ""),
                 ))  # fmt: skip
                 return index + shift
             if len(run) >= self.confirm_frames:
@@ -428,6 +433,21 @@ class TriggerIndexAssigner:
         else:
             self._late_run.clear()
         return index
+
+    def _refile_since(
+        self, first_uid: int, first_recv: int, shift: int
+    ) -> tuple[tuple[int, int], ...]:
+        """Move the pending frames from frame id ``first_uid`` on up by ``shift`` (a missed
+        pulse seen late, without timestamps); those already final stay where they are."""
+        moving = sorted((k for k, v in self._pending.items() if v.uid >= first_uid), reverse=True)
+        for k in moving:
+            self._pending[k + shift] = self._pending.pop(k)
+        if not moving:
+            return ()
+        self._refiled = tuple((k, k + shift) for k in moving)
+        self._newest = max(self._pending)
+        self._newest_by.shift_since(first_recv, shift)
+        return self._refiled
 
     def _anchor_shift(self, index: int, recv: int, alarms: list[SyncAlarm]) -> int:
         """A frame arrived before the pulse its index names. In a young segment (nothing
