@@ -253,6 +253,10 @@ class SyncHealth:
         base_index = self._counter_base[c, 0]
         if gap.kind in _MISSED_KINDS and base_index >= 0 and gap.first_index > base_index:
             self._missed_explained[c] += gap.pulses_missed
+        elif gap.kind is GapKind.DISCONNECTED and gap.last_index >= base_index:
+            self._counter_base[c] = -1  # the counter restarted: the next frames set a new base
+            self._counter_newest[c] = -1
+            self._missed_explained[c] = 0
         self._explain(c, gap.first_index, gap.last_index)
         if gap.last_index >= self._base + self.window:
             self._future.append(gap)
@@ -509,8 +513,8 @@ class SyncHealth:
             c = int(cols[i_first])
             base = self._counter_base[c]
             newest = self._counter_newest[c]
-            if (
-                base[0] < 0 or uid[i_first] < newest[1] - 32768
+            if base[0] < 0 or (
+                k[i_first] > newest[0] and uid[i_first] < newest[1]
             ):  # first frame, or the counter restarted
                 base[:] = (k[i_first], uid[i_first])
                 self._missed_explained[c] = 0

@@ -188,3 +188,15 @@ def test_bad_input_is_named():
         ValueError, match=r"^trigger index 5000 is outside the sync-health window 0..1023$"
     ):
         h.index_health(5000)
+
+
+def test_a_reconnect_restarts_the_frame_counter_without_a_counter_alarm():
+    h = health(gap_report_timeout_s=1.0)
+    deliver(h, "cam_1", range(100), ids=np.arange(100) + 5_000)
+    h.advance(int(edge(100)))
+    deliver(
+        h, "cam_1", range(130, 300), ids=np.arange(170) + 1
+    )  # reopened: the counter restarts at 1
+    h.record_gap(Gap("cam_1", GapKind.DISCONNECTED, 100, 129, 0, 0))
+    alarms = h.advance(int(edge(300))) + h.advance(int(edge(300)) + 2_000_000_000)
+    assert [a for a in alarms if a.camera == "cam_1" and a.kind.value.startswith("counter")] == []
