@@ -1,4 +1,4 @@
-"""The session manifest: one ``manifest.json`` per host in each session folder (docs/manifest.md).
+"""The session manifest: one ``session-manifest.json`` per host in each session folder (beside the storage layer's ``manifest.json``, which identifies the folder and its format) (docs/manifest.md).
 
 Written by the host's local server when a session is finalized (and rewritten as it
 goes, so a crash leaves the latest one), merged by the global server into the session
@@ -29,7 +29,7 @@ from acquisition.local_server.sync_records import Gap
 
 MANIFEST_FORMAT = "oms-session-manifest"
 MANIFEST_VERSION = 1
-MANIFEST_FILE = "manifest.json"
+MANIFEST_FILE = "session-manifest.json"  # manifest.json is the storage layer's folder identity
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
 
 
@@ -112,7 +112,7 @@ class HostManifest:
         return _read_manifest(data, source)
 
     def write(self, folder: str | os.PathLike[str]) -> pathlib.Path:
-        """Write ``folder/manifest.json`` atomically (a reader never sees half a manifest)."""
+        """Write ``folder/session-manifest.json`` atomically (a reader never sees half a manifest)."""
         path = pathlib.Path(folder) / MANIFEST_FILE
         tmp = path.with_name(f".{MANIFEST_FILE}.tmp")
         with open(tmp, "w", encoding="utf-8") as f:
@@ -124,7 +124,7 @@ class HostManifest:
 
 
 def read_manifest(path: str | os.PathLike[str]) -> HostManifest:
-    """A ``manifest.json`` (or the session folder that holds one)."""
+    """A ``session-manifest.json`` (or the session folder that holds one)."""
     path = pathlib.Path(path)
     if path.is_dir():
         path = path / MANIFEST_FILE

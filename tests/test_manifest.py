@@ -112,10 +112,10 @@ def test_reader_tolerates_unknown_fields_and_names_every_bad_one(tmp_path):
         lambda d: d["trigger"].update(rate_hz=0),
         r"^m.json: trigger.rate_hz must be a number > 0, got 0$",
     )
-    with pytest.raises(ManifestError, match=r"manifest.json: no such manifest$"):
+    with pytest.raises(ManifestError, match=r"session-manifest.json: no such manifest$"):
         read_manifest(tmp_path)
     (tmp_path / MANIFEST_FILE).write_text("{")
-    with pytest.raises(ManifestError, match=r"manifest.json: not valid JSON: "):
+    with pytest.raises(ManifestError, match=r"session-manifest.json: not valid JSON: "):
         read_manifest(tmp_path)
 
 
