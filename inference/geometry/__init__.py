@@ -1,4 +1,4 @@
-"""Geometry: camera model, rig and calibration files, triangulation, refinement, skeleton.
+"""Geometry: camera model, rig and calibration files, triangulation, refinement, skeletons.
 
 Layer 1 of DESIGN.md: imports nothing else of the appliance. The refinement names load on
 first use (they pull in scipy.sparse, ~0.3 s), so importing the package stays cheap.
@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING, Any
 from inference.geometry.camera import Camera, matrix_to_rodrigues, rodrigues_to_matrix
 from inference.geometry.rig import Rig
 from inference.geometry.studio_rig import studio_rig
-from inference.geometry.triangulation import TriangulationResult, triangulate
+from inference.geometry.skeleton import BODY_25B, COCO, MACAQUE, OPENMONKEYCHALLENGE, SKELETONS, Skeleton
+from inference.geometry.triangulation import TriangulationResult, triangulate, warm_up
 
 if TYPE_CHECKING:
     from inference.geometry.causal_refine import CausalRefiner
@@ -25,16 +26,23 @@ _LAZY_EXPORTS = {
 }
 
 __all__ = [
+    "BODY_25B",
+    "COCO",
+    "MACAQUE",
+    "OPENMONKEYCHALLENGE",
+    "SKELETONS",
     "Camera",
     "CausalRefiner",
     "RefinedSequence",
     "Rig",
+    "Skeleton",
     "TriangulationResult",
     "matrix_to_rodrigues",
     "refine_sequence",
     "rodrigues_to_matrix",
     "studio_rig",
     "triangulate",
+    "warm_up",
 ]
 
 

@@ -14,8 +14,11 @@ from scipy import linalg
 
 try:
     import numba as nb
+
+    from inference.geometry.numba_cache import CACHE
 except ImportError:  # the LAPACK path below serves instead
     nb = None
+    CACHE = False
 
 
 def _cholesky_solve(upper: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -55,7 +58,7 @@ def _cholesky_solve(upper: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, bool]
 _compiled = (
     None
     if nb is None
-    else nb.njit(cache=True, fastmath={"reassoc", "contract"}, error_model="numpy")(_cholesky_solve)
+    else nb.njit(cache=CACHE, fastmath={"reassoc", "contract"}, error_model="numpy")(_cholesky_solve)
 )
 
 

@@ -160,7 +160,9 @@ class CausalRefiner:
             raise ValueError(f"{what} must have shape ({n_landmarks}, 3), got {initial_points3d.shape}")
         confidence = check_confidence(confidence, shape)
         inliers = check_inliers(inliers, shape, "initial.inliers" if from_result else "inliers")
-        points2d, confidence = relabel_as_fitted(swapped, points2d, confidence)
+        points2d, confidence = relabel_as_fitted(
+            swapped, points2d, confidence, getattr(initial, "skeleton", None) or self._skeleton
+        )
         weight = observation_weights(
             points2d[None],
             None if confidence is None else confidence[None],

@@ -14,6 +14,8 @@ import math
 import numba as nb
 import numpy as np
 
+from inference.geometry.numba_cache import CACHE
+
 from inference.geometry.lens_numba import SIMD
 from inference.geometry.packed_cameras import COL_CENTER, COL_FOCAL, COL_T
 from inference.geometry.ransac_common import (
@@ -21,14 +23,13 @@ from inference.geometry.ransac_common import (
     MAX_HYPOTHESIS_NORM_M,
     MIN_RAY_SIN_SQ,
     MIN_RELATIVE_DETERMINANT,
-    ROW_FOCAL_SQ,
-    required_hypotheses,
+        required_hypotheses,
 )
 
-_required_hypotheses = nb.njit(cache=True)(required_hypotheses)
+_required_hypotheses = nb.njit(cache=CACHE)(required_hypotheses)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=CACHE, error_model="numpy")
 def midpoint(
     cam: np.ndarray, a: int, xa: float, ya: float, b: int, xb: float, yb: float, out: np.ndarray
 ) -> bool:
@@ -62,7 +63,7 @@ def midpoint(
     return norm < MAX_HYPOTHESIS_NORM_M
 
 
-@nb.njit(cache=True, fastmath=SIMD, error_model="numpy")
+@nb.njit(cache=CACHE, fastmath=SIMD, error_model="numpy")
 def msac(
     scoring: np.ndarray,
     x32: np.ndarray,
@@ -72,7 +73,11 @@ def msac(
     point: np.ndarray,
     t2: np.float32,
 ) -> tuple[float, int]:
-    """MSAC cost (float32 terms, float64 sum) and inlier count of one hypothesis."""
+    """MSAC cost (float32 terms, float64 sum) and inlier count of one hypothesis.
+
+    Residuals are normalised (undistorted image at focal length 1, i.e. radians for small
+    angles); ``t2`` is the squared angular threshold.
+    """
     q0 = np.float32(point[0])
     q1 = np.float32(point[1])
     q2 = np.float32(point[2])
@@ -84,7 +89,7 @@ def msac(
         p2 = scoring[6, v] * q0 + scoring[7, v] * q1 + scoring[8, v] * q2 + scoring[11, v]
         ex = p0 - x32[v] * p2
         ey = p1 - y32[v] * p2
-        e2 = (ex * ex + ey * ey) * scoring[ROW_FOCAL_SQ, v]
+        e2 = ex * ex + ey * ey
         d2 = p2 * p2
         inside = (p2 > 0) & (e2 < t2 * d2)
         term = e2 / d2 if inside else t2
@@ -93,7 +98,7 @@ def msac(
     return cost, count
 
 
-@nb.njit(cache=True, fastmath=SIMD, error_model="numpy")
+@nb.njit(cache=CACHE, fastmath=SIMD, error_model="numpy")
 def inliers(
     cols: np.ndarray,
     xs: np.ndarray,
@@ -103,7 +108,7 @@ def inliers(
     t2: float,
     mask: np.ndarray,
 ) -> int:
-    """Mark views whose undistorted-pixel residual at ``point`` is under the threshold.
+    """Mark views whose normalised (angular) residual at ``point`` is under the threshold.
 
     ``cols`` is the (N_CAMERA_COLUMNS, V) camera layout.
     """
@@ -115,17 +120,13 @@ def inliers(
         p2 = cols[6, v] * q0 + cols[7, v] * q1 + cols[8, v] * q2 + cols[COL_T + 2, v]
         ex = p0 / p2 - xs[v]
         ey = p1 / p2 - ys[v]
-        inside = (
-            usable[v]
-            & (p2 > 0.0)
-            & ((ex * ex + ey * ey) * (cols[COL_FOCAL, v] * cols[COL_FOCAL, v]) < t2)
-        )
+        inside = usable[v] & (p2 > 0.0) & (ex * ex + ey * ey < t2)
         mask[v] = inside
         count += np.int64(inside)
     return count
 
 
-@nb.njit(cache=True, fastmath=SIMD, error_model="numpy")
+@nb.njit(cache=CACHE, fastmath=SIMD, error_model="numpy")
 def inliers_and_refit(
     cols: np.ndarray,
     xs: np.ndarray,
@@ -156,7 +157,7 @@ def inliers_and_refit(
         ex = p0 / p2 - x
         ey = p1 / p2 - y
         focal_sq = cols[COL_FOCAL, v] * cols[COL_FOCAL, v]
-        inside = usable[v] & (p2 > 0.0) & ((ex * ex + ey * ey) * focal_sq < t2)
+        inside = usable[v] & (p2 > 0.0) & (ex * ex + ey * ey < t2)
         mask[v] = inside
         count += np.int64(inside)
         g = ws[v] * focal_sq / (p2 * p2) if inside else 0.0
@@ -195,7 +196,95 @@ def inliers_and_refit(
     return count
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=CACHE, fastmath=SIMD, error_model="numpy")
+def refit_masked(
+    cols: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    ws: np.ndarray,
+    mask: np.ndarray,
+    point: np.ndarray,
+    depth_weighted: bool,
+) -> bool:
+    """The weighted linear least-squares fit of ``inliers_and_refit`` on a given mask.
+
+    ``depth_weighted`` False weighs rows by confidence * focal^2 alone (every depth taken
+    as 1), the start of the plain DLT that has no point yet. Updates ``point`` in place;
+    False when the rays are (nearly) parallel.
+    """
+    q0, q1, q2 = point[0], point[1], point[2]
+    m00 = m01 = m02 = m11 = m12 = m22 = 0.0
+    b0 = b1 = b2 = 0.0
+    for v in range(xs.shape[0]):
+        p2 = cols[6, v] * q0 + cols[7, v] * q1 + cols[8, v] * q2 + cols[COL_T + 2, v]
+        x = xs[v]
+        y = ys[v]
+        focal_sq = cols[COL_FOCAL, v] * cols[COL_FOCAL, v]
+        depth_sq = p2 * p2 if depth_weighted else 1.0
+        g = ws[v] * focal_sq / depth_sq if mask[v] else 0.0
+        a0 = x * cols[6, v] - cols[0, v]
+        a1 = x * cols[7, v] - cols[1, v]
+        a2 = x * cols[8, v] - cols[2, v]
+        ba = cols[COL_T, v] - x * cols[COL_T + 2, v]
+        c0 = y * cols[6, v] - cols[3, v]
+        c1 = y * cols[7, v] - cols[4, v]
+        c2 = y * cols[8, v] - cols[5, v]
+        bc = cols[COL_T + 1, v] - y * cols[COL_T + 2, v]
+        m00 += g * (a0 * a0 + c0 * c0)
+        m01 += g * (a0 * a1 + c0 * c1)
+        m02 += g * (a0 * a2 + c0 * c2)
+        m11 += g * (a1 * a1 + c1 * c1)
+        m12 += g * (a1 * a2 + c1 * c2)
+        m22 += g * (a2 * a2 + c2 * c2)
+        b0 += g * (a0 * ba + c0 * bc)
+        b1 += g * (a1 * ba + c1 * bc)
+        b2 += g * (a2 * ba + c2 * bc)
+    i00 = m11 * m22 - m12 * m12
+    i01 = m02 * m12 - m01 * m22
+    i02 = m01 * m12 - m02 * m11
+    i11 = m00 * m22 - m02 * m02
+    i12 = m01 * m02 - m00 * m12
+    i22 = m00 * m11 - m01 * m01
+    det = m00 * i00 + m01 * i01 + m02 * i02
+    mean_eigenvalue = (m00 + m11 + m22) / 3.0
+    if not det > MIN_RELATIVE_DETERMINANT * mean_eigenvalue**3:
+        return False
+    point[0] = (i00 * b0 + i01 * b1 + i02 * b2) / det
+    point[1] = (i01 * b0 + i11 * b1 + i12 * b2) / det
+    point[2] = (i02 * b0 + i12 * b1 + i22 * b2) / det
+    return True
+
+
+@nb.njit(cache=CACHE, error_model="numpy")
+def fit_all_views(
+    cols: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    ws: np.ndarray,
+    usable: np.ndarray,
+    point: np.ndarray,
+    mask: np.ndarray,
+) -> int:
+    """Plain confidence-weighted DLT on every usable view (``mode="dlt"``).
+
+    One fit with unit depths, then LOCAL_OPTIMISATION_ROUNDS refits weighted at the
+    current point's depths. Returns the number of views used, 0 when under 2 or degenerate.
+    """
+    count = 0
+    for v in range(usable.shape[0]):
+        mask[v] = usable[v]
+        count += np.int64(usable[v])
+    if count < 2:
+        return 0
+    if not refit_masked(cols, xs, ys, ws, mask, point, False):
+        return 0
+    for _ in range(LOCAL_OPTIMISATION_ROUNDS):
+        if not refit_masked(cols, xs, ys, ws, mask, point, True):
+            return 0
+    return count
+
+
+@nb.njit(cache=CACHE, error_model="numpy")
 def local_optimise(
     cols: np.ndarray,
     xs: np.ndarray,
@@ -205,16 +294,20 @@ def local_optimise(
     point: np.ndarray,
     t2: float,
     mask: np.ndarray,
+    required: int,
 ) -> int:
-    """(Inliers -> refit) LOCAL_OPTIMISATION_ROUNDS times, then the final inlier count (0 = failed)."""
+    """(Inliers -> refit) LOCAL_OPTIMISATION_ROUNDS times, then the final inlier count.
+
+    Returns 0 (failed) when the final count is under ``required`` (>= 2).
+    """
     for _ in range(LOCAL_OPTIMISATION_ROUNDS):
         if inliers_and_refit(cols, xs, ys, ws, usable, point, t2, mask) == 0:
             return 0
     count = inliers(cols, xs, ys, usable, point, t2, mask)
-    return count if count >= 2 else 0
+    return count if count >= required else 0
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=CACHE, error_model="numpy")
 def ransac(
     cam: np.ndarray,
     scoring: np.ndarray,
@@ -230,7 +323,12 @@ def ransac(
     best: np.ndarray,
     scratch: np.ndarray,
 ) -> bool:
-    """Best two-view hypothesis by MSAC into ``best``; False when there is none."""
+    """Best two-view hypothesis into ``best``; False when there is none.
+
+    Hypotheses are ranked by their number of inlier views first and by MSAC cost among
+    equal counts, so a consensus of many views with ordinary residuals beats a pair that
+    only fits itself.
+    """
     n_valid = 0
     for v in range(usable.shape[0]):
         if usable[v]:
@@ -239,6 +337,7 @@ def ransac(
         return False
     t2f = np.float32(t2)
     best_cost = math.inf
+    best_count = -1
     found = False
     budget = max_hypotheses
     drawn = 0
@@ -253,8 +352,9 @@ def ransac(
         if not midpoint(cam, a, xs[a], ys[a], b, xs[b], ys[b], scratch):
             continue
         cost, count = msac(scoring, x32, y32, w32, usable, scratch, t2f)
-        if cost < best_cost:
+        if count > best_count or (count == best_count and cost < best_cost):
             best_cost = cost
+            best_count = count
             best[:] = scratch
             found = True
             budget = _required_hypotheses(count, n_valid, max_hypotheses)

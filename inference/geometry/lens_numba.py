@@ -15,6 +15,8 @@ import math
 import numba as nb
 import numpy as np
 
+from inference.geometry.numba_cache import CACHE
+
 from inference.geometry.packed_cameras import (
     COL_CX,
     COL_CY,
@@ -35,7 +37,7 @@ from inference.geometry.packed_cameras import (
 SIMD = {"reassoc", "contract"}
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=CACHE, error_model="numpy")
 def undistort_point(cam: np.ndarray, v: int, u_px: float, v_px: float) -> tuple[float, float]:
     """Distorted pixel -> undistorted normalised coordinates (Camera.undistort's maths).
 
@@ -116,7 +118,7 @@ def undistort_point(cam: np.ndarray, v: int, u_px: float, v_px: float) -> tuple[
 BATCHED_NEWTON_STEPS = 3
 
 
-@nb.njit(cache=True, fastmath=SIMD, error_model="numpy")
+@nb.njit(cache=CACHE, fastmath=SIMD, error_model="numpy")
 def undistort_row(
     cols: np.ndarray,
     cam: np.ndarray,
@@ -180,7 +182,7 @@ def undistort_row(
             out_y[v] *= scale
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=CACHE, error_model="numpy")
 def project_point(cam: np.ndarray, v: int, p0: float, p1: float, p2: float) -> tuple[float, float]:
     """Camera coordinates -> distorted pixels (Camera.distort's maths)."""
     x = p0 / p2
@@ -206,7 +208,7 @@ def project_point(cam: np.ndarray, v: int, p0: float, p1: float, p2: float) -> t
     return u, cam[v, COL_FY] * yd + cam[v, COL_CY]
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=CACHE, error_model="numpy")
 def to_camera(cam: np.ndarray, v: int, x: np.ndarray) -> tuple[float, float, float]:
     p0 = cam[v, 0] * x[0] + cam[v, 1] * x[1] + cam[v, 2] * x[2] + cam[v, COL_T]
     p1 = cam[v, 3] * x[0] + cam[v, 4] * x[1] + cam[v, 5] * x[2] + cam[v, COL_T + 1]
@@ -214,7 +216,7 @@ def to_camera(cam: np.ndarray, v: int, x: np.ndarray) -> tuple[float, float, flo
     return p0, p1, p2
 
 
-@nb.njit(cache=True, fastmath=SIMD, error_model="numpy")
+@nb.njit(cache=CACHE, fastmath=SIMD, error_model="numpy")
 def pixel_error_sum(
     cols: np.ndarray,
     cam: np.ndarray,

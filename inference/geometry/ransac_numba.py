@@ -1,6 +1,6 @@
 """The compiled triangulation kernel: undistortion, RANSAC, swaps and refit in one pass.
 
-One serial numba function (``cache=True``, no ``prange``) handles a batch of frames; the
+One serial numba function (``cache=CACHE``, no ``prange``) handles a batch of frames; the
 algorithm is the one described in :mod:`inference.geometry.ransac_common`, step for step
 as :mod:`inference.geometry.ransac_numpy` does it, so both give the same result. Keeping
 everything in one call matters for the live case: a single frame costs one dispatch.
@@ -13,12 +13,13 @@ import math
 import numba as nb
 import numpy as np
 
-from inference.geometry.fit_numba import local_optimise, ransac
+from inference.geometry.numba_cache import CACHE
+
+from inference.geometry.fit_numba import fit_all_views, local_optimise, ransac
 from inference.geometry.lens_numba import SIMD, pixel_error_sum, undistort_row
 from inference.geometry.packed_cameras import (
     COL_DIST,
     COL_FISHEYE,
-    COL_FOCAL,
     COL_HEIGHT,
     COL_T,
     COL_WIDTH,
@@ -26,7 +27,7 @@ from inference.geometry.packed_cameras import (
 from inference.geometry.ransac_common import IMAGE_MARGIN_FRACTION
 
 
-@nb.njit(cache=True, fastmath=SIMD, error_model="numpy")
+@nb.njit(cache=CACHE, fastmath=SIMD, error_model="numpy")
 def _truncated_residuals(
     cols: np.ndarray,
     point: np.ndarray,
@@ -36,7 +37,7 @@ def _truncated_residuals(
     t2: float,
     out: np.ndarray,
 ) -> None:
-    """(V,) squared undistorted-pixel residuals of ``point``, truncated at ``t2`` (swaps.py)."""
+    """(V,) squared normalised residuals of ``point``, truncated at ``t2`` (swaps.py)."""
     q0, q1, q2 = point[0], point[1], point[2]
     for v in range(xs.shape[0]):
         p0 = cols[0, v] * q0 + cols[1, v] * q1 + cols[2, v] * q2 + cols[COL_T, v]
@@ -44,18 +45,18 @@ def _truncated_residuals(
         p2 = cols[6, v] * q0 + cols[7, v] * q1 + cols[8, v] * q2 + cols[COL_T + 2, v]
         ex = p0 / p2 - xs[v]
         ey = p1 / p2 - ys[v]
-        squared = (ex * ex + ey * ey) * (cols[COL_FOCAL, v] * cols[COL_FOCAL, v])
+        squared = ex * ex + ey * ey
         out[v] = min(squared, t2) if usable[v] and p2 > 0.0 else t2
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=CACHE, error_model="numpy")
 def _exchange(a: np.ndarray, v: int, j: int, k: int) -> None:
     held = a[j, v]
     a[j, v] = a[k, v]
     a[k, v] = held
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=CACHE, error_model="numpy")
 def triangulate_frames(
     points2d: np.ndarray,
     confidence: np.ndarray,
@@ -64,23 +65,30 @@ def triangulate_frames(
     cols: np.ndarray,
     scoring: np.ndarray,
     pairs: np.ndarray,
-    threshold_px: float,
+    threshold_rad: float,
     max_hypotheses: int,
+    min_inliers: int,
+    all_views: bool,
     swap_pairs: np.ndarray,
     out_points: np.ndarray,
     out_inliers: np.ndarray,
     out_n_inliers: np.ndarray,
-    out_error: np.ndarray,
+    out_n_present: np.ndarray,
+    out_error_inliers: np.ndarray,
+    out_error_present: np.ndarray,
     out_swapped: np.ndarray,
 ) -> None:
     """Triangulate (F, V, J, 2) distorted pixels into the preallocated outputs.
 
     ``out_points`` (F, J, 3) float64, ``out_inliers`` and ``out_swapped`` (F, V, J) bool,
-    ``out_n_inliers`` (F, J) int64, ``out_error`` (F, J) float64. ``swap_pairs`` (S, 2)
-    lists the (right, left) landmarks to resolve (S = 0 turns swaps off).
+    ``out_n_inliers`` and ``out_n_present`` (F, J) int64, ``out_error_inliers`` and
+    ``out_error_present`` (F, J) float64. ``threshold_rad`` is the angular inlier
+    threshold; a robust fit needs min(``min_inliers``, views present) inliers (at least
+    2); ``all_views`` fits every present view instead (plain weighted DLT).
+    ``swap_pairs`` (S, 2) lists the (right, left) landmarks to resolve (S = 0: none).
     """
     n_frames, n_views, n_joints = points2d.shape[0], points2d.shape[1], points2d.shape[2]
-    t2 = threshold_px * threshold_px
+    t2 = threshold_rad * threshold_rad
     xs = np.zeros((n_joints, n_views))
     ys = np.zeros((n_joints, n_views))
     ws = np.zeros((n_joints, n_views))
@@ -92,6 +100,7 @@ def triangulate_frames(
     fitted = np.zeros((n_joints, 3))
     masks = np.zeros((n_joints, n_views), dtype=np.bool_)
     counts = np.zeros(n_joints, dtype=np.int64)
+    required = np.zeros(n_joints, dtype=np.int64)
     scratch = np.zeros(3)
     pair_costs = np.zeros((4, n_views))
     radial_only = np.zeros(n_views, dtype=np.bool_)
@@ -139,7 +148,13 @@ def triangulate_frames(
                 source[j, v] = j
         for j in range(n_joints):
             counts[j] = 0
-            if ransac(
+            present = 0
+            for v in range(n_views):
+                present += np.int64(usable[j, v])
+            required[j] = max(2, min(min_inliers, present))
+            if all_views:
+                counts[j] = fit_all_views(cols, xs[j], ys[j], ws[j], usable[j], fitted[j], masks[j])
+            elif ransac(
                 cam,
                 scoring,
                 pairs,
@@ -155,7 +170,7 @@ def triangulate_frames(
                 scratch,
             ):
                 counts[j] = local_optimise(
-                    cols, xs[j], ys[j], ws[j], usable[j], fitted[j], t2, masks[j]
+                    cols, xs[j], ys[j], ws[j], usable[j], fitted[j], t2, masks[j], required[j]
                 )
         for s in range(swap_pairs.shape[0]):
             r = swap_pairs[s, 0]
@@ -183,14 +198,28 @@ def triangulate_frames(
                     out_swapped[n, v, left] = True
             if any_swap:
                 for j in (r, left):
-                    counts[j] = local_optimise(
-                        cols, xs[j], ys[j], ws[j], usable[j], fitted[j], t2, masks[j]
-                    )
+                    present = 0
+                    for v in range(n_views):
+                        present += np.int64(usable[j, v])
+                    required[j] = max(2, min(min_inliers, present))
+                    if all_views:
+                        counts[j] = fit_all_views(
+                            cols, xs[j], ys[j], ws[j], usable[j], fitted[j], masks[j]
+                        )
+                    else:
+                        counts[j] = local_optimise(
+                            cols, xs[j], ys[j], ws[j], usable[j], fitted[j], t2, masks[j], required[j]
+                        )
         for j in range(n_joints):
             out_n_inliers[n, j] = counts[j]
+            present = 0
+            for v in range(n_views):
+                present += np.int64(usable[j, v])
+            out_n_present[n, j] = present
             if counts[j] == 0:
                 out_points[n, j, :] = math.nan
-                out_error[n, j] = math.nan
+                out_error_inliers[n, j] = math.nan
+                out_error_present[n, j] = math.nan
                 for v in range(n_views):
                     out_inliers[n, v, j] = False
                 continue
@@ -198,9 +227,13 @@ def triangulate_frames(
             for v in range(n_views):
                 out_inliers[n, v, j] = masks[j, v]
                 k = source[j, v]
-                u_row[v] = points2d[n, v, k, 0] if masks[j, v] else 0.0
-                v_row[v] = points2d[n, v, k, 1] if masks[j, v] else 0.0
+                u_row[v] = points2d[n, v, k, 0] if usable[j, v] else 0.0
+                v_row[v] = points2d[n, v, k, 1] if usable[j, v] else 0.0
             total = pixel_error_sum(
                 cols, cam, radial_only, all_radial, fitted[j], masks[j], u_row, v_row
             )
-            out_error[n, j] = total / counts[j]
+            out_error_inliers[n, j] = total / counts[j]
+            total = pixel_error_sum(
+                cols, cam, radial_only, all_radial, fitted[j], usable[j], u_row, v_row
+            )
+            out_error_present[n, j] = total / present

@@ -21,7 +21,6 @@ from inference.geometry.ransac_common import (
     MIN_HYPOTHESES,
     MIN_RAY_SIN_SQ,
     MIN_RELATIVE_DETERMINANT,
-    ROW_FOCAL_SQ,
     SUCCESS_PROBABILITY,
     RigArrays,
 )
@@ -120,7 +119,7 @@ def _msac(
     p2 = s[6] * q0 + s[7] * q1 + s[8] * q2 + s[11]
     ex = p0 - x32 * p2
     ey = p1 - y32 * p2
-    e2 = (ex * ex + ey * ey) * s[ROW_FOCAL_SQ]
+    e2 = ex * ex + ey * ey
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ratio = e2 / (p2 * p2)
     inside = (p2 > 0) & (ratio < t2)
@@ -137,12 +136,12 @@ def _inliers(
     points: np.ndarray,
     t2: float,
 ) -> np.ndarray:
-    """(R, V) views whose undistorted-pixel residual at ``points`` (R, 3) is under threshold."""
+    """(R, V) views whose normalised residual at ``points`` (R, 3) is under threshold."""
     p = to_camera(cam, points[:, None, :])
     with np.errstate(divide="ignore", invalid="ignore"):
         ex = p[..., 0] / p[..., 2] - xs
         ey = p[..., 1] / p[..., 2] - ys
-        inside = (ex * ex + ey * ey) * cam[:, COL_FOCAL] ** 2 < t2
+        inside = ex * ex + ey * ey < t2
     return usable & (p[..., 2] > 0.0) & inside
 
 
@@ -153,9 +152,10 @@ def _refit(
     ws: np.ndarray,
     mask: np.ndarray,
     points: np.ndarray,
+    depth_weighted: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised ``fit_numba.inliers_and_refit``'s fit: (R, 3) new points and (R,) ok."""
-    depth = to_camera(cam, points[:, None, :])[..., 2]
+    """Vectorised ``fit_numba.refit_masked``: (R, 3) new points and (R,) ok."""
+    depth = to_camera(cam, points[:, None, :])[..., 2] if depth_weighted else 1.0
     with np.errstate(divide="ignore", invalid="ignore"):
         g = np.where(mask, ws * cam[:, COL_FOCAL] ** 2 / (depth * depth), 0.0)
     r = [cam[:, i] for i in range(9)]
@@ -201,8 +201,12 @@ def local_optimise(
     usable: np.ndarray,
     points: np.ndarray,
     t2: float,
+    required: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised ``fit_numba.local_optimise``: (R, 3) points, (R, V) mask, (R,) count (0 = failed)."""
+    """Vectorised ``fit_numba.local_optimise``: (R, 3) points, (R, V) mask, (R,) count (0 = failed).
+
+    ``required`` (R,) is each problem's minimum final inlier count.
+    """
     alive = np.ones(points.shape[0], dtype=bool)
     points = points.copy()
     for _ in range(LOCAL_OPTIMISATION_ROUNDS):
@@ -215,8 +219,30 @@ def local_optimise(
         points = np.where(alive[:, None], refitted, points)
     mask = _inliers(cam, xs, ys, usable, points, t2)
     count = mask.sum(1)
-    alive &= count >= 2
+    alive &= count >= required
     return points, mask & alive[:, None], np.where(alive, count, 0)
+
+
+def fit_all_views(
+    cam: np.ndarray, xs: np.ndarray, ys: np.ndarray, ws: np.ndarray, usable: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised ``fit_numba.fit_all_views``: (R, 3) points, (R, V) mask, (R,) count (0 = failed)."""
+    count = usable.sum(1)
+    alive = count >= 2
+    points, ok = _refit(cam, xs, ys, ws, usable & alive[:, None], np.zeros((xs.shape[0], 3)), False)
+    alive &= ok
+    for _ in range(LOCAL_OPTIMISATION_ROUNDS):
+        refitted, ok = _refit(
+            cam, xs, ys, ws, usable & alive[:, None], np.where(alive[:, None], points, 0.0)
+        )
+        alive &= ok
+        points = np.where(alive[:, None], refitted, points)
+    return points, usable & alive[:, None], np.where(alive, count, 0)
+
+
+def required_inliers(usable: np.ndarray, min_inliers: int) -> np.ndarray:
+    """(R,) min(``min_inliers``, views present), at least 2, per problem."""
+    return np.maximum(2, np.minimum(min_inliers, usable.sum(axis=-1)))
 
 
 def ransac(
@@ -228,7 +254,8 @@ def ransac(
     t2: float,
     max_hypotheses: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Best MSAC two-view hypothesis per problem: (M, 3) points and (M,) found."""
+    """Best two-view hypothesis per problem (most inliers, then least MSAC cost): (M, 3)
+    points and (M,) found."""
     cam, pairs = arrays.cameras, arrays.pairs
     n_rows = xs.shape[0]
     n_valid = usable.sum(1)
@@ -237,6 +264,7 @@ def ransac(
     chosen, filled = _first_valid_pairs(usable, pairs, max_hypotheses)
     best = np.zeros((n_rows, 3))
     best_cost = np.full(n_rows, np.inf)
+    best_count = np.full(n_rows, -1, dtype=np.int64)
     found = np.zeros(n_rows, dtype=bool)
     budget = np.full(n_rows, max_hypotheses, dtype=np.int64)
     for slot in range(max_hypotheses):
@@ -249,9 +277,9 @@ def ransac(
         cost, count = _msac(
             arrays.scoring, x32[rows], y32[rows], w32[rows], usable[rows], points, t2f
         )
-        better = cost < best_cost[rows]
+        better = (count > best_count[rows]) | ((count == best_count[rows]) & (cost < best_cost[rows]))
         rows, points, cost, count = rows[better], points[better], cost[better], count[better]
-        best[rows], best_cost[rows], found[rows] = points, cost, True
+        best[rows], best_cost[rows], best_count[rows], found[rows] = points, cost, count, True
         budget[rows] = _required_hypotheses(count, n_valid[rows], max_hypotheses)
     return best, found
 
@@ -264,7 +292,11 @@ def _fit_chunk(
     usable: np.ndarray,
     t2: float,
     max_hypotheses: int,
+    min_inliers: int,
+    all_views: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if all_views:
+        return fit_all_views(arrays.cameras, xs, ys, ws, usable)
     points, found = ransac(arrays, xs, ys, ws, usable, t2, max_hypotheses)
     out_points = np.zeros_like(points)
     out_mask = np.zeros_like(usable)
@@ -272,7 +304,14 @@ def _fit_chunk(
     rows = np.flatnonzero(found)
     if rows.size:
         p, m, c = local_optimise(
-            arrays.cameras, xs[rows], ys[rows], ws[rows], usable[rows], points[rows], t2
+            arrays.cameras,
+            xs[rows],
+            ys[rows],
+            ws[rows],
+            usable[rows],
+            points[rows],
+            t2,
+            required_inliers(usable[rows], min_inliers),
         )
         out_points[rows], out_mask[rows], out_count[rows] = p, m, c
     return out_points, out_mask, out_count
@@ -283,6 +322,8 @@ def _resolve_pair(
     right: int,
     left: int,
     t2: float,
+    min_inliers: int,
+    all_views: bool,
     xs: np.ndarray,
     ys: np.ndarray,
     ws: np.ndarray,
@@ -319,34 +360,43 @@ def _resolve_pair(
     out_swapped[frames, :, right] |= swap
     out_swapped[frames, :, left] |= swap
     for j in (right, left):
-        fitted[frames, j], masks[frames, j], counts[frames, j] = local_optimise(
-            cam,
-            xs[frames, j],
-            ys[frames, j],
-            ws[frames, j],
-            usable[frames, j],
-            fitted[frames, j],
-            t2,
-        )
+        if all_views:
+            refitted = fit_all_views(cam, xs[frames, j], ys[frames, j], ws[frames, j], usable[frames, j])
+        else:
+            refitted = local_optimise(
+                cam,
+                xs[frames, j],
+                ys[frames, j],
+                ws[frames, j],
+                usable[frames, j],
+                fitted[frames, j],
+                t2,
+                required_inliers(usable[frames, j], min_inliers),
+            )
+        fitted[frames, j], masks[frames, j], counts[frames, j] = refitted
 
 
 def triangulate_frames(
     points2d: np.ndarray,
     confidence: np.ndarray | None,
     arrays: RigArrays,
-    threshold_px: float,
+    threshold_rad: float,
     max_hypotheses: int,
+    min_inliers: int,
+    all_views: bool,
     swap_pairs: np.ndarray,
     out_points: np.ndarray,
     out_inliers: np.ndarray,
     out_n_inliers: np.ndarray,
-    out_error: np.ndarray,
+    out_n_present: np.ndarray,
+    out_error_inliers: np.ndarray,
+    out_error_present: np.ndarray,
     out_swapped: np.ndarray,
 ) -> None:
     """Same contract as ``ransac_numba.triangulate_frames`` (outputs preallocated)."""
     cam = arrays.cameras
     n_frames, n_views, n_joints = points2d.shape[:3]
-    t2 = threshold_px * threshold_px
+    t2 = threshold_rad * threshold_rad
     # (F, J, V) layout: one row of V views per problem.
     u = np.ascontiguousarray(points2d[..., 0].transpose(0, 2, 1))
     v = np.ascontiguousarray(points2d[..., 1].transpose(0, 2, 1))
@@ -371,7 +421,7 @@ def triangulate_frames(
     for start in range(0, flat[0], CHUNK_PROBLEMS):
         part = slice(start, start + CHUNK_PROBLEMS)
         fitted[part], masks[part], counts[part] = _fit_chunk(
-            arrays, xf[part], yf[part], wf[part], uf[part], t2, max_hypotheses
+            arrays, xf[part], yf[part], wf[part], uf[part], t2, max_hypotheses, min_inliers, all_views
         )
     fitted = fitted.reshape(n_frames, n_joints, 3)
     masks = masks.reshape(n_frames, n_joints, n_views)
@@ -383,6 +433,8 @@ def triangulate_frames(
             int(right),
             int(left),
             t2,
+            min_inliers,
+            all_views,
             xs,
             ys,
             ws,
@@ -404,4 +456,8 @@ def triangulate_frames(
     with np.errstate(invalid="ignore"):
         distance = np.hypot(*(reprojected - observed).transpose(3, 0, 1, 2))
         total = np.where(masks, distance, 0.0).sum(axis=2)
-        out_error[:] = np.where(valid, total / np.maximum(counts, 1), np.nan)
+        out_error_inliers[:] = np.where(valid, total / np.maximum(counts, 1), np.nan)
+        present = usable.sum(axis=2)
+        total = np.where(usable, distance, 0.0).sum(axis=2)
+        out_n_present[:] = present
+        out_error_present[:] = np.where(valid, total / np.maximum(present, 1), np.nan)

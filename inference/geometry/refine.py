@@ -116,14 +116,20 @@ def check_camera_names(initial: Any, rig: Rig) -> None:
 
 
 def relabel_as_fitted(
-    swapped: np.ndarray | None, points2d: np.ndarray, confidence: np.ndarray | None
+    swapped: np.ndarray | None,
+    points2d: np.ndarray,
+    confidence: np.ndarray | None,
+    skeleton: Skeleton | None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Raw detections (and confidence) with the left/right labels exchanged where the
-    triangulation's ``swapped`` mask says, so that they match its inlier masks."""
+    triangulation's ``swapped`` mask says, so that they match its inlier masks.
+
+    ``skeleton`` is the one whose pairs the triangulation resolved (its result's
+    ``skeleton``)."""
     if swapped is None or not swapped.any():
         return points2d, confidence
-    # apply_swaps defaults to the MACAQUE pairs, the ones triangulate resolves.
-    return apply_swaps(points2d, swapped), None if confidence is None else apply_swaps(confidence, swapped)
+    relabelled = apply_swaps(points2d, swapped, skeleton)
+    return relabelled, None if confidence is None else apply_swaps(confidence, swapped, skeleton)
 
 
 # -- helpers ---------------------------------------------------------------------------
@@ -201,7 +207,9 @@ def _checked_inputs(
     inliers = check_inliers(getattr(initial, "inliers", None), observation_shape, "initial.inliers")
     swapped = check_inliers(getattr(initial, "swapped", None), observation_shape, "initial.swapped")
     check_camera_names(initial, rig)
-    points2d, confidence = relabel_as_fitted(swapped, points2d, confidence)
+    points2d, confidence = relabel_as_fitted(
+        swapped, points2d, confidence, getattr(initial, "skeleton", None) or skeleton
+    )
     return points2d, start, confidence, inliers
 
 

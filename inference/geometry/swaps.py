@@ -9,8 +9,8 @@ the consensus points::
     keep = rho(X_right, p_right) + rho(X_left, p_left)
     swap = rho(X_right, p_left)  + rho(X_left, p_right)
 
-where ``rho`` is the squared reprojection error in (undistorted) pixels, truncated at
-the inlier threshold (a missing detection costs the threshold). A view is relabelled
+where ``rho`` is the squared reprojection error in the undistorted, normalised image
+(an angle), truncated at the inlier threshold (a missing detection costs the threshold). A view is relabelled
 where ``swap < keep``, and both landmarks of the pair are refit on the relabelled views.
 The numba kernel does the same per frame (``ransac_numba.triangulate_frames``).
 """
@@ -20,31 +20,22 @@ from __future__ import annotations
 import numpy as np
 
 from inference.geometry.lens_numpy import to_camera
-from inference.geometry.packed_cameras import COL_FOCAL
-from inference.geometry.skeleton import MACAQUE, Skeleton
+from inference.geometry.skeleton import Skeleton
 
 NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
 
 
-def swap_pairs_for(
-    n_landmarks: int, swap_symmetric: bool | None, skeleton: Skeleton = MACAQUE
-) -> np.ndarray:
-    """(S, 2) (right, left) landmark pairs to resolve; S = 0 when swaps are off.
-
-    ``swap_symmetric=None`` means: on when the landmarks are the skeleton's (J = 13 for
-    MACAQUE), off otherwise.
-    """
-    if swap_symmetric is not None and not isinstance(swap_symmetric, bool | np.bool_):
-        raise ValueError(f"swap_symmetric must be True, False or None, got {swap_symmetric!r}")
-    matches = n_landmarks == skeleton.n_landmarks
-    if swap_symmetric is None:
-        swap_symmetric = matches
-    if not swap_symmetric:
+def swap_pairs_for(skeleton: Skeleton | None, n_landmarks: int) -> np.ndarray:
+    """(S, 2) (right, left) landmark pairs of ``skeleton`` to resolve; S = 0 for None."""
+    if skeleton is None:
         return NO_PAIRS
-    if not matches:
+    if not isinstance(skeleton, Skeleton):
+        raise ValueError(f"skeleton must be a Skeleton or None, got {type(skeleton).__name__}")
+    if n_landmarks != skeleton.n_landmarks:
         raise ValueError(
-            f"swap_symmetric=True needs the {skeleton.n_landmarks} landmarks of the skeleton, "
-            f"got {n_landmarks}"
+            f"points2d has {n_landmarks} landmarks (axis -2), but skeleton {skeleton.name!r} has "
+            f"{skeleton.n_landmarks}; pass the detector's skeleton, or skeleton=None to leave "
+            "left/right labels as detected"
         )
     return np.array(skeleton.symmetric_pairs, dtype=np.int64).reshape(-1, 2)
 
@@ -57,12 +48,12 @@ def truncated_residual(
     usable: np.ndarray,
     t2: float,
 ) -> np.ndarray:
-    """(F, V) squared undistorted-pixel residual of (F, 3) points, truncated at ``t2``."""
+    """(F, V) squared normalised residual of (F, 3) points, truncated at ``t2`` (radians²)."""
     p0, p1, p2 = np.moveaxis(to_camera(cam, points[:, None, :]), -1, 0)  # each (F, V)
     with np.errstate(divide="ignore", invalid="ignore"):
         ex = p0 / p2 - xs
         ey = p1 / p2 - ys
-        squared = np.minimum((ex * ex + ey * ey) * cam[:, COL_FOCAL] ** 2, t2)
+        squared = np.minimum(ex * ex + ey * ey, t2)
     return np.where(usable & (p2 > 0.0), squared, t2)
 
 
@@ -89,14 +80,15 @@ def choose_swaps(
 
 
 def apply_swaps(
-    values: np.ndarray, swapped: np.ndarray, skeleton: Skeleton = MACAQUE
+    values: np.ndarray, swapped: np.ndarray, skeleton: Skeleton | None
 ) -> np.ndarray:
     """Relabel per-view arrays the way triangulation did.
 
     ``swapped`` is a result's (..., V, J) mask (True on both landmarks of a pair that was
     exchanged in a view); ``values`` starts with the same axes and may have more, e.g.
     points2d (F, V, J, 2) or confidence (F, V, J). Returns a copy in which every
-    exchanged (view, landmark) holds its symmetric partner's value.
+    exchanged (view, landmark) holds its symmetric partner's value; ``skeleton`` is the
+    one whose pairs were resolved (None: nothing was exchanged).
     """
     values = np.asarray(values)
     if values.shape[: swapped.ndim] != swapped.shape:
@@ -104,9 +96,13 @@ def apply_swaps(
             f"values of shape {values.shape} must start with the swap mask's shape {swapped.shape}"
         )
     identity = np.arange(swapped.shape[-1])
-    permutation = (
-        skeleton.swap_permutation if swapped.shape[-1] == skeleton.n_landmarks else identity
-    )
+    if skeleton is None or swapped.shape[-1] != skeleton.n_landmarks:
+        if swapped.any():
+            raise ValueError(
+                "swapped marks exchanged labels, so the skeleton whose pairs were resolved is needed"
+            )
+        return values.copy()
+    permutation = skeleton.swap_permutation
     index = np.where(swapped, permutation, identity)
     index = index.reshape(index.shape + (1,) * (values.ndim - swapped.ndim))
     return np.take_along_axis(values, np.broadcast_to(index, values.shape), axis=swapped.ndim - 1)

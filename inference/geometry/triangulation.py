@@ -1,15 +1,19 @@
 """Robust multi-view triangulation of landmarks: the public API.
 
 ``triangulate(points2d, rig)`` fits one 3D point per (frame, landmark) to its 2D
-detections in every view: two-view RANSAC hypotheses scored by MSAC with a reprojection
-threshold in pixels, then a confidence-weighted linear (DLT) least-squares refit on the
-inliers; left/right swaps of the skeleton's symmetric landmarks are resolved per view
-before the final fit. The algorithm is described in :mod:`inference.geometry.ransac_common`;
-a compiled numba kernel and a pure-NumPy path implement it identically
-(``backend="auto" | "numba" | "numpy"``).
+detections in every view. ``mode="robust"`` (the default): two-view RANSAC hypotheses
+ranked by how many views agree with them (within an angular threshold, ``threshold_mrad``)
+and then by MSAC cost, a confidence-weighted linear (DLT) least-squares refit on the
+inliers, and at least ``min_inliers`` agreeing views where that many are present.
+``mode="dlt"``: the same weighted least squares on every present view, no rejection.
+Left/right swaps of the ``skeleton``'s symmetric landmarks are resolved per view before
+the final fit. The algorithm is described in :mod:`inference.geometry.ransac_common`; a
+compiled numba kernel and a pure-NumPy path implement it identically
+(``backend="auto" | "numba" | "numpy"``). A long-running process calls :func:`warm_up`
+at start so that its first frame does not wait for the compiler.
 
 Missing detections are NaN (or confidence 0). A landmark with fewer than two usable
-views, or without two views that agree, is NaN with ``valid`` False — never an error.
+views, or without enough views that agree, is NaN with ``valid`` False — never an error.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import time
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -25,13 +30,20 @@ import numpy as np
 
 from inference.geometry.ransac_common import DEFAULT_MAX_HYPOTHESES, RigArrays, pack_cameras
 from inference.geometry.rig import Rig
+from inference.geometry.skeleton import Skeleton
 from inference.geometry.swaps import apply_swaps, swap_pairs_for
 
 logger = logging.getLogger(__name__)
 
-# 2 px detector noise gives a 2D residual under ~6 px 99 % of the time; CPM detections
-# are noisier, and outliers uniform in the image are hundreds of pixels off.
-DEFAULT_THRESHOLD_PX = 10.0
+# The inlier threshold is an angle: milliradians, i.e. pixels at a focal length of 1000 px
+# (threshold_px = threshold_mrad * f / 1000). A real 2D detector's ordinary error grows
+# with the resolution the animal is seen at; 25 mrad is 20 px on the studio (f = 787) and
+# 42 px on a 4-camera lab rig at f = 1675 whose detector errs by 8-11 px, so one default
+# serves both (benchmarks/real_rig_bench.py; docs/geometry.md says how to pick another).
+DEFAULT_THRESHOLD_MRAD = 25.0
+# Two-view fits are depth-unstable: where 3 or more views are present, demand 3.
+DEFAULT_MIN_INLIERS = 3
+MODES = ("robust", "dlt")
 BACKENDS = ("auto", "numba", "numpy")
 
 # Per-rig packed arrays, keyed by the ordered camera selection (None = the whole rig), so
@@ -47,28 +59,37 @@ class TriangulationResult:
     """Triangulated landmarks; leading axes ``...`` are the input's frames (or none).
 
     ``points3d`` (..., J, 3) metres, NaN where not ``valid``; ``n_inliers`` (..., J) views
-    supporting each point; ``reprojection_error`` (..., J) mean distance in distorted
-    pixels between the detections of the inlier views and the point's projection, NaN
-    where not valid; ``inliers`` (..., V, J) which views support each point; ``valid``
-    (..., J) at least two views agree; ``swapped`` (..., V, J) True on both landmarks of a
-    symmetric pair whose labels were exchanged in that view (see :meth:`relabel`).
-    ``inliers`` refers to the detections so relabelled; ``refine_sequence`` and
-    ``CausalRefiner.push`` take the raw detections with the result and relabel them.
+    supporting each point; ``n_present`` (..., J) views with a usable detection;
+    ``reprojection_error_inliers`` (..., J) mean distance in distorted pixels between the
+    inlier views' detections and the point's projection; ``reprojection_error_present``
+    (..., J) the same over every present view, outliers included (the figure to compare
+    methods by: it does not improve by dropping views); both NaN where not valid.
+    ``inliers`` (..., V, J) which views support each point; ``valid`` (..., J) a point was
+    fitted (at least two views, and at least min(``min_inliers``, ``n_present``) inliers);
+    ``swapped`` (..., V, J) True on both landmarks of a symmetric pair of ``skeleton``
+    whose labels were exchanged in that view (see :meth:`relabel`). ``inliers`` refers to
+    the detections so relabelled; ``refine_sequence`` and ``CausalRefiner.push`` take the
+    raw detections with the result and relabel them.
     """
 
     points3d: np.ndarray
     n_inliers: np.ndarray
-    reprojection_error: np.ndarray
+    n_present: np.ndarray
+    reprojection_error_inliers: np.ndarray
+    reprojection_error_present: np.ndarray
     inliers: np.ndarray
     valid: np.ndarray
     swapped: np.ndarray
     camera_names: tuple[str, ...]
-    threshold_px: float
+    mode: str
+    threshold_mrad: float
+    min_inliers: int
+    skeleton: Skeleton | None
 
     def relabel(self, values: np.ndarray) -> np.ndarray:
         """Per-view input (points2d (..., V, J, 2), confidence (..., V, J)) as it was fitted,
         i.e. with the symmetric labels exchanged where ``swapped``."""
-        return apply_swaps(values, self.swapped)
+        return apply_swaps(values, self.swapped, self.skeleton)
 
 
 @functools.cache
@@ -98,12 +119,27 @@ def _rig_arrays(rig: Rig, camera_names: Sequence[str] | None) -> RigArrays:
     return arrays
 
 
+def _check_number(name: str, value: object, *, integer: bool, minimum: float) -> None:
+    kinds = (int, np.integer) if integer else (int, float, np.number)
+    if (
+        isinstance(value, bool | np.bool_)
+        or not isinstance(value, kinds)
+        or not math.isfinite(value)  # type: ignore[arg-type]
+        or not value >= minimum  # type: ignore[operator]
+    ):
+        what = "an integer" if integer else "a finite number"
+        bound = f">= {minimum:g}" if integer else f"> {minimum:g}"
+        raise ValueError(f"{name} must be {what} {bound}, got {value!r}")
+
+
 def _check_arguments(
     points2d: np.ndarray,
     rig: Rig,
     confidence: np.ndarray | None,
-    threshold_px: float,
     camera_names: Sequence[str] | None,
+    mode: str,
+    threshold_mrad: float,
+    min_inliers: int,
     backend: str,
     max_hypotheses: int,
 ) -> None:
@@ -124,22 +160,18 @@ def _check_arguments(
         expected, what = len(camera_names), "camera_names"
     if n_views != expected:
         raise ValueError(f"points2d has {n_views} views (axis -3), expected {expected} ({what})")
-    if (
-        isinstance(threshold_px, bool)
-        or not isinstance(threshold_px, int | float | np.number)
-        or not (math.isfinite(threshold_px) and threshold_px > 0)
-    ):
-        raise ValueError(f"threshold_px must be a finite number > 0, got {threshold_px!r}")
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(map(repr, MODES))}, got {mode!r}")
+    if isinstance(threshold_mrad, bool) or not isinstance(threshold_mrad, int | float | np.number):
+        raise ValueError(f"threshold_mrad must be a finite number > 0, got {threshold_mrad!r}")
+    if not (math.isfinite(threshold_mrad) and threshold_mrad > 0):
+        raise ValueError(f"threshold_mrad must be a finite number > 0, got {threshold_mrad!r}")
+    _check_number("min_inliers", min_inliers, integer=True, minimum=2)
     if backend not in BACKENDS:
         raise ValueError(
             f"backend must be one of {', '.join(map(repr, BACKENDS))}, got {backend!r}"
         )
-    if (
-        isinstance(max_hypotheses, bool)
-        or not isinstance(max_hypotheses, int | np.integer)
-        or max_hypotheses < 1
-    ):
-        raise ValueError(f"max_hypotheses must be an integer >= 1, got {max_hypotheses!r}")
+    _check_number("max_hypotheses", max_hypotheses, integer=True, minimum=1)
     if confidence is not None:
         if confidence.shape != points2d.shape[:-1]:
             raise ValueError(
@@ -154,48 +186,76 @@ def _check_arguments(
             )
 
 
+def _as_real(name: str, values: np.ndarray) -> np.ndarray:
+    """float64 of a real-valued array; complex, time, text or object arrays are refused."""
+    values = np.asarray(values)
+    if values.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be real numbers, got dtype {values.dtype}")
+    return values.astype(np.float64, copy=False)
+
+
 def triangulate(
     points2d: np.ndarray,
     rig: Rig,
     confidence: np.ndarray | None = None,
-    threshold_px: float = DEFAULT_THRESHOLD_PX,
-    camera_names: Sequence[str] | None = None,
     *,
-    swap_symmetric: bool | None = None,
+    camera_names: Sequence[str] | None = None,
+    skeleton: Skeleton | None = None,
+    mode: str = "robust",
+    threshold_mrad: float = DEFAULT_THRESHOLD_MRAD,
+    min_inliers: int = DEFAULT_MIN_INLIERS,
     backend: str = "auto",
     max_hypotheses: int = DEFAULT_MAX_HYPOTHESES,
 ) -> TriangulationResult:
     """Triangulate (F, V, J, 2) or (V, J, 2) distorted pixel detections (NaN = missing).
 
     ``confidence`` (F, V, J) or (V, J) weights each detection (0 or NaN = missing);
-    ``threshold_px`` is the RANSAC inlier threshold on the reprojection error;
     ``camera_names`` (V) names the rig camera of each view, in the order of the view axis
-    (default: the rig's own order, all of its cameras); ``swap_symmetric`` resolves
-    left/right swaps of the MACAQUE skeleton's symmetric pairs (None: when J = 13);
-    ``backend`` picks the compiled kernel or the pure-NumPy path ("auto": numba when
-    installed); ``max_hypotheses`` caps the two-view hypotheses drawn per landmark.
+    (default: the rig's own order, all of its cameras); ``skeleton`` is the landmark set
+    of the detections, whose symmetric (left/right) pairs are resolved per view (None:
+    labels are taken as detected); ``mode`` "robust" (RANSAC) or "dlt" (weighted least
+    squares on every present view); ``threshold_mrad`` the inlier threshold as an angle
+    (milliradians = pixels at a 1000 px focal length); ``min_inliers`` the views a robust
+    fit needs where that many are present (at least 2 always); ``backend`` the compiled
+    kernel or the pure-NumPy path ("auto": numba when installed); ``max_hypotheses`` caps
+    the two-view hypotheses drawn per landmark.
 
     Returns a :class:`TriangulationResult` whose arrays have the input's shape without
-    the view axis (``points3d`` (F, J, 3), ``n_inliers`` and ``reprojection_error``
-    (F, J)), plus the per-view ``inliers`` and ``swapped`` masks (F, V, J).
+    the view axis (``points3d`` (F, J, 3), ``n_inliers`` etc. (F, J)), plus the per-view
+    ``inliers`` and ``swapped`` masks (F, V, J).
     """
-    points2d = np.asarray(points2d, dtype=np.float64)
+    points2d = _as_real("points2d", points2d)
     if confidence is not None:
-        confidence = np.asarray(confidence, dtype=np.float64)
-    _check_arguments(points2d, rig, confidence, threshold_px, camera_names, backend, max_hypotheses)
+        confidence = _as_real("confidence", confidence)
+    _check_arguments(
+        points2d, rig, confidence, camera_names, mode, threshold_mrad, min_inliers, backend,
+        max_hypotheses,
+    )  # fmt: skip
     arrays = _rig_arrays(rig, camera_names)
     single = points2d.ndim == 3
     if single:
         points2d = points2d[None]
         confidence = None if confidence is None else confidence[None]
     n_frames, n_views, n_joints = points2d.shape[:3]
-    swap_pairs = swap_pairs_for(n_joints, swap_symmetric)
+    swap_pairs = swap_pairs_for(skeleton, n_joints)
     out_points = np.empty((n_frames, n_joints, 3))
     out_inliers = np.zeros((n_frames, n_views, n_joints), dtype=bool)
     out_n_inliers = np.zeros((n_frames, n_joints), dtype=np.int64)
-    out_error = np.empty((n_frames, n_joints))
+    out_n_present = np.zeros((n_frames, n_joints), dtype=np.int64)
+    out_error_inliers = np.empty((n_frames, n_joints))
+    out_error_present = np.empty((n_frames, n_joints))
     out_swapped = np.zeros((n_frames, n_views, n_joints), dtype=bool)
-    outputs = (out_points, out_inliers, out_n_inliers, out_error, out_swapped)
+    outputs = (
+        out_points, out_inliers, out_n_inliers, out_n_present, out_error_inliers,
+        out_error_present, out_swapped,
+    )  # fmt: skip
+    settings = (
+        float(threshold_mrad) / 1000.0,
+        int(max_hypotheses),
+        int(min_inliers),
+        mode == "dlt",
+        swap_pairs,
+    )
     if backend == "numba" or (backend == "auto" and _numba_available()):
         from inference.geometry.ransac_numba import triangulate_frames
 
@@ -207,33 +267,48 @@ def triangulate(
             arrays.columns,
             arrays.scoring,
             arrays.pairs,
-            float(threshold_px),
-            int(max_hypotheses),
-            swap_pairs,
+            *settings,
             *outputs,
         )
     else:
         from inference.geometry.ransac_numpy import triangulate_frames as triangulate_numpy
 
-        triangulate_numpy(
-            points2d,
-            confidence,
-            arrays,
-            float(threshold_px),
-            int(max_hypotheses),
-            swap_pairs,
-            *outputs,
-        )
+        triangulate_numpy(points2d, confidence, arrays, *settings, *outputs)
     if single:
         outputs = tuple(a[0] for a in outputs)
-    points, inliers, n_inliers, error, swapped = outputs
+    points, inliers, n_inliers, n_present, error_inliers, error_present, swapped = outputs
     return TriangulationResult(
         points3d=points,
         n_inliers=n_inliers,
-        reprojection_error=error,
+        n_present=n_present,
+        reprojection_error_inliers=error_inliers,
+        reprojection_error_present=error_present,
         inliers=inliers,
         valid=n_inliers >= 2,
         swapped=swapped,
         camera_names=arrays.names,
-        threshold_px=float(threshold_px),
+        mode=mode,
+        threshold_mrad=float(threshold_mrad),
+        min_inliers=int(min_inliers),
+        skeleton=skeleton,
     )
+
+
+def warm_up(backend: str = "auto") -> float:
+    """Compile the triangulation kernel (or load it from numba's cache); returns seconds.
+
+    A long-running process (the pose server) calls this at start, so that its first
+    frame is not delayed by the compiler (seconds on a fresh install, a fraction of a
+    second once cached). Every call of :func:`triangulate` uses the one compiled
+    signature exercised here. The NumPy backend needs no warm-up.
+    """
+    from inference.geometry.skeleton import MACAQUE
+    from inference.geometry.studio_rig import studio_rig
+
+    started = time.perf_counter()
+    rig = studio_rig(4)
+    points = np.zeros((1, MACAQUE.n_landmarks, 3)) + np.array([0.0, 0.0, 1.0])
+    points2d = np.moveaxis(rig.project(points), 0, 1)  # (1, V, J, 2)
+    triangulate(points2d, rig, skeleton=MACAQUE, backend=backend)
+    triangulate(points2d, rig, np.ones(points2d.shape[:-1]), mode="dlt", backend=backend)
+    return time.perf_counter() - started
