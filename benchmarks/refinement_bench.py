@@ -88,7 +88,7 @@ def main() -> None:
 
     triangulate(points2d[:2], rig)  # compile the kernel outside the timing
     t0 = time.perf_counter()
-    initial = triangulate(points2d, rig)
+    initial = triangulate(points2d, rig, skeleton=MACAQUE)
     rows = [Row("per-frame RANSAC (triangulate)", initial.points3d, time.perf_counter() - t0)]
     t0 = time.perf_counter()
     # Both refiners take the raw detections and apply triangulation's left/right swaps.

@@ -45,7 +45,7 @@ def main() -> None:
     print(f"{'case':32s} {'all mm':>8s} {'paired mm':>10s} {'ratio all':>10s} {'ratio paired':>13s}")
     reference: tuple[float, float] | None = None
     for name, (data, resolve) in cases.items():
-        result = triangulate(data.points2d, rig, swap_symmetric=resolve)
+        result = triangulate(data.points2d, rig, skeleton=MACAQUE if resolve else None)
         errors = (median_mm(result.points3d, data.points3d), median_mm(result.points3d, data.points3d, PAIRED))
         reference = reference or errors
         print(

@@ -263,9 +263,9 @@ def swapped_scene(scene):
     swapped = scene.points2d.copy()
     right_hand, left_hand = 4, 6
     swapped[:20, 0, [right_hand, left_hand]] = scene.points2d[:20, 0, [left_hand, right_hand]]
-    initial = triangulate(swapped, scene.rig)
+    initial = triangulate(swapped, scene.rig, skeleton=MACAQUE)
     assert initial.swapped[:20, 0, right_hand].mean() > 0.5  # triangulation undid most swaps
-    per_frame = [triangulate(frame, scene.rig) for frame in swapped]
+    per_frame = [triangulate(frame, scene.rig, skeleton=MACAQUE) for frame in swapped]
     confidence = np.random.default_rng(SEED + 2).uniform(0.3, 1.0, swapped.shape[:3])
     return SimpleNamespace(points2d=swapped, initial=initial, per_frame=per_frame, confidence=confidence)
 
@@ -284,7 +284,9 @@ def test_refines_the_real_triangulation_from_raw_detections(scene, swapped_scene
     assert np.max(limb_length_spread(refined.points3d)) < 0.02
     # Scored against the detections as triangulation fitted them, the hands reproject well.
     assert np.median(refined.reprojection_error[:20, [4, 6]]) < 6.0
-    subset = triangulate(swapped[:, :5], scene.rig, camera_names=["c0", "c1", "c2", "c3", "c4"])
+    subset = triangulate(
+        swapped[:, :5], scene.rig, camera_names=["c0", "c1", "c2", "c3", "c4"], skeleton=MACAQUE
+    )
     message = "initial was triangulated from cameras c0, c1, c2, c3, c4; the rig has c0, c1, c2, c3, c4, c5"
     with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
         refine_sequence(swapped, scene.rig, SimpleNamespace(points3d=subset.points3d, camera_names=subset.camera_names))

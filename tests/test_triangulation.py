@@ -48,7 +48,7 @@ def test_noise_free_points_are_recovered_exactly(rig8: Rig, backend: str) -> Non
     assert result.points3d.shape == (20, 13, 3)
     assert np.all(result.valid == (visible >= 2))
     assert np.nanmax(_errors_mm(result, data.points3d)) < 1e-6
-    assert np.nanmax(result.reprojection_error) < 1e-6
+    assert np.nanmax(result.reprojection_error_inliers) < 1e-6
     np.testing.assert_array_equal(result.n_inliers[result.valid], visible[result.valid])
     np.testing.assert_array_equal(
         result.inliers, np.isfinite(data.points2d[..., 0]) & result.valid[:, None, :]
@@ -76,7 +76,7 @@ def test_noise_and_outliers_are_robust(rig16: Rig, backend: str) -> None:
     )
     kept = result.inliers[np.isfinite(data.points2d[..., 0]) & ~data.outliers]
     assert kept.mean() > 0.97
-    assert 1.0 < np.median(result.reprojection_error) < 4.0
+    assert 1.0 < np.median(result.reprojection_error_inliers) < 4.0
 
 
 def test_single_frame_input_drops_the_frame_axis(rig8: Rig, backend: str) -> None:
@@ -84,7 +84,7 @@ def test_single_frame_input_drops_the_frame_axis(rig8: Rig, backend: str) -> Non
     batch = triangulate(data.points2d, rig8, backend=backend)
     single = triangulate(data.points2d[1], rig8, backend=backend)
     assert single.points3d.shape == (13, 3)
-    assert single.n_inliers.shape == single.reprojection_error.shape == single.valid.shape == (13,)
+    assert single.n_inliers.shape == single.reprojection_error_inliers.shape == single.valid.shape == (13,)
     assert single.inliers.shape == single.swapped.shape == (8, 13)
     np.testing.assert_allclose(single.points3d, batch.points3d[1], atol=1e-12)
     np.testing.assert_array_equal(single.inliers, batch.inliers[1])
@@ -102,7 +102,7 @@ def test_missing_views_give_nan_and_a_flag(rig8: Rig, backend: str) -> None:
     for j in (0, 1):
         assert not result.valid[0, j]
         assert result.n_inliers[0, j] == 0
-        assert np.all(np.isnan(result.points3d[0, j])) and np.isnan(result.reprojection_error[0, j])
+        assert np.all(np.isnan(result.points3d[0, j])) and np.isnan(result.reprojection_error_inliers[0, j])
         assert not result.inliers[0, :, j].any()
     assert result.valid[0, 2] and result.n_inliers[0, 2] == 2
     assert _errors_mm(result, data.points3d)[0, 2] < 1e-6
@@ -138,16 +138,16 @@ def test_collinear_cameras(backend: str) -> None:
 def test_zero_confidence_views_are_ignored(rig8: Rig, backend: str) -> None:
     data = synthetic_detections(rig8, 10, seed=6, noise_px=1.0)
     corrupted = data.points2d.copy()
-    corrupted[:, 0] += 15.0  # view 0 is 15 px off: inside a 40 px threshold, so it would count
+    corrupted[:, 0] += 15.0  # view 0 is 15 px off: inside 50 mrad (39 px at f = 787), so it would count
     confidence = np.ones(corrupted.shape[:-1])
     confidence[:, 0] = 0.0
-    ignored = triangulate(corrupted, rig8, confidence, threshold_px=40.0, backend=backend)
+    ignored = triangulate(corrupted, rig8, confidence, threshold_mrad=50.0, backend=backend)
     dropped = corrupted.copy()
     dropped[:, 0] = np.nan
-    reference = triangulate(dropped, rig8, threshold_px=40.0, backend=backend)
+    reference = triangulate(dropped, rig8, threshold_mrad=50.0, backend=backend)
     np.testing.assert_allclose(ignored.points3d, reference.points3d, atol=1e-12)
     assert not ignored.inliers[:, 0].any()
-    counted = triangulate(corrupted, rig8, threshold_px=40.0, backend=backend)
+    counted = triangulate(corrupted, rig8, threshold_mrad=50.0, backend=backend)
     assert counted.inliers[:, 0][np.isfinite(corrupted[:, 0, :, 0])].all()
 
 
@@ -188,13 +188,19 @@ def test_backends_agree() -> None:
     points2d[rng.random(points2d.shape[:3]) < 0.1] = np.nan
     confidence = rng.uniform(0.2, 1.0, points2d.shape[:3])
     confidence[rng.random(confidence.shape) < 0.05] = 0.0
-    compiled = triangulate(points2d, rig, confidence, backend="numba")
-    plain = triangulate(points2d, rig, confidence, backend="numpy")
-    np.testing.assert_allclose(plain.points3d, compiled.points3d, atol=1e-9)
-    np.testing.assert_allclose(plain.reprojection_error, compiled.reprojection_error, atol=1e-7)
-    for name in ("n_inliers", "inliers", "valid", "swapped"):
-        np.testing.assert_array_equal(getattr(plain, name), getattr(compiled, name), err_msg=name)
-    assert compiled.swapped.any()
+    for options in (
+        {"skeleton": MACAQUE},
+        {"skeleton": MACAQUE, "min_inliers": 3, "threshold_mrad": 12.0},
+        {"skeleton": MACAQUE, "mode": "dlt"},
+    ):
+        compiled = triangulate(points2d, rig, confidence, backend="numba", **options)
+        plain = triangulate(points2d, rig, confidence, backend="numpy", **options)
+        np.testing.assert_allclose(plain.points3d, compiled.points3d, atol=1e-9)
+        for name in ("reprojection_error_inliers", "reprojection_error_present"):
+            np.testing.assert_allclose(getattr(plain, name), getattr(compiled, name), atol=1e-7)
+        for name in ("n_inliers", "n_present", "inliers", "valid", "swapped"):
+            np.testing.assert_array_equal(getattr(plain, name), getattr(compiled, name), err_msg=name)
+        assert compiled.swapped.any(), options
 
 
 def test_pose2sim_calibration_round_trip(shared_data, backend: str) -> None:
@@ -217,7 +223,7 @@ def test_pose2sim_calibration_round_trip(shared_data, backend: str) -> None:
 
 def test_relabel_undoes_the_swaps(rig8: Rig, backend: str) -> None:
     data = synthetic_detections(rig8, 20, seed=11, noise_px=1.0, swap_fraction=0.3)
-    result = triangulate(data.points2d, rig8, backend=backend)
+    result = triangulate(data.points2d, rig8, skeleton=MACAQUE, backend=backend)
     relabelled = result.relabel(data.points2d)
     unswapped = synthetic_detections(rig8, 20, seed=11, noise_px=1.0)
     # Wherever the labels were exchanged, relabelling gives back the true labels.
@@ -265,9 +271,20 @@ BAD_INPUTS = [
         {"camera_names": "cam_1"},
         r"^camera_names must be a sequence of camera names, got the string 'cam_1'$",
     ),
-    ({"threshold_px": -1.0}, r"^threshold_px must be a finite number > 0, got -1\.0$"),
-    ({"threshold_px": 0}, r"^threshold_px must be a finite number > 0, got 0$"),
-    ({"threshold_px": float("nan")}, r"^threshold_px must be a finite number > 0, got nan$"),
+    ({"threshold_mrad": -1.0}, r"^threshold_mrad must be a finite number > 0, got -1\.0$"),
+    ({"threshold_mrad": 0}, r"^threshold_mrad must be a finite number > 0, got 0$"),
+    ({"threshold_mrad": float("nan")}, r"^threshold_mrad must be a finite number > 0, got nan$"),
+    ({"min_inliers": 1}, r"^min_inliers must be an integer >= 2, got 1$"),
+    ({"min_inliers": 2.5}, r"^min_inliers must be an integer >= 2, got 2\.5$"),
+    ({"mode": "ransac"}, r"^mode must be one of 'robust', 'dlt', got 'ransac'$"),
+    (
+        {"points2d": np.zeros((2, 8, 13, 2), dtype=complex)},
+        r"^points2d must be real numbers, got dtype complex128$",
+    ),
+    (
+        {"confidence": np.ones((2, 8, 13), dtype="m8[s]")},
+        r"^confidence must be real numbers, got dtype timedelta64\[s\]$",
+    ),
     (
         {"confidence": np.ones((2, 8, 12))},
         r"^confidence must have shape \(2, 8, 13\) \(points2d without its last axis\), got \(2, 8, 12\)$",
@@ -278,10 +295,11 @@ BAD_INPUTS = [
     ),
     ({"backend": "gpu"}, r"^backend must be one of 'auto', 'numba', 'numpy', got 'gpu'$"),
     ({"max_hypotheses": 0}, r"^max_hypotheses must be an integer >= 1, got 0$"),
-    ({"swap_symmetric": "yes"}, r"^swap_symmetric must be True, False or None, got 'yes'$"),
+    ({"skeleton": "macaque"}, r"^skeleton must be a Skeleton or None, got str$"),
     (
-        {"points2d": np.zeros((2, 8, 12, 2)), "swap_symmetric": True},
-        r"^swap_symmetric=True needs the 13 landmarks of the skeleton, got 12$",
+        {"points2d": np.zeros((2, 8, 12, 2)), "skeleton": MACAQUE},
+        r"^points2d has 12 landmarks \(axis -2\), but skeleton 'macaque' has 13; pass the "
+        r"detector's skeleton, or skeleton=None to leave left/right labels as detected$",
     ),
 ]
 

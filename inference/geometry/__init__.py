@@ -11,8 +11,15 @@ from typing import TYPE_CHECKING, Any
 
 from inference.geometry.camera import Camera, matrix_to_rodrigues, rodrigues_to_matrix
 from inference.geometry.rig import Rig
+from inference.geometry.skeleton import (
+    BODY_25B,
+    COCO,
+    MACAQUE,
+    OPENMONKEYCHALLENGE,
+    SKELETONS,
+    Skeleton,
+)
 from inference.geometry.studio_rig import studio_rig
-from inference.geometry.skeleton import BODY_25B, COCO, MACAQUE, OPENMONKEYCHALLENGE, SKELETONS, Skeleton
 from inference.geometry.triangulation import TriangulationResult, triangulate, warm_up
 
 if TYPE_CHECKING:

@@ -14,16 +14,15 @@ import math
 import numba as nb
 import numpy as np
 
-from inference.geometry.numba_cache import CACHE
-
 from inference.geometry.lens_numba import SIMD
+from inference.geometry.numba_cache import CACHE
 from inference.geometry.packed_cameras import COL_CENTER, COL_FOCAL, COL_T
 from inference.geometry.ransac_common import (
     LOCAL_OPTIMISATION_ROUNDS,
     MAX_HYPOTHESIS_NORM_M,
     MIN_RAY_SIN_SQ,
     MIN_RELATIVE_DETERMINANT,
-        required_hypotheses,
+    required_hypotheses,
 )
 
 _required_hypotheses = nb.njit(cache=CACHE)(required_hypotheses)

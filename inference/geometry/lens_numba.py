@@ -16,7 +16,6 @@ import numba as nb
 import numpy as np
 
 from inference.geometry.numba_cache import CACHE
-
 from inference.geometry.packed_cameras import (
     COL_CX,
     COL_CY,

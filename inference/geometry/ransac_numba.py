@@ -13,10 +13,9 @@ import math
 import numba as nb
 import numpy as np
 
-from inference.geometry.numba_cache import CACHE
-
 from inference.geometry.fit_numba import fit_all_views, local_optimise, ransac
 from inference.geometry.lens_numba import SIMD, pixel_error_sum, undistort_row
+from inference.geometry.numba_cache import CACHE
 from inference.geometry.packed_cameras import (
     COL_DIST,
     COL_FISHEYE,

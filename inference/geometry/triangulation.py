@@ -37,12 +37,13 @@ logger = logging.getLogger(__name__)
 
 # The inlier threshold is an angle: milliradians, i.e. pixels at a focal length of 1000 px
 # (threshold_px = threshold_mrad * f / 1000). A real 2D detector's ordinary error grows
-# with the resolution the animal is seen at; 25 mrad is 20 px on the studio (f = 787) and
-# 42 px on a 4-camera lab rig at f = 1675 whose detector errs by 8-11 px, so one default
+# with the resolution the animal is seen at; 20 mrad is 16 px on the studio (f = 787) and
+# 34 px on a 4-camera lab rig at f = 1675 whose detector errs by 8-11 px, so one default
 # serves both (benchmarks/real_rig_bench.py; docs/geometry.md says how to pick another).
-DEFAULT_THRESHOLD_MRAD = 25.0
-# Two-view fits are depth-unstable: where 3 or more views are present, demand 3.
-DEFAULT_MIN_INLIERS = 3
+DEFAULT_THRESHOLD_MRAD = 20.0
+# Ranking by inlier count already prefers a 3-view consensus to a pair; demanding 3 where
+# 3 are present cost 1-10 % coverage on 4-camera rigs (real_rig_bench.py --sweep).
+DEFAULT_MIN_INLIERS = 2
 MODES = ("robust", "dlt")
 BACKENDS = ("auto", "numba", "numpy")
 
