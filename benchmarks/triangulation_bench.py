@@ -29,14 +29,15 @@ import time
 
 import numpy as np
 
-from inference.geometry import Rig, studio_rig, triangulate
+from inference.geometry import MACAQUE, Rig, studio_rig, triangulate
 from inference.geometry.triangulation_synthetic import synthetic_detections
 
 SEED = 2020
 NOISE_PX = 2.0
 OUTLIER_FRACTION = 0.2
 REPO = pathlib.Path(__file__).resolve().parents[1]
-BENCH_PYTHON = REPO / ".venv-bench" / "bin" / "python"
+# The benchmark environment (README): .venv-bench beside the repo, or OMS_BENCH_PYTHON.
+BENCH_PYTHON = pathlib.Path(os.environ.get("OMS_BENCH_PYTHON", REPO / ".venv-bench" / "bin" / "python"))
 
 # Runs inside .venv-bench: aniposelib on the npz the bench wrote; prints a JSON line.
 BASELINE_SCRIPT = textwrap.dedent(
@@ -102,19 +103,19 @@ def _time_batched(
     best_wall = best_cpu = np.inf
     for _ in range(repeats):
         wall, cpu = time.perf_counter(), time.process_time()
-        triangulate(points2d, rig, backend=backend)
+        triangulate(points2d, rig, skeleton=MACAQUE, backend=backend)
         best_wall = min(best_wall, time.perf_counter() - wall)
         best_cpu = min(best_cpu, time.process_time() - cpu)
     return points2d.shape[0] / best_wall, points2d.shape[0] / best_cpu
 
 
 def _single_frame_ms(points2d: np.ndarray, rig: Rig, calls: int) -> float:
-    triangulate(points2d[0], rig)
+    triangulate(points2d[0], rig, skeleton=MACAQUE)
     times = np.empty(calls)
     for i in range(calls):
         frame = points2d[i % points2d.shape[0]]
         start = time.perf_counter()
-        triangulate(frame, rig)
+        triangulate(frame, rig, skeleton=MACAQUE)
         times[i] = time.perf_counter() - start
     return float(np.median(times) * 1000.0)
 
@@ -166,7 +167,7 @@ def bench_views(n_views: int, n_frames: int, baseline_frames: int, workdir: path
     clean = synthetic_detections(rig, n_frames, seed=SEED, noise_px=NOISE_PX)
     truth = noisy.points3d
     row: dict = {"views": n_views}
-    ours = triangulate(noisy.points2d, rig, backend="numba")
+    ours = triangulate(noisy.points2d, rig, skeleton=MACAQUE, backend="numba")
     row["fps"], row["cpu_fps"] = _time_batched(noisy.points2d, rig, "numba")
     row["single_ms"] = _single_frame_ms(noisy.points2d, rig, calls=500)
     numpy_frames = min(n_frames, 200)
@@ -175,7 +176,7 @@ def bench_views(n_views: int, n_frames: int, baseline_frames: int, workdir: path
     row["median_mm"], row["p95_mm"] = np.nanmedian(errors), np.nanpercentile(errors, 95)
     row["valid"] = float(ours.valid.mean())
     row["clean_median_mm"] = np.nanmedian(
-        _errors_mm(triangulate(clean.points2d, rig).points3d, truth)
+        _errors_mm(triangulate(clean.points2d, rig, skeleton=MACAQUE).points3d, truth)
     )
     row["dlt_clean_median_mm"] = np.nanmedian(_errors_mm(plain_dlt(clean.points2d, rig), truth))
     # aniposelib on a subset (its fast path is ~40 frames/s at 62 views); ours on the same.

@@ -21,47 +21,46 @@ MAX_MASS_KG = 12.0
 REFERENCE_MASS_KG = 8.0
 
 # Straight landmark-to-landmark distances of the reference animal, per MACAQUE edge.
-_REFERENCE_BONE_LENGTHS_M: dict[tuple[int, int], float] = {
-    (2, 1): 0.09,  # neck -> head
-    (1, 0): 0.07,  # head -> nose
-    (2, 3): 0.07,  # neck -> right_shoulder
-    (3, 4): 0.36,  # right_shoulder -> right_hand (arm, elbow unmodelled)
-    (2, 5): 0.07,  # neck -> left_shoulder
-    (5, 6): 0.36,  # left_shoulder -> left_hand
-    (2, 7): 0.34,  # neck -> hip (the trunk)
-    (7, 8): 0.17,  # hip -> right_knee
-    (8, 9): 0.20,  # right_knee -> right_foot
-    (7, 10): 0.17,  # hip -> left_knee
-    (10, 11): 0.20,  # left_knee -> left_foot
-    (7, 12): 0.22,  # hip -> tail
+_REFERENCE_BONE_LENGTHS_M: dict[tuple[str, str], float] = {
+    ("neck", "head"): 0.09,
+    ("head", "nose"): 0.07,
+    ("neck", "right_shoulder"): 0.07,
+    ("right_shoulder", "right_hand"): 0.36,  # the arm, elbow unmodelled
+    ("neck", "left_shoulder"): 0.07,
+    ("left_shoulder", "left_hand"): 0.36,
+    ("neck", "hip"): 0.34,  # the trunk
+    ("hip", "right_knee"): 0.17,
+    ("right_knee", "right_foot"): 0.20,
+    ("hip", "left_knee"): 0.17,
+    ("left_knee", "left_foot"): 0.20,
+    ("hip", "tail"): 0.22,
 }
-REFERENCE_BONE_LENGTHS_M = np.array([_REFERENCE_BONE_LENGTHS_M[e] for e in MACAQUE.edges])
+REFERENCE_BONE_LENGTHS_M = np.array(
+    [
+        _REFERENCE_BONE_LENGTHS_M[(MACAQUE.landmarks[parent], MACAQUE.landmarks[child])]
+        for parent, child in MACAQUE.edges
+    ]
+)
 
 # The body surface: capsules between two landmarks (equal ends make a sphere), radius of
 # the reference animal. Landmarks lie on the capsule axes, inside the surface.
-CAPSULE_NAMES = (
-    "trunk", "neck", "skull", "snout",
-    "right_girdle", "right_arm", "left_girdle", "left_arm",
-    "right_thigh", "right_shin", "left_thigh", "left_shin", "tail",
-)  # fmt: skip
-CAPSULE_ENDS = np.array(
-    [
-        [2, 7],
-        [2, 1],
-        [1, 1],
-        [1, 0],
-        [2, 3],
-        [3, 4],
-        [2, 5],
-        [5, 6],
-        [7, 8],
-        [8, 9],
-        [7, 10],
-        [10, 11],
-        [7, 12],
-    ],
-    dtype=np.intp,
-)
+_CAPSULES: dict[str, tuple[str, str]] = {
+    "trunk": ("neck", "hip"),
+    "neck": ("neck", "head"),
+    "skull": ("head", "head"),
+    "snout": ("head", "nose"),
+    "right_girdle": ("neck", "right_shoulder"),
+    "right_arm": ("right_shoulder", "right_hand"),
+    "left_girdle": ("neck", "left_shoulder"),
+    "left_arm": ("left_shoulder", "left_hand"),
+    "right_thigh": ("hip", "right_knee"),
+    "right_shin": ("right_knee", "right_foot"),
+    "left_thigh": ("hip", "left_knee"),
+    "left_shin": ("left_knee", "left_foot"),
+    "tail": ("hip", "tail"),
+}
+CAPSULE_NAMES = tuple(_CAPSULES)
+CAPSULE_ENDS = np.array([MACAQUE.indices(*ends) for ends in _CAPSULES.values()], dtype=np.intp)
 REFERENCE_CAPSULE_RADII_M = np.array(
     [0.075, 0.040, 0.052, 0.030, 0.042, 0.025, 0.042, 0.025, 0.040, 0.026, 0.040, 0.026, 0.013]
 )

@@ -22,9 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from acquisition.studio.body import BodySize, forward_kinematics
+from acquisition.studio.body import CAPSULE_NAMES, BodySize, forward_kinematics
 from acquisition.studio.enclosure import Enclosure, Support, Wall, walls_of
 from acquisition.studio.poses import Action, body_frame, local_directions, world_directions
+from inference.geometry.skeleton import MACAQUE
 
 FPS = 30.0
 BLEND_S = 0.5
@@ -47,12 +48,28 @@ ALLOWED_TRANSITIONS: dict[Action, frozenset[Action]] = {
 }
 
 # Landmarks resting on the support per action, and the capsule whose radius lifts them.
+_CONTACT_NAMES: dict[Action, tuple[tuple[str, str], ...]] = {
+    Action.WALK: (
+        ("right_hand", "right_arm"), ("left_hand", "left_arm"),
+        ("right_foot", "right_shin"), ("left_foot", "left_shin"),
+    ),
+    Action.STAND: (("right_foot", "right_shin"), ("left_foot", "left_shin")),
+    Action.SIT: (("hip", "trunk"), ("right_foot", "right_shin"), ("left_foot", "left_shin")),
+    Action.CLIMB: (
+        ("right_hand", "right_arm"), ("left_hand", "left_arm"),
+        ("right_foot", "right_shin"), ("left_foot", "left_shin"),
+    ),
+    Action.CLIMB_SUPINE: (
+        ("right_hand", "right_arm"), ("left_hand", "left_arm"),
+        ("right_foot", "right_shin"), ("left_foot", "left_shin"),
+    ),
+}  # fmt: skip
+# The same as (landmark index, capsule index) pairs.
 _CONTACTS: dict[Action, tuple[tuple[int, int], ...]] = {
-    Action.WALK: ((4, 5), (6, 7), (9, 9), (11, 11)),
-    Action.STAND: ((9, 9), (11, 11)),
-    Action.SIT: ((7, 0), (9, 9), (11, 11)),
-    Action.CLIMB: ((4, 5), (6, 7), (9, 9), (11, 11)),
-    Action.CLIMB_SUPINE: ((4, 5), (6, 7), (9, 9), (11, 11)),
+    action: tuple(
+        (MACAQUE.index(landmark), CAPSULE_NAMES.index(capsule)) for landmark, capsule in pairs
+    )
+    for action, pairs in _CONTACT_NAMES.items()
 }
 
 
@@ -84,7 +101,9 @@ class _Planner:
         self.radii = size.capsule_radii_m
         self.floor = Support(np.array([0.0, 0.0, 1.0]), 0.0)
         self.ceiling = Support(np.array([0.0, 0.0, -1.0]), -enclosure.height_m)
-        self.last_local = np.zeros((12, 3))  # the last frame's pose in its body frame
+        self.last_local = np.zeros(
+            (len(MACAQUE.edges), 3)
+        )  # the last frame's pose in its body frame
         self.last_frame = np.eye(3)
         self.roots: list[np.ndarray] = []
         self.dirs: list[np.ndarray] = []

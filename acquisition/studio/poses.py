@@ -12,6 +12,8 @@ import enum
 
 import numpy as np
 
+from inference.geometry.skeleton import MACAQUE
+
 
 class Action(enum.IntEnum):
     """Ground-truth behaviour label of one frame (stored as its int value)."""
@@ -26,13 +28,19 @@ class Action(enum.IntEnum):
 
 ACTION_NAMES = tuple(a.name.lower() for a in Action)
 
-# Edge order of MACAQUE.edges: 0 neck>head, 1 head>nose, 2 neck>r_shoulder,
-# 3 r_shoulder>r_hand, 4 neck>l_shoulder, 5 l_shoulder>l_hand, 6 neck>hip,
-# 7 hip>r_knee, 8 r_knee>r_foot, 9 hip>l_knee, 10 l_knee>l_foot, 11 hip>tail.
-HEAD_EDGES = (0, 1)
+# Templates below list one direction per edge in MACAQUE.edges order: neck>head,
+# head>nose, neck>r_shoulder, r_shoulder>r_hand, neck>l_shoulder, l_shoulder>l_hand,
+# neck>hip, hip>r_knee, r_knee>r_foot, hip>l_knee, l_knee>l_foot, hip>tail.
+HEAD_EDGES = (MACAQUE.edge_index("neck", "head"), MACAQUE.edge_index("head", "nose"))
 # (edge, phase offset in cycles) of the four limbs that swing with the gait.
-_ARM_EDGES = ((3, 0.0), (5, 0.5))
-_LEG_EDGES = ((7, 0.25), (9, 0.75))
+_ARM_EDGES = (
+    (MACAQUE.edge_index("right_shoulder", "right_hand"), 0.0),
+    (MACAQUE.edge_index("left_shoulder", "left_hand"), 0.5),
+)
+_LEG_EDGES = (
+    (MACAQUE.edge_index("hip", "right_knee"), 0.25),
+    (MACAQUE.edge_index("hip", "left_knee"), 0.75),
+)
 
 # Rest directions (forward, left, dorsal) per edge; right side has negative left.
 _TEMPLATES: dict[Action, list[tuple[float, float, float]]] = {

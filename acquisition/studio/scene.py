@@ -135,7 +135,7 @@ def body_gap(first: np.ndarray, second: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 def _body_points(points: np.ndarray) -> np.ndarray:
     """(F, S, 3) points along the trunk (neck to hip) and the head."""
-    neck, hip, head = points[:, 2], points[:, 7], points[:, 1]
+    neck, hip, head = (points[:, j] for j in MACAQUE.indices("neck", "hip", "head"))
     s = np.linspace(0.0, 1.0, _BODY_SAMPLES - 1)[None, :, None]
     return np.concatenate([neck[:, None] + s * (hip - neck)[:, None], head[:, None]], axis=1)
 

@@ -49,11 +49,14 @@ PLACEMENT_HIGH_M = (0.8, 0.8, 1.3)
 MOTION_BONE_LENGTHS_M = np.array(
     [0.10, 0.07, 0.08, 0.30, 0.08, 0.30, 0.35, 0.25, 0.25, 0.25, 0.25, 0.40]
 )
-MOTION_REST_DIRECTIONS = {
-    1: (0.6, 0.0, 0.8), 0: (1.0, 0.0, -0.3), 3: (0.0, -1.0, -0.3), 4: (0.2, 0.0, -1.0),
-    5: (0.0, 1.0, -0.3), 6: (0.2, 0.0, -1.0), 7: (-1.0, 0.0, 0.0), 8: (0.1, -0.3, -1.0),
-    9: (-0.1, 0.0, -1.0), 10: (0.1, 0.3, -1.0), 11: (-0.1, 0.0, -1.0), 12: (-1.0, 0.0, 0.3),
+_MOTION_REST_BY_NAME = {
+    "head": (0.6, 0.0, 0.8), "nose": (1.0, 0.0, -0.3),
+    "right_shoulder": (0.0, -1.0, -0.3), "right_hand": (0.2, 0.0, -1.0),
+    "left_shoulder": (0.0, 1.0, -0.3), "left_hand": (0.2, 0.0, -1.0),
+    "hip": (-1.0, 0.0, 0.0), "right_knee": (0.1, -0.3, -1.0), "right_foot": (-0.1, 0.0, -1.0),
+    "left_knee": (0.1, 0.3, -1.0), "left_foot": (-0.1, 0.0, -1.0), "tail": (-1.0, 0.0, 0.3),
 }  # fmt: skip
+MOTION_REST_DIRECTIONS = {MACAQUE.index(name): d for name, d in _MOTION_REST_BY_NAME.items()}
 MOTION_ROOT_M = (0.0, 0.0, 0.75)  # mean position of the root (neck)
 
 
