@@ -41,7 +41,7 @@ import time
 
 import numpy as np
 
-from inference.geometry import COCO, MACAQUE, Camera, Rig, Skeleton, triangulate
+from inference.geometry import COCO, MACAQUE, Camera, Rig, Skeleton, triangulate, warm_up
 from inference.geometry.triangulation_synthetic import (
     macaque_motion,
     project_detections,
@@ -144,7 +144,9 @@ def detect(rig: Rig, truth: np.ndarray, rng: np.random.Generator) -> tuple[np.nd
     scale = (median_px / _t3_median_radius())[None, :, None, None]
     kind = rng.uniform(size=(n_frames, n_views, n_joints))
     low = (kind >= 0.1) & (kind < 0.2)
-    confidence = np.where(low, rng.uniform(0.05, 0.3, kind.shape), rng.uniform(0.5, 1.0, kind.shape))
+    confidence = np.where(
+        low, rng.uniform(0.05, 0.3, kind.shape), rng.uniform(0.5, 1.0, kind.shape)
+    )
     noise = rng.standard_t(3, clean.shape) * scale * np.where(low, 3.0, 1.0)[..., None]
     points2d = clean + noise
     missing = (kind < 0.1) | ~np.isfinite(clean[..., 0])
@@ -167,7 +169,9 @@ def shift_one_view(points2d: np.ndarray, rng: np.random.Generator, view: int = 0
 # -- the baselines -------------------------------------------------------------------
 
 
-def svd_dlt(points2d: np.ndarray, rig: Rig, mask: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+def svd_dlt(
+    points2d: np.ndarray, rig: Rig, mask: np.ndarray, weights: np.ndarray | None = None
+) -> np.ndarray:
     """(F, V, J, 2) -> (F, J, 3): homogeneous DLT (SVD) of the views in ``mask`` (F, V, J)."""
     normalised = rig.undistort(points2d, view_axis=1)
     ok = mask & np.isfinite(normalised[..., 0])
@@ -218,11 +222,11 @@ def pose2sim_style(points2d: np.ndarray, confidence: np.ndarray, rig: Rig) -> np
     return out
 
 
-def aniposelib_fast(
-    rig: Rig, sets: dict[str, np.ndarray]
-) -> dict[str, np.ndarray] | None:
+def aniposelib_fast(rig: Rig, sets: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
     """aniposelib 0.8 triangulate(fast=True) of each (F, V, J, 2) set, or None without it."""
-    python = pathlib.Path(os.environ.get("OMS_BENCH_PYTHON", REPO / ".venv-bench" / "bin" / "python"))
+    python = pathlib.Path(
+        os.environ.get("OMS_BENCH_PYTHON", REPO / ".venv-bench" / "bin" / "python")
+    )
     if not python.exists():
         return None
     with tempfile.TemporaryDirectory() as tmp:
@@ -306,6 +310,7 @@ def scenarios(n_frames: int) -> list[tuple[str, Rig, Skeleton, np.ndarray]]:
 
 
 def run(n_frames: int, sweep: bool) -> None:
+    warm_up()  # the compile is not the first data set's time
     rng = np.random.default_rng(SEED + 1)
     data = []
     for name, rig, skeleton, truth in scenarios(n_frames):
@@ -333,7 +338,9 @@ def run(n_frames: int, sweep: bool) -> None:
     print("-" * len(header))
     rows = {}
     for name, rig, skeleton, truth, points2d, confidence, shifted in data:
-        truth_accel = np.median(np.linalg.norm(truth[2:] - 2 * truth[1:-1] + truth[:-2], axis=-1)) * 1000
+        truth_accel = (
+            np.median(np.linalg.norm(truth[2:] - 2 * truth[1:-1] + truth[:-2], axis=-1)) * 1000
+        )
         for label, method in methods.items():
             started = time.perf_counter()
             clean_out = method(rig, skeleton, points2d, confidence)
@@ -346,7 +353,13 @@ def run(n_frames: int, sweep: bool) -> None:
         baseline = aniposelib_fast(rig, {"clean": points2d, "shifted": shifted})
         if baseline is not None:
             f = figures(
-                skeleton, rig, truth, (points2d, confidence), shifted, baseline["clean"], baseline["shifted"]
+                skeleton,
+                rig,
+                truth,
+                (points2d, confidence),
+                shifted,
+                baseline["clean"],
+                baseline["shifted"],
             )
             rows[(name, "aniposelib fast")] = f
             print(_row(name, "aniposelib fast", f, float("nan")))
@@ -366,16 +379,30 @@ def _row(name: str, label: str, f: dict[str, float], elapsed_ms: float) -> str:
 
 def _sweep(data: list) -> None:
     print("\nthreshold sweep (ours, robust): mean over the data sets above")
-    print(f"{'mrad':>5s} {'min_in':>6s} {'cover':>6s} {'bone var':>8s} {'accel':>6s} {'move med':>8s} {'move p95':>8s}")
+    print(
+        f"{'mrad':>5s} {'min_in':>6s} {'cover':>6s} {'bone var':>8s} {'accel':>6s} {'move med':>8s} {'move p95':>8s}"
+    )
     for threshold in (10.0, 15.0, 20.0, 25.0, 30.0, 40.0):
         for min_inliers in (2, 3):
             table = []
             for _name, rig, skeleton, truth, points2d, confidence, shifted in data:
-                kwargs = {"skeleton": skeleton, "threshold_mrad": threshold, "min_inliers": min_inliers}
+                kwargs = {
+                    "skeleton": skeleton,
+                    "threshold_mrad": threshold,
+                    "min_inliers": min_inliers,
+                }
                 clean_out = triangulate(points2d, rig, confidence, **kwargs).points3d
                 shifted_out = triangulate(shifted, rig, confidence, **kwargs).points3d
                 table.append(
-                    figures(skeleton, rig, truth, (points2d, confidence), shifted, clean_out, shifted_out)
+                    figures(
+                        skeleton,
+                        rig,
+                        truth,
+                        (points2d, confidence),
+                        shifted,
+                        clean_out,
+                        shifted_out,
+                    )
                 )
             mean = {k: float(np.mean([t[k] for t in table])) for k in table[0]}
             print(
@@ -390,7 +417,9 @@ def main() -> None:
     parser.add_argument("--sweep", action="store_true", help="also sweep threshold and min_inliers")
     args = parser.parse_args()
     one, _, _ = os.getloadavg()
-    print(f"seed {SEED}, {args.frames} frames a data set; load average {one:.2f} (1 min) on {os.cpu_count()} CPUs")
+    print(
+        f"seed {SEED}, {args.frames} frames a data set; load average {one:.2f} (1 min) on {os.cpu_count()} CPUs"
+    )
     run(args.frames, args.sweep)
 
 

@@ -40,10 +40,19 @@ print(f"{imported:.2f} {warm:.2f} {times[len(times) // 2] * 1000:.3f}")
 
 def main() -> None:
     with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "PYTHONPATH": str(REPO), "NUMBA_CACHE_DIR": cache, "NUMBA_NUM_THREADS": "1"}
-        print(f"{'process':28s} {'import s':>9s} {'warm_up s':>9s} {'warm call ms (62 views)':>24s}")
+        env = {
+            **os.environ,
+            "PYTHONPATH": str(REPO),
+            "NUMBA_CACHE_DIR": cache,
+            "NUMBA_NUM_THREADS": "1",
+        }
+        print(
+            f"{'process':28s} {'import s':>9s} {'warm_up s':>9s} {'warm call ms (62 views)':>24s}"
+        )
         for label in ("first ever (empty cache)", "later (cache filled)"):
-            done = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, check=True)
+            done = subprocess.run(
+                [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, check=True
+            )
             imported, warm, call = done.stdout.split()
             print(f"{label:28s} {imported:>9s} {warm:>9s} {call:>24s}")
     one, _, _ = os.getloadavg()

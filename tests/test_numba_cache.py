@@ -42,11 +42,17 @@ def _run(tmp_dir: str, what: str = "triangulate") -> subprocess.CompletedProcess
         "HOME": "/dev/null/no-home",
     }
     return subprocess.run(
-        [sys.executable, "-c", SCRIPT, tmp_dir, what], env=env, capture_output=True, text=True, timeout=100
+        [sys.executable, "-c", SCRIPT, tmp_dir, what],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=100,
     )
 
 
-def test_falls_back_to_a_private_folder_under_the_temporary_directory(tmp_path: pathlib.Path) -> None:
+def test_falls_back_to_a_private_folder_under_the_temporary_directory(
+    tmp_path: pathlib.Path,
+) -> None:
     done = _run(str(tmp_path))
     assert done.returncode == 0, done.stderr
     cached, folder, valid = done.stdout.split()

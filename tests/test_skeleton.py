@@ -19,7 +19,12 @@ def test_the_named_skeletons() -> None:
     for skeleton in SKELETONS.values():
         assert len(skeleton.edges) == skeleton.n_landmarks - 1
     # The 17-landmark set is the 13 plus both eyes and both elbows (DESIGN.md).
-    extra = set(OPENMONKEYCHALLENGE.landmarks) - {"left_wrist", "right_wrist", "left_ankle", "right_ankle"}
+    extra = set(OPENMONKEYCHALLENGE.landmarks) - {
+        "left_wrist",
+        "right_wrist",
+        "left_ankle",
+        "right_ankle",
+    }
     assert extra - set(MACAQUE.landmarks) == {"left_eye", "right_eye", "left_elbow", "right_elbow"}
     assert BODY_25B.landmarks[:17] == COCO.landmarks
 

@@ -357,3 +357,9 @@ def test_unknown_arrays_are_an_error_and_the_skeleton_must_match(
         "or --skeleton none"
     )
     assert _run(calibration, detections, "-o", tmp_path / "out.npz", "--skeleton", "none") == 0
+    capsys.readouterr()
+    assert _run(calibration, detections, "-o", tmp_path / "out.npz", "--skeleton", "none", "--refine") == 2
+    assert _error_line(capsys) == (
+        "oms triangulate: error: --refine needs the skeleton's limbs; pass --skeleton "
+        "(macaque, openmonkeychallenge, coco, body_25b) instead of none"
+    )

@@ -273,6 +273,10 @@ def _triangulate_animal(
 ) -> dict[str, np.ndarray]:
     points2d, confidence = detections.animal(a)
     skeleton = None if args.skeleton == NO_SKELETON else SKELETONS[args.skeleton]
+    if skeleton is None and args.refine:
+        raise CommandError(
+            f"--refine needs the skeleton's limbs; pass --skeleton ({', '.join(SKELETONS)}) instead of {NO_SKELETON}"
+        )
     if skeleton is not None and points2d.shape[2] != skeleton.n_landmarks:
         raise CommandError(
             f"{args.detections}: points2d has {points2d.shape[2]} landmarks, but --skeleton "
