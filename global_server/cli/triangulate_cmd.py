@@ -283,16 +283,19 @@ def _triangulate_animal(
             f"{args.skeleton} has {skeleton.n_landmarks}; pass the detector's skeleton "
             f"({', '.join(f'{n} ({s.n_landmarks})' for n, s in SKELETONS.items())}) or --skeleton {NO_SKELETON}"
         )
-    result = triangulate(
-        points2d,
-        rig,
-        confidence,
-        camera_names=detections.camera_names,
-        skeleton=skeleton,
-        mode=args.mode,
-        threshold_mrad=args.threshold_mrad,
-        min_inliers=args.min_inliers,
-    )
+    try:  # triangulate() checks the detections and options against the rig
+        result = triangulate(
+            points2d,
+            rig,
+            confidence,
+            camera_names=detections.camera_names,
+            skeleton=skeleton,
+            mode=args.mode,
+            threshold_mrad=args.threshold_mrad,
+            min_inliers=args.min_inliers,
+        )
+    except ValueError as exc:  # an operator's input, not a bug: one line, exit status 2
+        raise CommandError(str(exc)) from None
     out = {
         "points3d": result.points3d,
         "n_inliers": result.n_inliers,
@@ -302,7 +305,7 @@ def _triangulate_animal(
         "valid": result.valid,
     }
     if args.refine:
-        used = rig if detections.camera_names is None else rig.subset(detections.camera_names)
+        used = rig if detections.camera_names is None else rig.subset(detections.camera_names)  # checked above
         # Refined points are fitted to the detections the refinement used; there is one
         # refined error, over those views.
         out["points3d"], refined_error = _refine(points2d, used, result, confidence)

@@ -7,14 +7,17 @@ inputs, so they agree to rounding:
 2. per landmark, take two-view hypotheses (the midpoint of the two undistorted rays) from
    the rig's fixed pair list (:func:`hypothesis_pairs`), skipping pairs with a missing
    view, until an adaptive budget is spent (``required_hypotheses``);
-3. score each hypothesis by MSAC (truncated squared reprojection error, float32, weighted
-   by confidence), keep the best;
+3. rank each hypothesis by its inlier count, then by MSAC cost (truncated squared
+   angular residual, float32, weighted by confidence), keep the best;
 4. local optimisation: inliers of the best hypothesis -> weighted linear least squares
-   -> inliers -> least squares -> final inliers (fewer than 2: NaN, not valid);
+   -> inliers -> least squares -> final inliers (fewer than max(2, min(min_inliers,
+   views present)): NaN, not valid); ``mode="dlt"`` replaces 2-4 by the weighted least
+   squares on every present view;
 5. left/right swaps (:mod:`inference.geometry.swaps`): per symmetric pair and view, keep
    or exchange the labels, whichever fits the two fitted points better; where anything
    was exchanged, redo step 4 for both landmarks of the pair from their fitted points;
-6. the reprojection error: mean over the inlier views, in distorted pixels.
+6. the reprojection errors, in distorted pixels: mean over the inlier views, and over
+   every present view.
 
 Modules: ``packed_cameras`` (the per-view camera array and the undistortion constants),
 ``lens_numba``/``lens_numpy`` (undistortion, projection), ``fit_numba`` (steps
@@ -22,9 +25,9 @@ Modules: ``packed_cameras`` (the per-view camera array and the undistortion cons
 it vectorised over (frame, landmark) problems).
 
 Detections more than ``IMAGE_MARGIN_FRACTION`` of the image size outside the image count
-as missing. Inlier tests measure the reprojection error in the undistorted image (normalised
-residual times the camera's mean focal length, so ``threshold_px`` is in pixels); the
-reported ``reprojection_error`` is measured in the image's own, distorted pixels.
+as missing. Inlier tests measure the reprojection error in the undistorted, normalised
+image (an angle, so that one threshold means the same on every camera and rig); the
+reported reprojection errors are measured in the image's own, distorted pixels.
 """
 
 from __future__ import annotations
