@@ -1,0 +1,105 @@
+"""Triangulation settings of issue 9: the angular threshold, consensus ranking, min_inliers,
+the plain DLT mode, the two reprojection errors and warm_up()."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from inference.geometry import Camera, Rig, studio_rig, triangulate, warm_up
+
+BACKENDS = ("numba", "numpy")
+X = np.array([0.1, -0.2, 1.0])
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request: pytest.FixtureRequest) -> str:
+    return request.param
+
+
+def _pixels(rig: Rig, point: np.ndarray) -> np.ndarray:
+    return rig.project(point[None])[:, 0]  # (V, 2)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_consensus_of_four_beats_a_pair_that_fits_itself(seed: int, backend: str) -> None:
+    # The issue's case: four views agree with ~9 px residuals (f = 787), two views fit
+    # another point exactly. At the old defaults (10 px, cost-first) seed 3 kept the pair.
+    rig = studio_rig(6)
+    rng = np.random.default_rng(seed)
+    points2d = _pixels(rig, X)
+    angle = rng.uniform(0, 2 * np.pi, 4)
+    points2d[:4] += 9.0 * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+    points2d[4:] = _pixels(rig, X + np.array([0.0, 0.0, 0.25]))[4:]
+    result = triangulate(points2d[:, None], rig, backend=backend)
+    np.testing.assert_array_equal(result.inliers[:, 0], [True] * 4 + [False] * 2)
+    assert np.linalg.norm(result.points3d[0] - X) < 0.02
+    assert result.n_present[0] == 6
+    # Over the inliers the error is the noise; over every present view it counts the pair.
+    assert result.reprojection_error_inliers[0] < 12.0 < result.reprojection_error_present[0]
+
+
+def _scaled(rig: Rig, factor: float) -> Rig:
+    cameras = []
+    for cam in rig:
+        matrix = cam.matrix.copy()
+        matrix[:2] *= factor
+        size = (round(cam.size[0] * factor), round(cam.size[1] * factor))
+        cameras.append(
+            Camera(cam.name, size, matrix, cam.distortion, cam.rvec, cam.tvec, cam.fisheye)
+        )
+    return Rig(cameras)
+
+
+def test_the_threshold_is_an_angle(backend: str) -> None:
+    # The same rig at twice the resolution, with detector error twice as many pixels:
+    # the same views are inliers (a threshold in pixels would reject more of them).
+    rig = studio_rig(8)
+    rng = np.random.default_rng(3)
+    truth = rng.uniform((-0.5, -0.5, 0.3), (0.5, 0.5, 1.5), (30, 3))
+    error = rng.normal(0.0, 6.0, (8, 30, 2))
+    results = []
+    for factor in (1.0, 2.0):
+        scaled = _scaled(rig, factor)
+        points2d = scaled.project(truth[None])[:, 0] + factor * error  # (V, J, 2)
+        results.append(triangulate(points2d, scaled, backend=backend))
+    np.testing.assert_array_equal(results[0].inliers, results[1].inliers)
+    assert (~results[0].inliers).sum() > 0  # some 6 px-noise tails are rejected at all
+
+
+def test_min_inliers_refuses_two_view_fits_where_three_are_present(backend: str) -> None:
+    rig = studio_rig(3)
+    points2d = _pixels(rig, X)
+    points2d[2] += 200.0  # one of three views far off
+    two = triangulate(points2d[:, None], rig, backend=backend)
+    assert two.valid[0] and two.n_inliers[0] == 2
+    three = triangulate(points2d[:, None], rig, min_inliers=3, backend=backend)
+    assert not three.valid[0] and np.isnan(three.points3d[0]).all()
+    # Where only two views are present, two suffice whatever min_inliers says.
+    points2d[2] = np.nan
+    assert triangulate(points2d[:, None], rig, min_inliers=3, backend=backend).valid[0]
+
+
+def test_dlt_mode_uses_every_present_view(backend: str) -> None:
+    rig = studio_rig(6)
+    points2d = _pixels(rig, X)
+    points2d[5] += 150.0
+    points2d[4] = np.nan
+    robust = triangulate(points2d[:, None], rig, backend=backend)
+    plain = triangulate(points2d[:, None], rig, mode="dlt", backend=backend)
+    np.testing.assert_array_equal(plain.inliers[:, 0], [True, True, True, True, False, True])
+    assert plain.n_inliers[0] == plain.n_present[0] == 5
+    np.testing.assert_allclose(
+        plain.reprojection_error_inliers, plain.reprojection_error_present, rtol=1e-12
+    )
+    assert np.linalg.norm(robust.points3d[0] - X) < 1e-6 < np.linalg.norm(plain.points3d[0] - X)
+    # Noise-free and outlier-free, the plain fit is exact.
+    clean = triangulate(_pixels(rig, X)[:, None], rig, mode="dlt", backend=backend)
+    assert np.linalg.norm(clean.points3d[0] - X) < 1e-9
+
+
+def test_warm_up_compiles_what_triangulate_uses() -> None:
+    seconds = warm_up()
+    assert seconds > 0.0
+    result = triangulate(_pixels(studio_rig(4), X)[:, None], studio_rig(4))
+    assert result.valid.all()
