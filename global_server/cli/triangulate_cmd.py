@@ -150,7 +150,9 @@ def _read_archive(path: pathlib.Path) -> dict[str, np.ndarray]:
             return {
                 name.removesuffix(".npy"): _read_member(archive, name) for name in archive.namelist()
             }
-    except (zipfile.BadZipFile, ValueError, EOFError, OSError, zlib.error, NotImplementedError) as exc:
+    except (
+        zipfile.BadZipFile, ValueError, EOFError, OSError, zlib.error, NotImplementedError, MemoryError
+    ) as exc:  # a member whose stored size itself is absurd can still exhaust memory
         raise CommandError(f"{path}: corrupt .npz archive: {exc}") from None
 
 
