@@ -143,7 +143,7 @@ def unpack(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> dict[str, Any]:
         )
     except (ValueError, TypeError, msgpack.UnpackException) as exc:
         # ExtraData, FormatError, StackError are ValueErrors; invalid UTF-8 is a UnicodeDecodeError
-        raise ProtocolError(ErrorCode.MALFORMED, f"not a msgpack message: {exc or type(exc).__name__}") from None
+        raise ProtocolError(ErrorCode.MALFORMED, f"not a msgpack message: {str(exc) or type(exc).__name__}") from None
     if not isinstance(document, dict):
         raise ProtocolError(
             ErrorCode.MALFORMED, f"a message must be a msgpack map, got {_describe(document)}"

@@ -100,12 +100,13 @@ def _load(path: pathlib.Path, *, secret: bool) -> tuple[bytes, bytes | None]:
         raise KeyFileError(f"{path}: no such key file (make keys with 'oms keys init DIR')")
     if secret:
         _check_private(path)
+    kind = "secret" if secret else "public"
     try:
         public, secret_key = zmq.auth.load_certificate(path)
-    except (ValueError, OSError) as exc:
-        raise KeyFileError(f"{path}: not a ZeroMQ certificate: {exc}") from None
+    except (ValueError, OSError, UnicodeDecodeError):
+        public = secret_key = None
     if public is None or len(public) != 40 or (secret and (secret_key is None or len(secret_key) != 40)):
-        raise KeyFileError(f"{path}: not a ZeroMQ CURVE {'secret' if secret else 'public'} key file")
+        raise KeyFileError(f"{path}: not a ZeroMQ CURVE {kind} key file")
     return public, secret_key
 
 
