@@ -20,6 +20,7 @@ from typing import Any
 from global_server.cli.errors import CommandError
 from trigger.factory import GENERATORS, known_devices, open_generator
 from trigger.protocol import TriggerConfig, TriggerError, TriggerGenerator, TriggerStatus
+from trigger.ttl_wire import TtlWireError, TtlWirePublisher
 
 EMULATORS = {
     "agilent33120a": "trigger.emulators.agilent33120a:Agilent33120AEmulator",
@@ -65,21 +66,40 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             action.add_argument(
                 "--duty", type=float, default=0.5, help="fraction of the period high (default 0.5)"
             )
+            action.add_argument(
+                "--wire",
+                metavar="ENDPOINT",
+                help="sim only: publish the pulses on the simulated TTL wire at ENDPOINT "
+                "(ipc://PATH or tcp://127.0.0.1:PORT) for cameras in other processes",
+            )
+            action.add_argument(
+                "--subscribers",
+                type=int,
+                default=0,
+                metavar="N",
+                help="with --wire: wait until N receivers are connected before the first pulse",
+            )
     emulate = actions.add_parser(
         "emulate",
         help="serve an emulated generator on a pseudo-terminal",
         description="serve an emulated generator on a pseudo-terminal; prints the port, serves until interrupted.",
     )
     emulate.add_argument("--device", required=True, choices=sorted(EMULATORS))
+    emulate.add_argument(
+        "--wire",
+        metavar="ENDPOINT",
+        help="publish the emulator's output pulses on the simulated TTL wire at ENDPOINT "
+        "(ipc://PATH or tcp://127.0.0.1:PORT), so cameras in other processes expose on them",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         if args.action == "emulate":
-            return _emulate(args.device)
+            return _emulate(args.device, args.wire)
         return _ACTIONS[args.action](args)
-    except TriggerError as exc:
+    except (TriggerError, TtlWireError) as exc:
         raise CommandError(str(exc)) from exc
 
 
@@ -114,8 +134,21 @@ def _identify(args: argparse.Namespace) -> int:
 
 def _start(args: argparse.Namespace) -> int:
     config = TriggerConfig(rate_hz=args.rate, duty_cycle=args.duty)
+    if args.wire is not None and GENERATORS[args.device].needs_port:
+        raise CommandError(
+            f"--wire publishes the in-process sim bus only; for {args.device!r} give "
+            f"'oms trigger emulate --device {args.device} --wire {args.wire}' instead"
+        )
     generator = _open(args)
+    wire = None if args.wire is None else TtlWirePublisher(args.wire)
     try:
+        if wire is not None:
+            wire.attach(generator)
+            if args.subscribers > 0 and not wire.wait_for_subscribers(args.subscribers, args.timeout):
+                raise CommandError(
+                    f"--subscribers {args.subscribers}: only {wire.subscribers} receiver(s) "
+                    f"connected to {wire.endpoint} within {args.timeout:g} s"
+                )
         generator.configure(config)
         generator.arm()
         generator.start(args.pulses)
@@ -124,6 +157,8 @@ def _start(args: argparse.Namespace) -> int:
             _run_in_foreground(generator)
     finally:
         generator.close()
+        if wire is not None:
+            wire.close()
     return 0
 
 
@@ -167,7 +202,7 @@ _ACTIONS: dict[str, Callable[[argparse.Namespace], int]] = {
 }
 
 
-def _emulate(device: str) -> int:
+def _emulate(device: str, wire_endpoint: str | None) -> int:
     module_name, _, class_name = EMULATORS[device].partition(":")
     try:
         emulator_class = getattr(importlib.import_module(module_name), class_name)
@@ -181,12 +216,17 @@ def _emulate(device: str) -> int:
         done.set()
 
     previous = signal.signal(signal.SIGTERM, on_terminate)
+    wire = None if wire_endpoint is None else TtlWirePublisher(wire_endpoint)
     try:
         with emulator_class() as emulator:  # entering starts serving
+            if wire is not None:
+                wire.attach(emulator)  # the output line's pulses go out on the wire
             print(emulator.port, flush=True)
             done.wait()
     except KeyboardInterrupt:
         pass  # Ctrl-C is how an operator ends the emulator: a normal exit
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if wire is not None:
+            wire.close()
     return 0
