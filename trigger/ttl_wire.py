@@ -269,6 +269,7 @@ class TtlWireReceiver:
         self._pulses: Listeners[Pulse] = Listeners(f"{name} pulses")
         self._missed_listeners: Listeners[MissedPulses] = Listeners(f"{name} missed pulses")
         self._lock = threading.Lock()
+        self._delivered = threading.Condition(self._lock)  # notified per pulse: wait_for_pulses
         self._connected = threading.Event()
         self._closing = threading.Event()
         self._received = self._missed = self._runs = self._stale = self._malformed = 0
@@ -330,12 +331,8 @@ class TtlWireReceiver:
 
     def wait_for_pulses(self, count: int, timeout_s: float) -> bool:
         """Block until ``count`` pulses were delivered (received, not missed); False on timeout."""
-        deadline = time.monotonic() + timeout_s
-        while self.stats().received < count:
-            if time.monotonic() > deadline:
-                return False
-            self._closing.wait(0.002)
-        return True
+        with self._delivered:
+            return self._delivered.wait_for(lambda: self._received >= count, timeout_s)
 
     def _receive_loop(self) -> None:
         try:
@@ -391,6 +388,7 @@ class TtlWireReceiver:
                     if self._lateness_max_ns is None or now_ns - edge_ns > self._lateness_max_ns:
                         self._lateness_max_ns = now_ns - edge_ns
                     self._received += 1
+                    self._delivered.notify_all()
         self._connected.set()
         if missed is not None:
             logger.debug("%s: missed pulses %d..%d of run %d", self.name, missed.first_index, missed.last_index, run)
