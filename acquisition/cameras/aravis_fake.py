@@ -7,6 +7,11 @@ camera polls at ``--trigger-hz``. Its GenICam description is derived at run time
 the one built into libaravis, so that TriggerSource=Line0 is the armed source: a client
 configures Line0, exactly as on a real rig, and the pulses expose frames.
 
+``--ttl-wire ENDPOINT`` wires the camera's Line0 to the simulated TTL wire as well
+(``trigger.ttl_wire``): every pulse that arrives sets the latch, so a pulse source in
+another process (the sim bus, a serial emulator) exposes frames, and a pulse lost on the
+wire is a frame never taken.
+
 ``FakeCameraProcess`` starts, probes (GVCP read over UDP), pulses, kills and reaps one
 such process by PID, for test fixtures and the benchmark.
 """
@@ -26,11 +31,13 @@ import tempfile
 import threading
 import time
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from acquisition.cameras.gvcp import device_answers
+from trigger.ttl_wire import TtlWireReceiver
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +101,9 @@ def derive_genicam_xml(builtin_xml: str) -> str:
 # -- the camera process ----------------------------------------------------------------
 
 
-def serve(address: str, serial: str, user_id: str, trigger_hz: float) -> int:
+def serve(
+    address: str, serial: str, user_id: str, trigger_hz: float, ttl_wire: str | None = None
+) -> int:
     import gi
 
     gi.require_version("Aravis", "0.8")
@@ -117,16 +126,36 @@ def serve(address: str, serial: str, user_id: str, trigger_hz: float) -> int:
             for offset in range(0, 16, 4):
                 (word,) = struct.unpack(">I", name[offset:offset + 4])
                 fake.write_register(USER_ID_ADDRESS + offset, word)
+        latch_lock = threading.Lock()  # stdin and the wire both set the latch
+
+        def latch(*_pulse: object) -> None:
+            with latch_lock:
+                fake.write_register(TRIGGER_LATCH_REGISTER, 1)
+
+        line0 = _wire_line0(ttl_wire, serial, latch)
         print(READY_LINE, flush=True)
         stdin = sys.stdin.buffer.raw if hasattr(sys.stdin.buffer, "raw") else sys.stdin.buffer
-        while True:
-            chunk = stdin.read(64)
-            if not chunk:  # the parent closed our stdin: stop
-                break
-            if PULSE in chunk:  # pulses that arrived together latch once
-                fake.write_register(TRIGGER_LATCH_REGISTER, 1)
+        try:
+            while True:
+                chunk = stdin.read(64)
+                if not chunk:  # the parent closed our stdin: stop
+                    break
+                if PULSE in chunk:  # pulses that arrived together latch once
+                    latch()
+        finally:
+            if line0 is not None:
+                line0.close()
         del camera  # stops the camera's threads and closes its sockets
     return 0
+
+
+def _wire_line0(endpoint: str | None, serial: str, latch: Callable[..., None]) -> TtlWireReceiver | None:
+    """A receiver of the simulated TTL wire whose pulses set the latch (None: no wire)."""
+    if endpoint is None:
+        return None
+    receiver = TtlWireReceiver(endpoint, name=f"fake camera {serial} Line0")
+    receiver.subscribe(latch)
+    return receiver
 
 
 # -- the parent side -------------------------------------------------------------------
@@ -138,6 +167,7 @@ class FakeCameraSpec:
     serial: str
     user_id: str = ""
     trigger_hz: float = 200.0
+    ttl_wire: str | None = None  # Line0 also on the simulated TTL wire at this endpoint
 
 
 class FakeCameraProcess:
@@ -166,6 +196,8 @@ class FakeCameraProcess:
             "--address", self.spec.address, "--serial", self.spec.serial,
             "--user-id", self.spec.user_id, "--trigger-hz", str(self.spec.trigger_hz),
         ]
+        if self.spec.ttl_wire is not None:
+            command += ["--ttl-wire", self.spec.ttl_wire]
         self._process = subprocess.Popen(
             command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         )
@@ -321,9 +353,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--serial", required=True)
     parser.add_argument("--user-id", default="")
     parser.add_argument("--trigger-hz", type=float, default=200.0, help="how often triggers are polled")
+    parser.add_argument("--ttl-wire", metavar="ENDPOINT", help="also take Line0 pulses from the simulated TTL wire")
     args = parser.parse_args(argv)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    return serve(args.address, args.serial, args.user_id, args.trigger_hz)
+    return serve(args.address, args.serial, args.user_id, args.trigger_hz, args.ttl_wire)
 
 
 if __name__ == "__main__":
