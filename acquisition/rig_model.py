@@ -32,6 +32,13 @@ class TriggerDevice(enum.Enum):
     SIM = "sim"  # the simulated trigger bus
 
 
+class SimSource(enum.Enum):
+    """What a ``sim`` camera shows."""
+
+    PATTERN = "pattern"  # the cheap test pattern made to measure for the pixel format
+    RENDER = "render"  # the synthetic macaque scene, rendered from the camera's viewpoint
+
+
 class StorageMode(enum.Enum):
     RECORD = "record"  # never overwrite a frame that has not been archived
     RING = "ring"  # keep the newest frames, overwrite the oldest
@@ -51,12 +58,15 @@ class RigCamera:
     settings: CameraSettings
     cti: pathlib.Path | None = None  # harvesters: GenTL producer; None: the host's GENICAM_GENTL64_PATH
     address: str | None = None  # aravis: the device's IP address, where discovery should not decide
+    source: SimSource | None = None  # sim: what it shows (None for other backends)
+    scene_seed: int | None = None  # sim: the scene's seed; one seed, one animal in every view
 
 
 @dataclass(frozen=True)
 class RigHost:
     name: str
     address: str  # IP address or host name of its local server
+    volume: pathlib.Path | None = None  # this host's ring-buffer folder, where not [storage] volume
 
 
 @dataclass(frozen=True)
@@ -65,6 +75,7 @@ class TriggerSettings:
     host: str  # the [[host]] that owns the port
     port: str | None  # serial device or pyserial URL; None only for the sim device
     config: TriggerConfig
+    wire: str | None = None  # the simulated TTL wire's endpoint (simulated studios only)
 
 
 @dataclass(frozen=True)
@@ -104,6 +115,13 @@ class RigFile:
 
     def cameras_on(self, host: str) -> tuple[RigCamera, ...]:
         return tuple(c for c in self.cameras if c.host == host)
+
+    def volume_of(self, host: str) -> pathlib.Path:
+        """The ring-buffer folder of ``host``: its own ``volume``, else ``[storage] volume``."""
+        for h in self.hosts:
+            if h.name == host:
+                return h.volume if h.volume is not None else self.storage.volume
+        raise KeyError(f"{self.path}: no host named {host!r}")
 
     def check_calibration_names(self, calibration_names: Iterable[str], source: str) -> None:
         """Raise ``ConfigError`` unless the rig and the calibration name the same cameras."""

@@ -36,6 +36,7 @@ from acquisition.rig_model import (
     RigCamera,
     RigFile,
     RigHost,
+    SimSource,
     StorageMode,
     StorageSettings,
     TriggerDevice,
@@ -54,6 +55,7 @@ __all__ = [
     "RigCamera",
     "RigFile",
     "RigHost",
+    "SimSource",
     "StorageMode",
     "StorageSettings",
     "TriggerDevice",
@@ -99,7 +101,13 @@ def _check_absolute(value: pathlib.Path) -> None:
 # -- schemas -----------------------------------------------------------------------------
 
 SETTINGS_FIELDS = dataclass_fields(CameraSettings)
-BACKEND_ONLY_KEYS = {"cti": CameraBackendKind.HARVESTERS, "address": CameraBackendKind.ARAVIS}
+BACKEND_ONLY_KEYS = {
+    "cti": CameraBackendKind.HARVESTERS,
+    "address": CameraBackendKind.ARAVIS,
+    "source": CameraBackendKind.SIM,
+    "scene_seed": CameraBackendKind.SIM,
+}
+SIM_DEFAULTS = {"source": SimSource.PATTERN, "scene_seed": 0}
 CAMERA_SCHEMA: dict[str, Field] = {
     "name": Field(str),
     "serial": Field(str),
@@ -108,15 +116,22 @@ CAMERA_SCHEMA: dict[str, Field] = {
     **SETTINGS_FIELDS,
     "cti": Field(pathlib.Path, None),
     "address": Field(str, None, check=_check_ip),
+    "source": Field(SimSource, None),
+    "scene_seed": Field(int, None, ge=0),
 }
 PER_CAMERA_KEYS = ("name", "serial")  # unique to each camera: no default
 DEFAULTS_SCHEMA = {k: v for k, v in CAMERA_SCHEMA.items() if k not in PER_CAMERA_KEYS}
-HOST_SCHEMA = {"name": Field(str), "address": Field(str, check=_check_host_address)}
+HOST_SCHEMA = {
+    "name": Field(str),
+    "address": Field(str, check=_check_host_address),
+    "volume": Field(pathlib.Path, None, check=_check_absolute),
+}
 TRIGGER_CONFIG_FIELDS = dataclass_fields(TriggerConfig)
 TRIGGER_SCHEMA: dict[str, Field] = {
     "device": Field(TriggerDevice),
     "host": Field(str),
     "port": Field(str, None),
+    "wire": Field(str, None, check=_check_endpoint),
     **TRIGGER_CONFIG_FIELDS,
 }
 STORAGE_SCHEMA = {
@@ -227,6 +242,9 @@ def _parse_camera(table: Mapping[str, Any], defaults: Mapping[str, Any], where: 
         settings=settings,
         cti=values["cti"],
         address=values["address"],
+        **{k: default if values[k] is None else values[k] for k, default in SIM_DEFAULTS.items()}
+        if backend is CameraBackendKind.SIM
+        else {},
     )
 
 
@@ -260,7 +278,7 @@ def _parse_trigger(
     config = _with_settings_errors(
         where, lambda: TriggerConfig(**{k: values[k] for k in TRIGGER_CONFIG_FIELDS})
     )
-    return TriggerSettings(values["device"], values["host"], values["port"], config)
+    return TriggerSettings(values["device"], values["host"], values["port"], config, values["wire"])
 
 
 def _parse_storage(document: Mapping[str, Any], file: str) -> StorageSettings:

@@ -1,10 +1,12 @@
-"""``oms sim``: the simulated studio. ``oms sim render`` writes frames, calibration and ground truth."""
+"""``oms sim``: the simulated studio. ``oms sim render`` writes frames, calibration and ground
+truth; ``oms sim rig`` writes the rig and calibration files of a studio on this machine."""
 
 from __future__ import annotations
 
 import argparse
 import pathlib
 
+from global_server.cli.errors import CommandError
 from inference.geometry.studio_rig import studio_rig
 
 DOWNSCALE_FACTORS = (1, 2, 4, 8)
@@ -47,6 +49,51 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add("--force", action="store_true", help="write into a non-empty DIR")
     add("--out", required=True, type=pathlib.Path, metavar="DIR", help="output folder")
     render.set_defaults(func=run)
+    _register_rig(actions)
+
+
+def _register_rig(actions: argparse._SubParsersAction) -> None:
+    rig = actions.add_parser(
+        "rig",
+        help="write the RIG.toml and calibration.toml of a simulated studio on this machine",
+        description="Write DIR/RIG.toml (sim cameras cam_1.. on H local servers, all on this "
+        "machine, each host with its own volume folder under DIR, free loopback ports) and "
+        "DIR/calibration.toml (the generated studio rig).",
+    )
+    rig.add_argument("--cameras", required=True, metavar="N", help="number of cameras (>= 2)")
+    rig.add_argument("--hosts", default="1", metavar="H", help="number of local servers (1..N)")
+    rig.add_argument("--out", required=True, type=pathlib.Path, metavar="DIR", help="output folder")
+    rig.add_argument("--source", default="pattern", choices=("pattern", "render"), help="what the cameras show")
+    rig.add_argument(
+        "--trigger", default="sim", choices=("sim", "agilent33120a", "triggerbox"), help="the pulse source"
+    )
+    rig.add_argument("--seed", default="0", metavar="S", help="scene seed of the rendered cameras (>= 0)")
+    rig.add_argument("--force", action="store_true", help="overwrite an existing RIG.toml / calibration.toml")
+    rig.set_defaults(func=run_rig)
+
+
+def run_rig(args: argparse.Namespace) -> int:
+    from acquisition.rig_model import SimSource, TriggerDevice
+    from acquisition.studio.sim_rig import write_sim_rig
+
+    cameras = _integer(args.cameras, "--cameras", 2)
+    hosts = _integer(args.hosts, "--hosts", 1)
+    if hosts > cameras:
+        raise ValueError(f"--hosts must be at most --cameras ({cameras}), got {hosts}")
+    try:
+        files = write_sim_rig(
+            args.out, cameras, hosts, source=SimSource(args.source), trigger=TriggerDevice(args.trigger),
+            scene_seed=_integer(args.seed, "--seed", 0), force=args.force,
+        )  # fmt: skip
+    except FileExistsError as exc:
+        raise CommandError(str(exc)) from None
+    print(f"wrote {files.rig_path} ({cameras} cameras on {hosts} hosts) and {files.calibration_path}")
+    if files.trigger_link is not None:
+        print(
+            f"start the trigger emulator first: oms trigger emulate --device {args.trigger} "
+            f"--link {files.trigger_link} --wire {files.rig.trigger.wire}"
+        )
+    return 0
 
 
 def _integer(value: str, option: str, minimum: int) -> int:

@@ -10,10 +10,12 @@ terminal and prints the port to use, one line, until interrupted.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import pathlib
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from types import FrameType
 from typing import Any
 
@@ -91,13 +93,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="publish the emulator's output pulses on the simulated TTL wire at ENDPOINT "
         "(ipc://PATH or tcp://127.0.0.1:PORT), so cameras in other processes expose on them",
     )
+    emulate.add_argument(
+        "--link",
+        type=pathlib.Path,
+        metavar="PATH",
+        help="also make PATH a symbolic link to the pseudo-terminal (the port a rig file "
+        "written by 'oms sim rig' names); removed on exit",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         if args.action == "emulate":
-            return _emulate(args.device, args.wire)
+            return _emulate(args.device, args.wire, args.link)
         return _ACTIONS[args.action](args)
     except (TriggerError, TtlWireError) as exc:
         raise CommandError(str(exc)) from exc
@@ -202,7 +211,24 @@ _ACTIONS: dict[str, Callable[[argparse.Namespace], int]] = {
 }
 
 
-def _emulate(device: str, wire_endpoint: str | None) -> int:
+@contextlib.contextmanager
+def _linked(link: pathlib.Path | None, port: str) -> Iterator[None]:
+    """``link`` -> ``port`` while serving; an existing file other than a link is not replaced."""
+    if link is None:
+        yield
+        return
+    if link.exists() and not link.is_symlink():
+        raise CommandError(f"--link {link}: exists and is not a symbolic link; refusing to replace it")
+    if link.is_symlink():
+        link.unlink()  # a stale link of an emulator that was killed
+    link.symlink_to(port)
+    try:
+        yield
+    finally:
+        link.unlink(missing_ok=True)
+
+
+def _emulate(device: str, wire_endpoint: str | None, link: pathlib.Path | None) -> int:
     module_name, _, class_name = EMULATORS[device].partition(":")
     try:
         emulator_class = getattr(importlib.import_module(module_name), class_name)
@@ -221,8 +247,9 @@ def _emulate(device: str, wire_endpoint: str | None) -> int:
         with emulator_class() as emulator:  # entering starts serving
             if wire is not None:
                 wire.attach(emulator)  # the output line's pulses go out on the wire
-            print(emulator.port, flush=True)
-            done.wait()
+            with _linked(link, emulator.port):
+                print(emulator.port, flush=True)
+                done.wait()
     except KeyboardInterrupt:
         pass  # Ctrl-C is how an operator ends the emulator: a normal exit
     finally:
