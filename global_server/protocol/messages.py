@@ -105,7 +105,7 @@ class Register(Message):
     TYPE: ClassVar[str] = "register"
     host: str
     software_version: str
-    cameras: tuple[str, ...]
+    cameras: tuple[str, ...]  # the names of the cameras it runs
     pid: int
     session: str | None = None  # the session it is recording, when it re-registers
 
@@ -180,7 +180,7 @@ class Armed(Message):
 
     TYPE: ClassVar[str] = "armed"
     host: str
-    cameras: tuple[str, ...]
+    cameras: tuple[str, ...]  # every camera that is armed
 
 
 @dataclass(frozen=True)
