@@ -52,6 +52,14 @@ def _start(message: Start, peer: Peer) -> Ack:
 HANDLERS = {Status: _status, Arm: _arm, Start: _start}
 
 
+
+@pytest.fixture(autouse=True)
+def no_threads_left():
+    """Every endpoint a test opens is closed again: no I/O, handler or beacon thread stays."""
+    yield
+    left = [t.name for t in threading.enumerate() if t.name.startswith(("control-server", "control-client"))]
+    assert left == []
+
 @pytest.fixture
 def server():
     with ControlServer("tcp://127.0.0.1:0", HANDLERS, heartbeat_interval_s=FAST_HEARTBEAT_S) as s:

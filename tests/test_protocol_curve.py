@@ -24,6 +24,14 @@ from global_server.protocol.curve import (
 REFUSED_TIMEOUT_S = 0.5
 
 
+
+@pytest.fixture(autouse=True)
+def no_threads_left():
+    """Every endpoint a test opens is closed again: no I/O, handler or beacon thread stays."""
+    yield
+    left = [t.name for t in threading.enumerate() if t.name.startswith(("control-server", "control-client", "Thread"))]
+    assert left == []
+
 def test_this_libzmq_has_curve() -> None:
     assert zmq.has("curve")
 

@@ -31,6 +31,14 @@ WAIT_S = 10.0
 FAST_BEACON_S = 0.02
 
 
+
+@pytest.fixture(autouse=True)
+def no_threads_left():
+    """Every endpoint a test opens is closed again: no I/O, handler or beacon thread stays."""
+    yield
+    left = [t.name for t in threading.enumerate() if t.name.startswith(("ttl-wire",))]
+    assert left == []
+
 @pytest.fixture
 def endpoint(tmp_path: pathlib.Path) -> str:
     return f"ipc://{tmp_path}/wire"
