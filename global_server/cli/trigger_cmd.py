@@ -11,17 +11,22 @@ terminal and prints the port to use, one line, until interrupted.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import math
+import pathlib
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from types import FrameType
 
 from global_server.cli.errors import CommandError, operator_input
 from trigger.factory import GENERATORS, known_devices, open_generator
 from trigger.protocol import TriggerConfig, TriggerError, TriggerGenerator, TriggerStatus
 from trigger.sim_bus import SimulatedTriggerBus
+from trigger.ttl_wire import TtlWireError, TtlWirePublisher
+
+SUBSCRIBER_WAIT_S = 10.0  # --subscribers without --timeout: how long to wait for receivers
 
 EMULATORS = {
     "agilent33120a": "trigger.emulators.agilent33120a:Agilent33120AEmulator",
@@ -95,21 +100,47 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             action.add_argument(
                 "--duty", type=float, default=0.5, help="fraction of the period high (default 0.5)"
             )
+            action.add_argument(
+                "--wire",
+                metavar="ENDPOINT",
+                help="sim only: publish the pulses on the simulated TTL wire at ENDPOINT "
+                "(ipc://PATH or tcp://127.0.0.1:PORT) for cameras in other processes",
+            )
+            action.add_argument(
+                "--subscribers",
+                type=int,
+                default=0,
+                metavar="N",
+                help="with --wire: wait until N receivers are connected before the first pulse",
+            )
     emulate = actions.add_parser(
         "emulate",
         help="serve an emulated generator on a pseudo-terminal",
         description="serve an emulated generator on a pseudo-terminal; prints the port, serves until interrupted.",
     )
     emulate.add_argument("--device", required=True, choices=sorted(EMULATORS))
+    emulate.add_argument(
+        "--wire",
+        metavar="ENDPOINT",
+        help="publish the emulator's output pulses on the simulated TTL wire at ENDPOINT "
+        "(ipc://PATH or tcp://127.0.0.1:PORT), so cameras in other processes expose on them",
+    )
+    emulate.add_argument(
+        "--link",
+        type=pathlib.Path,
+        metavar="PATH",
+        help="also make PATH a symbolic link to the pseudo-terminal (the port a rig file "
+        "written by 'oms sim rig' names); removed on exit",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         if args.action == "emulate":
-            return _emulate(args.device)
+            return _emulate(args.device, args.wire, args.link)
         return _ACTIONS[args.action](args)
-    except TriggerError as exc:
+    except (TriggerError, TtlWireError) as exc:
         raise CommandError(str(exc)) from exc
 
 
@@ -119,8 +150,10 @@ def _open(args: argparse.Namespace) -> TriggerGenerator:
         raise CommandError(f"--device {args.device} takes no --port (it runs in this process)")
     if serial and not args.port:
         raise CommandError(f"--device {args.device} needs --port, e.g. /dev/ttyUSB0 or socket://host:port")
-    if not serial and args.timeout is not None:
-        raise CommandError(f"--device {args.device} takes no --timeout (it answers at once)")
+    if not serial and args.timeout is not None and not getattr(args, "subscribers", 0):
+        raise CommandError(
+            f"--device {args.device} takes no --timeout (it answers at once) unless --subscribers waits for receivers"
+        )
     with operator_input():  # e.g. a port that cannot be opened as given
         return open_generator(args.device, args.port, timeout_s=args.timeout)
 
@@ -150,8 +183,22 @@ def _identify(args: argparse.Namespace) -> int:
 def _start(args: argparse.Namespace) -> int:
     with operator_input():
         config = TriggerConfig(rate_hz=args.rate, duty_cycle=args.duty)
+    if args.wire is not None and GENERATORS[args.device].needs_port:
+        raise CommandError(
+            f"--wire publishes the in-process sim bus only; for {args.device!r} give "
+            f"'oms trigger emulate --device {args.device} --wire {args.wire}' instead"
+        )
     generator = _open(args)
+    wire = None if args.wire is None else TtlWirePublisher(args.wire)
     try:
+        if wire is not None:
+            wire.attach(generator)
+            wait_s = SUBSCRIBER_WAIT_S if args.timeout is None else args.timeout
+            if args.subscribers > 0 and not wire.wait_for_subscribers(args.subscribers, wait_s):
+                raise CommandError(
+                    f"--subscribers {args.subscribers}: only {wire.subscribers} receiver(s) "
+                    f"connected to {wire.endpoint} within {wait_s:g} s"
+                )
         # configure stops a running generator first: start while running is a restart
         generator.configure(config)
         generator.arm()
@@ -161,6 +208,8 @@ def _start(args: argparse.Namespace) -> int:
             _run_in_foreground(generator)
     finally:
         generator.close()
+        if wire is not None:
+            wire.close()
     return 0
 
 
@@ -205,7 +254,24 @@ _ACTIONS: dict[str, Callable[[argparse.Namespace], int]] = {
 }
 
 
-def _emulate(device: str) -> int:
+@contextlib.contextmanager
+def _linked(link: pathlib.Path | None, port: str) -> Iterator[None]:
+    """``link`` -> ``port`` while serving; an existing file other than a link is not replaced."""
+    if link is None:
+        yield
+        return
+    if link.exists() and not link.is_symlink():
+        raise CommandError(f"--link {link}: exists and is not a symbolic link; refusing to replace it")
+    if link.is_symlink():
+        link.unlink()  # a stale link of an emulator that was killed
+    link.symlink_to(port)
+    try:
+        yield
+    finally:
+        link.unlink(missing_ok=True)
+
+
+def _emulate(device: str, wire_endpoint: str | None, link: pathlib.Path | None) -> int:
     module_name, _, class_name = EMULATORS[device].partition(":")
     try:
         emulator_class = getattr(importlib.import_module(module_name), class_name)
@@ -219,12 +285,18 @@ def _emulate(device: str) -> int:
         done.set()
 
     previous = signal.signal(signal.SIGTERM, on_terminate)
+    wire = None if wire_endpoint is None else TtlWirePublisher(wire_endpoint)
     try:
         with emulator_class() as emulator:  # entering starts serving
-            print(emulator.port, flush=True)
-            done.wait()
+            if wire is not None:
+                wire.attach(emulator)  # the output line's pulses go out on the wire
+            with _linked(link, emulator.port):
+                print(emulator.port, flush=True)
+                done.wait()
     except KeyboardInterrupt:
         pass  # Ctrl-C is how an operator ends the emulator: a normal exit
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if wire is not None:
+            wire.close()
     return 0
