@@ -85,7 +85,6 @@ def test_the_mirror_passes_as_the_tree_does(mirror: pathlib.Path) -> None:
     status, output = _lint(mirror)
     assert status == 0, output
     assert f"{len(CONTRACTS)} kept, 0 broken" in output
-    assert "global_server.protocol does not exist yet: checked once it does" in output
 
 
 # (module that gets the import, the import, new modules it needs, contracts it breaks)
@@ -94,7 +93,7 @@ VIOLATIONS = [
     ("inference.geometry.camera", "import inference.model", ["inference.model"], [LAYER1]),
     ("inference.geometry.camera", "import global_server.session", ["global_server.session"], [LAYER1, LAYERS]),
     ("inference.geometry.camera", "import global_server.cli", [], [LAYER1, LAYERS]),
-    ("inference.geometry.camera", "import global_server.protocol", ["global_server.protocol"], [LAYER1]),
+    ("inference.geometry.camera", "import global_server.protocol", [], [LAYER1, INDEPENDENT]),
     ("inference.geometry.camera", "import trigger.protocol", [], [LAYER1, INDEPENDENT]),
     ("trigger.protocol", "import inference.geometry.camera", [], [LAYER1, INDEPENDENT, LAYERS]),
     # The example: a trigger module importing a new global_server.session.
@@ -103,8 +102,8 @@ VIOLATIONS = [
     ("global_server.protocol", "import global_server.cli", [], [PROTOCOL]),
     ("global_server.protocol", "import global_server.session", ["global_server.session"], [PROTOCOL]),
     ("global_server.protocol", "import acquisition.rigfile", [], [PROTOCOL]),
-    ("global_server.protocol", "import inference.geometry", [], [PROTOCOL]),
-    ("global_server.protocol", "import trigger.protocol", [], [PROTOCOL]),
+    ("global_server.protocol", "import inference.geometry", [], [PROTOCOL, INDEPENDENT]),
+    ("global_server.protocol", "import trigger.protocol", [], [PROTOCOL, INDEPENDENT]),
     ("acquisition.rigfile", "import inference.model", ["inference.model"], [LAYERS]),
     ("acquisition.rigfile", "import global_server.cli", [], [LAYERS]),
     ("inference.model", "import global_server.session", ["global_server.session"], [LAYERS]),
@@ -146,4 +145,4 @@ def test_what_the_layers_allow_passes(mirror: pathlib.Path) -> None:
         _add(mirror, module, statement)
     status, output = _lint(mirror)
     assert status == 0, output
-    assert f"{len(CONTRACTS)} kept, 0 broken" in output and "does not exist yet" not in output
+    assert f"{len(CONTRACTS)} kept, 0 broken" in output

@@ -62,8 +62,9 @@ def test_an_existing_rig_is_kept_unless_forced(tmp_path: pathlib.Path, capsys: p
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--cameras", "1"], "--cameras must be an integer >= 2, got 1"),
-        (["--cameras", "x"], "--cameras must be an integer >= 2, got 'x'"),
+        (["--cameras", "1"], "--cameras must be an integer within 2..512, got 1"),
+        (["--cameras", str(10**18)], f"--cameras must be an integer within 2..512, got {10**18}"),
+        (["--cameras", "x"], "--cameras must be an integer within 2..512, got 'x'"),
         (["--cameras", "3", "--hosts", "0"], "--hosts must be an integer >= 1, got 0"),
         (["--cameras", "3", "--hosts", "4"], "--hosts must be at most --cameras (3), got 4"),
         (["--cameras", "3", "--seed", "-1"], "--seed must be an integer >= 0, got -1"),

@@ -181,24 +181,24 @@ def _eventually(condition, timeout_s: float = WAIT_S) -> bool:
     return condition()
 
 
-def test_the_bus_the_emulator_train_and_a_new_style_source_all_attach(
+def test_the_bus_and_any_subscribe_source_attach(
     publisher: TtlWirePublisher, receiver: TtlWireReceiver
 ) -> None:
     pulses, _ = _collect(receiver)
-    bus = SimulatedTriggerBus(clock="manual")  # subscribe(callback(index, time)) -> None
+    bus = SimulatedTriggerBus(clock="manual")
     bus.configure(TriggerConfig(rate_hz=100.0))
     bus.start()
     with publisher.attach(bus):
         bus.advance(2)
     bus.advance(1)  # detached: not on the wire
 
-    class NewStyleSource:  # subscribe(listener(Pulse)) -> Subscription
-        listeners: Listeners[Pulse] = Listeners("new style")
+    class OtherSource:  # anything with subscribe(listener(Pulse)) -> Subscription
+        listeners: Listeners[Pulse] = Listeners("other source")
 
         def subscribe(self, listener):
             return self.listeners.subscribe(listener)
 
-    source = NewStyleSource()
+    source = OtherSource()
     subscription = publisher.attach(source)
     assert isinstance(subscription, Subscription)
     source.listeners.emit(Pulse(0, 5))
@@ -210,7 +210,7 @@ def test_the_bus_the_emulator_train_and_a_new_style_source_all_attach(
         (1, bus.clock.now_ns() - 10_000_000),
         (0, 5),
     ]
-    with pytest.raises(TypeError, match=r"^ttl-wire: 42 is not a pulse source \(no subscribe or add_listener\)$"):
+    with pytest.raises(TypeError, match=r"^ttl-wire: 42 is not a pulse source \(it has no subscribe\)$"):
         publisher.attach(42)
 
 

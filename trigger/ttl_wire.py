@@ -40,12 +40,11 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Any
 
 import numpy as np
 import zmq
 
-from trigger.observe import Listeners, Pulse, PulseListener, Subscription
+from trigger.observe import EventSource, Listeners, Pulse, PulseListener, Subscription
 
 logger = logging.getLogger(__name__)
 
@@ -139,36 +138,12 @@ class TtlWirePublisher:
 
     # -- sources ---------------------------------------------------------------------------
 
-    def attach(self, source: Any) -> Subscription:
-        """Publish every pulse of ``source``; ``close()`` the result to detach.
-
-        ``source`` is anything with ``subscribe(listener) -> Subscription`` whose listener
-        takes a :class:`Pulse` (every source after the observer migration). Sources of the
-        older styles are adapted: ``subscribe(callback(index, time_ns))`` returning None
-        with an ``unsubscribe`` (the sim bus), and ``add_listener``/``remove_listener``
-        with ``(index, time_ns)`` (the emulators' ``PulseTrain``); an emulator with a
-        ``pulses`` train and no ``subscribe`` of its own is attached through its train.
-        """
-        listener = self._on_source_pulse
-        if hasattr(source, "subscribe"):
-            subscription = source.subscribe(listener)
-            if isinstance(subscription, Subscription):
-                return subscription
-            return Subscription(lambda: source.unsubscribe(listener))
-        if hasattr(source, "add_listener"):
-            source.add_listener(listener)
-            return Subscription(lambda: source.remove_listener(listener))
-        if hasattr(source, "pulses"):
-            return self.attach(source.pulses)
-        raise TypeError(f"{self.name}: {source!r} is not a pulse source (no subscribe or add_listener)")
-
-    def _on_source_pulse(self, pulse: Pulse | int, time_ns: int | None = None) -> None:
-        """A listener for either style: ``(Pulse)`` or ``(index, time_ns)``."""
-        if isinstance(pulse, Pulse):
-            self.publish(pulse)
-        else:
-            assert time_ns is not None
-            self.publish(Pulse(pulse, time_ns))
+    def attach(self, source: EventSource[Pulse]) -> Subscription:
+        """Publish every pulse of ``source`` (the sim bus, an emulator, a pulse train: anything
+        with ``subscribe(listener) -> Subscription``); ``close()`` the result to detach."""
+        if not callable(getattr(source, "subscribe", None)):
+            raise TypeError(f"{self.name}: {source!r} is not a pulse source (it has no subscribe)")
+        return source.subscribe(self.publish)
 
     def publish(self, pulse: Pulse) -> None:
         """Send one pulse. An index that does not follow the last one's starts a new run

@@ -11,6 +11,7 @@ from global_server.cli.progress import add_quiet_option, progress_bar
 from inference.geometry.studio_rig import studio_rig
 
 DOWNSCALE_FACTORS = (1, 2, 4, 8)
+MAX_RIG_CAMERAS = 512  # a simulated rig on one machine; the paper's studio has 62
 # Upper bounds on the counts that allocate: a typo such as --cameras 10**18 must be an
 # error, not a machine swapping until MemoryError. Far beyond any useful run: 62 cameras
 # render ~40 images/s here, so MAX_IMAGES is already about 3.5 hours.
@@ -85,16 +86,16 @@ def run_rig(args: argparse.Namespace) -> int:
     from acquisition.rig_model import SimSource, TriggerDevice
     from acquisition.studio.sim_rig import write_sim_rig
 
-    cameras = _integer(args.cameras, "--cameras", 2)
+    cameras = _integer(args.cameras, "--cameras", 2, MAX_RIG_CAMERAS)
     hosts = _integer(args.hosts, "--hosts", 1)
     if hosts > cameras:
-        raise ValueError(f"--hosts must be at most --cameras ({cameras}), got {hosts}")
+        raise CommandError(f"--hosts must be at most --cameras ({cameras}), got {hosts}")
     try:
         files = write_sim_rig(
             args.out, cameras, hosts, source=SimSource(args.source), trigger=TriggerDevice(args.trigger),
             scene_seed=_integer(args.seed, "--seed", 0), force=args.force,
         )  # fmt: skip
-    except FileExistsError as exc:
+    except (FileExistsError, ValueError) as exc:  # an existing rig, a refused option
         raise CommandError(str(exc)) from None
     print(f"wrote {files.rig_path} ({cameras} cameras on {hosts} hosts) and {files.calibration_path}")
     if files.trigger_link is not None:

@@ -155,7 +155,8 @@ def _open(args: argparse.Namespace) -> TriggerGenerator:
             f"--device {args.device} takes no --timeout (it answers at once) unless --subscribers waits for receivers"
         )
     with operator_input():  # e.g. a port that cannot be opened as given
-        return open_generator(args.device, args.port, timeout_s=args.timeout)
+        # the sim bus answers at once: a --timeout there bounds only the wait for --subscribers
+        return open_generator(args.device, args.port, timeout_s=args.timeout if serial else None)
 
 
 def _describe(status: TriggerStatus) -> str:
