@@ -8,12 +8,13 @@ landmarks and visibility per view.
 from acquisition.studio.frame_source import RenderedFrameSource
 from acquisition.studio.ground_truth import landmark_visibility, scene_ground_truth
 from acquisition.studio.poses import ACTION_NAMES, Action
-from acquisition.studio.render import StudioRenderer
+from acquisition.studio.render import Appearance, StudioRenderer
 from acquisition.studio.scene import Scene, simulate_scene
 
 __all__ = [
     "ACTION_NAMES",
     "Action",
+    "Appearance",
     "RenderedFrameSource",
     "Scene",
     "StudioRenderer",

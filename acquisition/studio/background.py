@@ -32,10 +32,16 @@ def _seams(coordinate: np.ndarray, period_m: float) -> np.ndarray:
 
 
 def render_background(
-    origin: np.ndarray, rays_world: np.ndarray, enclosure: Enclosure
+    origin: np.ndarray,
+    rays_world: np.ndarray,
+    enclosure: Enclosure,
+    *,
+    wall_rgb: tuple[float, float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Shade rays (H, W, 3) from camera centre ``origin`` (3,).
 
+    ``wall_rgb`` overrides the colour of the enclosure's wall finish (training-data
+    randomisation).
     ``rays_world`` are world directions whose camera-z component is 1 (so a hit's ray
     parameter is its depth). Returns (rgb (H, W, 3) float32 in 0..255, depth (H, W)
     float32); rays that are NaN (outside a fisheye's image circle) give black and NaN.
@@ -52,7 +58,7 @@ def render_background(
     np.put_along_axis(normal, axis[..., None], sign[..., None], axis=-1)
     rgb = np.empty_like(hit)
     wall = axis < 2
-    rgb[wall] = WALL_RGB[enclosure.finish]
+    rgb[wall] = WALL_RGB[enclosure.finish] if wall_rgb is None else wall_rgb
     rgb[face == 4] = FLOOR_RGB
     rgb[face == 5] = CEILING_RGB
     along = np.where(axis == 0, hit[..., 1], hit[..., 0])

@@ -41,6 +41,45 @@ LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 _BAYER_CHANNEL = np.array([[0, 1], [1, 2]], dtype=np.intp)
 
 
+@dataclass(frozen=True)
+class Appearance:
+    """What a training-data generator varies so that a pose model does not learn one look.
+
+    ``fur_rgb`` the fur albedo (0..255 per channel); ``wall_rgb`` the wall colour (None:
+    the enclosure's finish); ``light_direction`` the key light's direction in the world
+    (towards the light, normalised here); ``ambient`` / ``diffuse`` the fur's shading
+    terms. The default is the studio's standard look.
+    """
+
+    fur_rgb: tuple[float, float, float] = tuple(float(v) for v in FUR_RGB)
+    wall_rgb: tuple[float, float, float] | None = None
+    light_direction: tuple[float, float, float] = tuple(float(v) for v in LIGHT_DIRECTION_WORLD)
+    ambient: float = AMBIENT
+    diffuse: float = DIFFUSE
+
+    def __post_init__(self) -> None:
+        for name in ("fur_rgb", "wall_rgb"):
+            value = getattr(self, name)
+            if value is None and name == "wall_rgb":
+                continue
+            rgb = np.asarray(value, dtype=np.float64)
+            if rgb.shape != (3,) or not np.all((rgb >= 0) & (rgb <= 255)):
+                raise ValueError(f"{name} must be three values within 0..255, got {value!r}")
+        direction = np.asarray(self.light_direction, dtype=np.float64)
+        if direction.shape != (3,) or not np.linalg.norm(direction) > 1e-9:
+            raise ValueError(
+                f"light_direction must be a non-zero 3-vector, got {self.light_direction!r}"
+            )
+        for name in ("ambient", "diffuse"):
+            if not 0.0 <= getattr(self, name) <= 2.0:
+                raise ValueError(f"{name} must be within 0..2, got {getattr(self, name)!r}")
+
+    @property
+    def light_unit(self) -> np.ndarray:
+        direction = np.asarray(self.light_direction, dtype=np.float64)
+        return direction / np.linalg.norm(direction)
+
+
 def parse_pixel_format(value: PixelFormat | str) -> PixelFormat:
     """A supported 8-bit format from an enum or its GenICam name."""
     names = ", ".join(f.value for f in SUPPORTED_FORMATS)
@@ -136,8 +175,10 @@ class StudioRenderer:
         noise_seed: int = 0,
         noise_sigma_dn: float = NOISE_SIGMA_DN,
         cache_cameras: int = 8,
+        appearance: Appearance | None = None,
     ) -> None:
         self.rig = rig
+        self.appearance = Appearance() if appearance is None else appearance
         self.enclosure = Enclosure() if enclosure is None else enclosure
         self.pixel_format = parse_pixel_format(pixel_format)
         self.channels = 3 if self.pixel_format is PixelFormat.RGB8 else 1
@@ -184,20 +225,24 @@ class StudioRenderer:
         if xy is None:
             xy = self._rays[key] = pixel_rays(camera)
         rays_cam = np.concatenate([xy.astype(np.float64), np.ones((*xy.shape[:2], 1))], axis=-1)
-        rgb, depth = render_background(camera.center, rays_cam @ camera.rotation, self.enclosure)
+        look = self.appearance
+        rgb, depth = render_background(
+            camera.center, rays_cam @ camera.rotation, self.enclosure, wall_rgb=look.wall_rgb
+        )
+        fur = np.asarray(look.fur_rgb, dtype=np.float32)
         if self.pixel_format is PixelFormat.RGB8:
-            albedo = FUR_RGB
+            albedo = fur
         elif self.pixel_format is PixelFormat.MONO8:
-            albedo = np.array([FUR_RGB @ LUMA], dtype=np.float32)
+            albedo = np.array([fur @ LUMA], dtype=np.float32)
         else:
-            albedo = FUR_RGB[_BAYER_CHANNEL]
+            albedo = fur[_BAYER_CHANNEL]
         view = _View(
             camera=camera,
             x=np.ascontiguousarray(xy[..., 0]),
             y=np.ascontiguousarray(xy[..., 1]),
             background=self._to_format(rgb),
             depth=depth,
-            light=camera.rotation @ LIGHT_DIRECTION_WORLD,
+            light=camera.rotation @ look.light_unit,
             albedo=albedo,
         )
         self._views[camera_index] = view
@@ -247,6 +292,7 @@ class StudioRenderer:
         shade = np.full(depth.shape, np.nan, dtype=np.float32)
         owner = np.full(depth.shape, -1, dtype=np.int8)
         light = view.light.astype(np.float32)
+        ambient, diffuse = self.appearance.ambient, self.appearance.diffuse
         for k in live:
             bu0, bv0, bu1, bv1 = boxes[k]
             x, y = view.x[bv0:bv1, bu0:bu1], view.y[bv0:bv1, bu0:bu1]
@@ -262,7 +308,7 @@ class StudioRenderer:
             lambert = capsule_normal(hit, ak, bk, rk) @ light
             sub_depth[closer] = t[closer]
             shade[window][closer] = (
-                AMBIENT + DIFFUSE * np.maximum(lambert, 0) + BOUNCE * np.maximum(-lambert, 0)
+                ambient + diffuse * np.maximum(lambert, 0) + BOUNCE * np.maximum(-lambert, 0)
             )
             owner[window][closer] = caps.owner[k]
         body = owner >= 0

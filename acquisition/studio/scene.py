@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -87,22 +88,31 @@ def simulate_scene(
     seed: int = 0,
     enclosure: Enclosure | None = None,
     fps: float = FPS,
+    masses_kg: Sequence[float] | None = None,
 ) -> Scene:
     """A deterministic scene of ``n_frames`` frames at ``fps``.
 
     Each animal draws its size and motion from its own child of ``seed``; the second
     animal plans its walks around the first one's track (approach, follow, cross) and
     is nudged aside where the two bodies would merge (:func:`keep_apart`).
+    ``masses_kg`` (one per animal) fixes the animals' sizes instead (held-out data of a
+    pose model differs in size from its training data); the motion stays the seed's.
     """
     if isinstance(n_animals, bool) or n_animals not in range(1, MAX_ANIMALS + 1):
         raise ValueError(f"n_animals must be 1 or 2, got {n_animals!r}")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    if masses_kg is not None and len(masses_kg) != n_animals:
+        raise ValueError(
+            f"masses_kg must give one mass per animal ({n_animals}), got {masses_kg!r}"
+        )
     enclosure = Enclosure() if enclosure is None else enclosure
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(n_animals)]
     motions = []
     for i, rng in enumerate(rngs):
-        size = BodySize.random(rng)
+        size = BodySize.random(rng)  # drawn even when fixed, so the motion stays the seed's
+        if masses_kg is not None:
+            size = BodySize(float(masses_kg[i]))
         other = motions[0].points3d[:, MACAQUE.root] if i > 0 else None
         motions.append(generate_motion(n_frames, rng, size, enclosure, other_necks=other, fps=fps))
     points = [m.points3d for m in motions]
