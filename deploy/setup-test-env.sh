@@ -25,7 +25,8 @@ fi
 python=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$python" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e ".[dev,harvesters,aravis]"
+# train: torch (CPU wheel) and onnx for the pose-model training and export tests
+.venv/bin/python -m pip install -q -e ".[dev,harvesters,aravis,train]"
 
 if [ "$(id -u)" -eq 0 ]; then
   for f in deploy/sysctl/*.conf; do
