@@ -56,7 +56,9 @@ def test_swapped_hands_fail_strictly_pass_swap_agnostically_and_are_resolved_in_
     d, rig = _perfect_detections(12)
     swapped = d.points2d.copy()
     far = np.linalg.norm(d.truth2d[..., RIGHT_HAND, :] - d.truth2d[..., LEFT_HAND, :], axis=-1)
-    candidates = d.visible[..., RIGHT_HAND] & d.visible[..., LEFT_HAND] & (far > 0.1 * d.diagonal_px)
+    candidates = (
+        d.visible[..., RIGHT_HAND] & d.visible[..., LEFT_HAND] & (far > 0.1 * d.diagonal_px)
+    )
     views = candidates & (np.cumsum(candidates, axis=1) <= 2)  # <= 2 of 8 views per frame swap
     both = views
     assert views.sum() >= 2
