@@ -30,7 +30,7 @@ from acquisition.studio.render import scaled_rig
 from inference.geometry.rig import Rig
 from inference.geometry.skeleton import MACAQUE
 from inference.geometry.studio_rig import studio_rig
-from inference.geometry.triangulation import triangulate
+from inference.geometry.triangulation import DEFAULT_THRESHOLD_MRAD, triangulate
 from inference.model.runtime import PoseModel
 
 BODY_AXIS = ("nose", "head", "neck", "hip", "tail")
@@ -53,7 +53,7 @@ class HeldOutSpec:
     pixel_format: str = PixelFormat.MONO8.value
     pck_fraction: float = 0.1
     min_confidence: float = 0.1  # detections below it are not triangulated
-    threshold_px: float = 10.0  # RANSAC inlier threshold at full resolution
+    threshold_mrad: float = DEFAULT_THRESHOLD_MRAD  # RANSAC inlier angle: the same at any downscale
     downscale: int = 1  # render the cameras this many times smaller (quick looks only)
 
     def __post_init__(self) -> None:
@@ -154,8 +154,8 @@ def triangulate_detections(d: Detections, rig: Rig, spec: HeldOutSpec, resolve_s
         points2d,
         rig,
         confidence,
-        threshold_px=spec.threshold_px / spec.downscale,
-        swap_symmetric=resolve_swaps,
+        threshold_mrad=spec.threshold_mrad,
+        skeleton=MACAQUE if resolve_swaps else None,
     )
     return result.points3d, result
 
