@@ -38,6 +38,8 @@ COMMAND_MODULES = (
     "global_server.cli.archive_cmd",
     "global_server.cli.export_cmd",
     "global_server.cli.model_cmd",
+    "global_server.cli.pose_worker_cmd",
+    "global_server.cli.pose_server_cmd",
 )
 
 EXIT_USER_ERROR = EXIT_OPERATOR_ERROR  # the name older callers import
