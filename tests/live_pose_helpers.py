@@ -34,7 +34,13 @@ def write_rig(
         lines += ["[[host]]", f'name = "{host}"', 'address = "127.0.0.1"', ""]
     for host, names in hosts.items():
         for name in names:
-            lines += ["[[camera]]", f'name = "{name}"', f'serial = "SIM-{name}"', f'host = "{host}"', ""]
+            lines += [
+                "[[camera]]",
+                f'name = "{name}"',
+                f'serial = "SIM-{name}"',
+                f'host = "{host}"',
+                "",
+            ]
     first = next(iter(hosts))
     control, telemetry = free_tcp_port(), free_tcp_port()
     lines += [

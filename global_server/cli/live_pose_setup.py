@@ -18,7 +18,9 @@ def load_rig_and_calibration(path) -> tuple[RigFile, Rig]:
     """The rig file and its calibration (the rig's ``calibration`` key), names checked."""
     rig_file = load_rig_file(path)
     if rig_file.calibration is None:
-        raise CommandError(f"{rig_file.path}: live pose needs the rig's calibration: set 'calibration' in the rig file")
+        raise CommandError(
+            f"{rig_file.path}: live pose needs the rig's calibration: set 'calibration' in the rig file"
+        )
     cameras = load_calibration(rig_file.calibration)
     rig_file.check_calibration_names([c.name for c in cameras], str(rig_file.calibration))
     return rig_file, Rig(cameras)

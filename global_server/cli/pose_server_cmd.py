@@ -21,20 +21,48 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add = parser.add_argument
     add("--rig", required=True, type=pathlib.Path, metavar="RIG.toml", help="the rig file")
-    add("--detections", metavar="ENDPOINT", help="socket to bind for the workers' detections "
-        "(default: the pose_stream endpoint with the port + 1)")
-    add("--pose-stream", metavar="ENDPOINT", help="socket to bind for the pose stream "
-        "(default: the rig's pose_stream endpoint)")
+    add(
+        "--detections",
+        metavar="ENDPOINT",
+        help="socket to bind for the workers' detections "
+        "(default: the pose_stream endpoint with the port + 1)",
+    )
+    add(
+        "--pose-stream",
+        metavar="ENDPOINT",
+        help="socket to bind for the pose stream (default: the rig's pose_stream endpoint)",
+    )
     add("--session", default="", metavar="NAME", help="session name the poses carry")
-    add("--deadline-ms", default="30", metavar="MS", help="after a trigger index's first "
-        "detections, how long to wait for the other workers")
-    add("--worker-timeout", default="1.0", metavar="S", help="a worker silent this long is "
-        "not waited for")
-    add("--no-refine", action="store_true", help="publish the triangulation without the causal refiner")
-    add("--lag-frames", default="0", metavar="N", help="causal refiner lag: each pose waits for N "
-        "later frames (smoother, N frame periods later)")
-    add("--timings", type=pathlib.Path, metavar="PATH", help="append one JSON line of latency "
-        "breakdown per published pose")
+    add(
+        "--deadline-ms",
+        default="30",
+        metavar="MS",
+        help="after a trigger index's first detections, how long to wait for the other workers",
+    )
+    add(
+        "--worker-timeout",
+        default="1.0",
+        metavar="S",
+        help="a worker silent this long is not waited for",
+    )
+    add(
+        "--no-refine",
+        action="store_true",
+        help="publish the triangulation without the causal refiner",
+    )
+    add(
+        "--lag-frames",
+        default="0",
+        metavar="N",
+        help="causal refiner lag: each pose waits for N "
+        "later frames (smoother, N frame periods later)",
+    )
+    add(
+        "--timings",
+        type=pathlib.Path,
+        metavar="PATH",
+        help="append one JSON line of latency breakdown per published pose",
+    )
     add("--duration", metavar="S", help="stop after S seconds (tests, benchmarks)")
     parser.set_defaults(func=run)
 
@@ -73,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"pose-server: {len(rig)} cameras, detections on {server.detections_endpoint}, "
         f"poses on {server.pose_stream_endpoint}",
-        file=sys.stderr, flush=True,
+        file=sys.stderr,
+        flush=True,
     )
     try:
         with stop_on_signals(server.stop):
@@ -85,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
             f"pose-server: {s.published} poses published ({s.complete} complete, {s.partial} with "
             f"workers missing), {s.late} late reports, {s.malformed} malformed messages, "
             f"{s.indices_missing} trigger indices no worker reported",
-            file=sys.stderr, flush=True,
+            file=sys.stderr,
+            flush=True,
         )
     return 0

@@ -26,20 +26,41 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add = parser.add_argument
     add("--rig", required=True, type=pathlib.Path, metavar="RIG.toml", help="the rig file")
     add("--host", required=True, metavar="NAME", help="the [[host]] whose cameras to read")
-    add("--model", type=pathlib.Path, metavar="M.onnx", help="pose model (default: the shipped demo model)")
+    add(
+        "--model",
+        type=pathlib.Path,
+        metavar="M.onnx",
+        help="pose model (default: the shipped demo model)",
+    )
     add("--threads", default="1", metavar="T", help="ONNX Runtime intra-op threads (>= 1)")
     add("--provider", metavar="P", help="force an ONNX Runtime provider: tensorrt, cuda or cpu")
-    add("--detections", metavar="ENDPOINT", help="the pose server's detections socket "
-        "(default: the rig's pose_stream endpoint with the port + 1)")
-    add("--pose-stream", metavar="ENDPOINT", help="where to read the last pose for tracking "
-        "(default: the rig's pose_stream endpoint)")
+    add(
+        "--detections",
+        metavar="ENDPOINT",
+        help="the pose server's detections socket "
+        "(default: the rig's pose_stream endpoint with the port + 1)",
+    )
+    add(
+        "--pose-stream",
+        metavar="ENDPOINT",
+        help="where to read the last pose for tracking (default: the rig's pose_stream endpoint)",
+    )
     add("--no-tracking", action="store_true", help="crop from the foreground masks only")
     add("--tap-prefix", metavar="P", help="live tap name prefix (default: the host name)")
     add("--tap-dir", default="/dev/shm", metavar="DIR", help="live tap folder")
-    add("--assemble-ms", default="15", metavar="MS", help="after a trigger index's first frame, "
-        "how long to wait for its other cameras")
-    add("--max-behind", default="2", metavar="N", help="trigger indices the worker may lag "
-        "before it drops the backlog and jumps to the newest")
+    add(
+        "--assemble-ms",
+        default="15",
+        metavar="MS",
+        help="after a trigger index's first frame, how long to wait for its other cameras",
+    )
+    add(
+        "--max-behind",
+        default="2",
+        metavar="N",
+        help="trigger indices the worker may lag "
+        "before it drops the backlog and jumps to the newest",
+    )
     add("--count", metavar="N", help="stop after N trigger indices (tests, benchmarks)")
     parser.set_defaults(func=run)
 
@@ -52,7 +73,9 @@ def run(args: argparse.Namespace) -> int:
     rig_file, rig = load_rig_and_calibration(args.rig)
     host_names = [h.name for h in rig_file.hosts]
     if args.host not in host_names:
-        raise CommandError(f"--host {args.host!r} is not a [[host]] of {rig_file.path}; hosts: {', '.join(host_names)}")
+        raise CommandError(
+            f"--host {args.host!r} is not a [[host]] of {rig_file.path}; hosts: {', '.join(host_names)}"
+        )
     names = [c.name for c in rig_file.cameras_on(args.host)]
     if not names:
         raise CommandError(f"--host {args.host!r} has no cameras in {rig_file.path}")
@@ -62,10 +85,16 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"{which} does not exist")
     try:
         providers = best_providers(args.provider)
-        detections = args.detections or detections_endpoint(rig_file.endpoints.pose_stream, for_connect=True)
+        detections = args.detections or detections_endpoint(
+            rig_file.endpoints.pose_stream, for_connect=True
+        )
     except ValueError as exc:
         raise CommandError(str(exc)) from None
-    pose_stream = None if args.no_tracking else connect_address(args.pose_stream or rig_file.endpoints.pose_stream)
+    pose_stream = (
+        None
+        if args.no_tracking
+        else connect_address(args.pose_stream or rig_file.endpoints.pose_stream)
+    )
     config = WorkerConfig(
         host=args.host,
         cameras=host_cameras(list(rig), names, args.host),
@@ -87,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"pose-worker {args.host}: {len(names)} cameras, model {model.name} "
         f"({worker.model.input_size} px) on {worker.provider}, detections to {detections}",
-        file=sys.stderr, flush=True,
+        file=sys.stderr,
+        flush=True,
     )
     try:
         with stop_on_signals(worker.stop):
@@ -99,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
             f"pose-worker {args.host}: {s.processed} trigger indices sent, {s.dropped} dropped "
             f"(fell behind), {s.incomplete} with cameras missing, {s.overwritten} views overwritten, "
             f"{s.send_dropped} messages not sent",
-            file=sys.stderr, flush=True,
+            file=sys.stderr,
+            flush=True,
         )
     return 0

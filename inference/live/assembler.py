@@ -39,7 +39,10 @@ class AssemblerCounters:
 
 class IndexAssembler:
     def __init__(
-        self, *, deadline_ms: float = DEFAULT_DEADLINE_MS, worker_timeout_s: float = DEFAULT_WORKER_TIMEOUT_S
+        self,
+        *,
+        deadline_ms: float = DEFAULT_DEADLINE_MS,
+        worker_timeout_s: float = DEFAULT_WORKER_TIMEOUT_S,
     ) -> None:
         if not deadline_ms > 0:
             raise ValueError(f"deadline_ms must be > 0, got {deadline_ms!r}")
@@ -56,7 +59,9 @@ class IndexAssembler:
         return {h for h, t in self._last_seen.items() if now_ns - t <= self.worker_timeout_ns}
 
     def status(self, now_ns: int) -> AssemblerCounters:
-        return AssemblerCounters(self._complete, self._partial, self._late, tuple(sorted(self.live_hosts(now_ns))))
+        return AssemblerCounters(
+            self._complete, self._partial, self._late, tuple(sorted(self.live_hosts(now_ns)))
+        )
 
     def seen(self, status: WorkerStatus, now_ns: int) -> None:
         self._last_seen[status.host] = now_ns

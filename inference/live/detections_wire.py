@@ -118,7 +118,9 @@ def encode_detections(message: Detections) -> bytes:
                 f"view {view.camera!r}: points must be ({N_LANDMARKS}, 2) and confidence "
                 f"({N_LANDMARKS},), got {points.shape} and {confidence.shape}"
             )
-        views.append({"camera": view.camera, "points": points.tobytes(), "confidence": confidence.tobytes()})
+        views.append(
+            {"camera": view.camera, "points": points.tobytes(), "confidence": confidence.tobytes()}
+        )
     body = _header(DETECTIONS) | {
         "host": message.host,
         "worker_id": message.worker_id,
@@ -210,21 +212,33 @@ def decode_message(payload: bytes) -> Detections | WorkerStatus:
             f"detection message of {len(payload)} bytes exceeds the limit of {MAX_MESSAGE_BYTES}"
         )
     try:
-        body = msgpack.unpackb(payload, raw=False, strict_map_key=True, max_bin_len=MAX_MESSAGE_BYTES)
+        body = msgpack.unpackb(
+            payload, raw=False, strict_map_key=True, max_bin_len=MAX_MESSAGE_BYTES
+        )
     except Exception as exc:  # msgpack raises several unrelated types for garbage
-        raise DetectionWireError(f"detection message is not msgpack ({type(exc).__name__}: {exc})") from None
+        raise DetectionWireError(
+            f"detection message is not msgpack ({type(exc).__name__}: {exc})"
+        ) from None
     if not isinstance(body, dict):
-        raise DetectionWireError(f"detection message must be a msgpack map, got {type(body).__name__}")
+        raise DetectionWireError(
+            f"detection message must be a msgpack map, got {type(body).__name__}"
+        )
     if body.get("format") != FORMAT:
-        raise DetectionWireError(f"detection message: field 'format' must be {FORMAT!r}, got {_short(body.get('format'))}")
+        raise DetectionWireError(
+            f"detection message: field 'format' must be {FORMAT!r}, got {_short(body.get('format'))}"
+        )
     if body.get("version") != VERSION:
-        raise DetectionWireError(f"detection message: field 'version' must be {VERSION}, got {_short(body.get('version'))}")
+        raise DetectionWireError(
+            f"detection message: field 'version' must be {VERSION}, got {_short(body.get('version'))}"
+        )
     kind = body.get("type")
     if kind == DETECTIONS:
         return _decode_detections(body)
     if kind == WORKER_STATUS:
         return _decode_status(body)
-    raise DetectionWireError(f"detection message: field 'type' must be one of {', '.join(TYPES)}, got {_short(kind)}")
+    raise DetectionWireError(
+        f"detection message: field 'type' must be one of {', '.join(TYPES)}, got {_short(kind)}"
+    )
 
 
 def _decode_detections(body: Mapping[str, Any]) -> Detections:
@@ -237,10 +251,14 @@ def _decode_detections(body: Mapping[str, Any]) -> Detections:
     seen: set[str] = set()
     for i, view in enumerate(raw_views):
         if not isinstance(view, dict):
-            raise DetectionWireError(f"detection message: views[{i}] must be a map, got {type(view).__name__}")
+            raise DetectionWireError(
+                f"detection message: views[{i}] must be a map, got {type(view).__name__}"
+            )
         camera = _name(_get(view, "camera", f"views[{i}]."), f"views[{i}].'camera'")
         if camera in seen:
-            raise DetectionWireError(f"detection message: camera {camera!r} appears twice in 'views'")
+            raise DetectionWireError(
+                f"detection message: camera {camera!r} appears twice in 'views'"
+            )
         seen.add(camera)
         points = _array(view, "points", _POINTS_BYTES, i).reshape(N_LANDMARKS, 2)
         confidence = _array(view, "confidence", _CONFIDENCE_BYTES, i)
@@ -252,9 +270,15 @@ def _decode_detections(body: Mapping[str, Any]) -> Detections:
         views.append(ViewDetection(camera, points, confidence))
     timing_body = body.get("timing", {})
     if not isinstance(timing_body, dict):
-        raise DetectionWireError(f"detection message: field 'timing' must be a map, got {_short(timing_body)}")
+        raise DetectionWireError(
+            f"detection message: field 'timing' must be a map, got {_short(timing_body)}"
+        )
     timing = WorkerTiming(
-        **{k: _int(timing_body, k, "timing.") for k in ("tap_ns", "crop_ns", "model_ns") if k in timing_body}
+        **{
+            k: _int(timing_body, k, "timing.")
+            for k in ("tap_ns", "crop_ns", "model_ns")
+            if k in timing_body
+        }
     )
     return Detections(
         host=_name(_get(body, "host"), "field 'host'"),
@@ -273,7 +297,9 @@ def _decode_detections(body: Mapping[str, Any]) -> Detections:
 def _decode_status(body: Mapping[str, Any]) -> WorkerStatus:
     provider = _get(body, "provider")
     if not isinstance(provider, str) or len(provider) > 200:
-        raise DetectionWireError(f"detection message: field 'provider' must be a string, got {_short(provider)}")
+        raise DetectionWireError(
+            f"detection message: field 'provider' must be a string, got {_short(provider)}"
+        )
     return WorkerStatus(
         host=_name(_get(body, "host"), "field 'host'"),
         worker_id=_name(_get(body, "worker_id"), "field 'worker_id'"),

@@ -18,7 +18,9 @@ def detections_endpoint(pose_stream: str, *, for_connect: bool) -> str:
         return pose_stream + ".detections"
     match = _TCP.match(pose_stream)
     if match is None:
-        raise ValueError(f"pose stream endpoint {pose_stream!r}: expected tcp://HOST:PORT or ipc://PATH")
+        raise ValueError(
+            f"pose stream endpoint {pose_stream!r}: expected tcp://HOST:PORT or ipc://PATH"
+        )
     host, port = match["host"], int(match["port"])
     if port == 0 or port >= 65535:
         raise ValueError(

@@ -43,7 +43,9 @@ from inference.stream import AnimalPose, PosePublisher, StreamMeta
 
 log = logging.getLogger(__name__)
 
-MAX_FILL_FRAMES = 3  # a gap of up to this many indices is bridged in the refiner; longer restarts it
+MAX_FILL_FRAMES = (
+    3  # a gap of up to this many indices is bridged in the refiner; longer restarts it
+)
 _LOG_FIRST_BAD = 10
 _LOG_EVERY_BAD = 1000
 
@@ -80,30 +82,41 @@ class PoseServer:
         self.config = config
         self.rig = config.rig
         self.names = self.rig.names
-        self._assembler = IndexAssembler(deadline_ms=config.deadline_ms, worker_timeout_s=config.worker_timeout_s)
+        self._assembler = IndexAssembler(
+            deadline_ms=config.deadline_ms, worker_timeout_s=config.worker_timeout_s
+        )
         self._context = context or zmq.Context.instance()
         self._pull = self._context.socket(zmq.PULL)
         self._pull.setsockopt(zmq.LINGER, 0)
-        self._pull.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE_BYTES)  # oversize: the peer is disconnected
+        self._pull.setsockopt(
+            zmq.MAXMSGSIZE, MAX_MESSAGE_BYTES
+        )  # oversize: the peer is disconnected
         try:
             self._pull.bind(config.detections_endpoint)
         except zmq.ZMQError as exc:
             self._pull.close()
-            raise ValueError(f"detections endpoint {config.detections_endpoint!r}: cannot bind ({exc})") from None
+            raise ValueError(
+                f"detections endpoint {config.detections_endpoint!r}: cannot bind ({exc})"
+            ) from None
         self.detections_endpoint = self._pull.getsockopt_string(zmq.LAST_ENDPOINT)
         meta = StreamMeta.for_skeleton(
             MACAQUE, rig_digest=config.rig_digest, calibration_digest=config.calibration_digest
         )
         try:
             self.publisher = PosePublisher(
-                config.pose_stream_endpoint, session=config.session, meta=meta, context=self._context
+                config.pose_stream_endpoint,
+                session=config.session,
+                meta=meta,
+                context=self._context,
             )
         except Exception:
             self._pull.close()
             raise
         self.pose_stream_endpoint = self.publisher.endpoint
         self._refiner = self._new_refiner() if config.refine else None
-        self._waiting: deque[tuple[PendingIndex, dict]] = deque()  # indices inside the refiner's lag
+        self._waiting: deque[tuple[PendingIndex, dict]] = (
+            deque()
+        )  # indices inside the refiner's lag
         self._last_index: int | None = None
         self._published = self._malformed = self._missing = 0
         self._timings: IO[str] | None = None
@@ -114,8 +127,12 @@ class PoseServer:
     def _new_refiner(self):
         from inference.geometry import CausalRefiner
 
-        return CausalRefiner(self.rig, lag_frames=self.config.lag_frames,
-                             window_frames=max(15, self.config.lag_frames + 1), skeleton=MACAQUE)
+        return CausalRefiner(
+            self.rig,
+            lag_frames=self.config.lag_frames,
+            window_frames=max(15, self.config.lag_frames + 1),
+            skeleton=MACAQUE,
+        )
 
     # -- the caller's side ------------------------------------------------------------
 
@@ -206,7 +223,10 @@ class PoseServer:
             "tap_ns": max(r.timing.tap_ns for r in pending.reports),
             "crop_ns": max(r.timing.crop_ns for r in pending.reports),
             "model_ns": max(r.timing.model_ns for r in pending.reports),
-            "in_flight_ns": max(w - r.sent_wall_ns for r, w in zip(pending.reports, pending.received_ns, strict=True)),
+            "in_flight_ns": max(
+                w - r.sent_wall_ns
+                for r, w in zip(pending.reports, pending.received_ns, strict=True)
+            ),
             "assemble_ns": t0 - pending.first_ns,
             "triangulate_ns": t1 - t0,
             "views": len(pending.views),

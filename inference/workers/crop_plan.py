@@ -4,8 +4,12 @@ Given the animal's 3D centre and size (from the last pose, or from the foregroun
 centroid when tracking is lost), each camera's crop is a square centred on the centre's
 projection (distorted pixels) whose side is ``crop_scale * focal * extent_m / depth``:
 inversely proportional to the animal's distance, so the animal fills the model's input
-about as in training. A camera the animal is behind, or whose crop would lie mostly
-outside the image, cannot see the animal and gets no crop.
+about as in training. With a last pose, the landmarks themselves are projected and the
+crop is the model's training crop around them (``crop_scale`` times their extent, about
+their centre), never smaller than the distance rule for the smallest animal: under
+perspective a near limb can stick out of a box sized from the 3D extent alone. A camera
+the animal is behind, or whose crop would lie mostly outside the image, cannot see the
+animal and gets no crop.
 """
 
 from __future__ import annotations
@@ -21,7 +25,10 @@ from inference.model.crops import CropBox
 MIN_DEPTH_M = 0.1  # nearer than this the animal would be touching the lens
 MIN_SIDE_PX = 16
 DEFAULT_EXTENT_M = 0.7  # a macaque's larger extent when only its centroid is known
-MIN_EXTENT_M, MAX_EXTENT_M = 0.25, 1.5  # clip a pose's extent: a few stray landmarks must not blow the crop up
+MIN_EXTENT_M, MAX_EXTENT_M = (
+    0.25,
+    1.5,
+)  # clip a pose's extent: a few stray landmarks must not blow the crop up
 
 
 @dataclass(frozen=True)
@@ -33,9 +40,12 @@ class AnimalEstimate:
     extent_m: float
     source: str
     trigger_index: int
+    points3d: np.ndarray | None = None  # (J, 3) the pose's landmarks, NaN where missing
 
 
-def estimate_from_pose(points3d: np.ndarray, trigger_index: int, min_landmarks: int = 4) -> AnimalEstimate | None:
+def estimate_from_pose(
+    points3d: np.ndarray, trigger_index: int, min_landmarks: int = 4
+) -> AnimalEstimate | None:
     """The estimate of a pose's (13, 3) landmarks; None with fewer than ``min_landmarks`` finite."""
     points3d = np.asarray(points3d, dtype=np.float64).reshape(-1, 3)
     finite = points3d[np.all(np.isfinite(points3d), axis=-1)]
@@ -43,7 +53,7 @@ def estimate_from_pose(points3d: np.ndarray, trigger_index: int, min_landmarks: 
         return None
     lo, hi = finite.min(axis=0), finite.max(axis=0)
     extent = float(np.clip(np.max(hi - lo), MIN_EXTENT_M, MAX_EXTENT_M))
-    return AnimalEstimate((lo + hi) / 2.0, extent, "pose", trigger_index)
+    return AnimalEstimate((lo + hi) / 2.0, extent, "pose", trigger_index, finite)
 
 
 def crop_window(camera: Camera, estimate: AnimalEstimate, crop_scale: float) -> CropBox | None:
@@ -56,6 +66,15 @@ def crop_window(camera: Camera, estimate: AnimalEstimate, crop_scale: float) -> 
     if not (np.isfinite(u) and np.isfinite(v)):
         return None
     side = max(MIN_SIDE_PX, round(crop_scale * camera.focal * estimate.extent_m / depth))
+    if estimate.points3d is not None:
+        in_front = camera.world_to_camera(estimate.points3d)[:, 2] > MIN_DEPTH_M
+        uv = camera.project(estimate.points3d[in_front])
+        uv = uv[np.all(np.isfinite(uv), axis=-1)]
+        if len(uv):
+            lo, hi = uv.min(axis=0), uv.max(axis=0)
+            smallest = crop_scale * camera.focal * MIN_EXTENT_M / depth
+            side = max(MIN_SIDE_PX, round(max(crop_scale * float(np.max(hi - lo)), smallest)))
+            u, v = (lo + hi) / 2.0
     width, height = camera.size
     # At least a quarter of the crop's width and height must overlap the image.
     margin = side / 4.0

@@ -61,7 +61,9 @@ class ForegroundLocator:
         scale = self._scale(w)
         if scale == 1:
             return grey.astype(np.float32)
-        return cv2.resize(grey, (max(1, w // scale), max(1, h // scale)), interpolation=cv2.INTER_AREA).astype(np.float32)
+        return cv2.resize(
+            grey, (max(1, w // scale), max(1, h // scale)), interpolation=cv2.INTER_AREA
+        ).astype(np.float32)
 
     def update(self, camera: str, pixels: np.ndarray) -> np.ndarray | None:
         """Learn the frame; return the view's foreground centroid in full-frame pixels
@@ -86,7 +88,9 @@ class ForegroundLocator:
         scale = self._scale(pixels.shape[1])
         return (centroids[best] + 0.5) * scale - 0.5
 
-    def locate(self, centroids: Mapping[str, np.ndarray], trigger_index: int) -> AnimalEstimate | None:
+    def locate(
+        self, centroids: Mapping[str, np.ndarray], trigger_index: int
+    ) -> AnimalEstimate | None:
         """The 3D point nearest the centroid rays of >= 2 views, or None."""
         origins, directions = [], []
         for name, pixel in centroids.items():

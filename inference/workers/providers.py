@@ -7,7 +7,9 @@ from collections.abc import Sequence
 PREFERENCE = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
 
 
-def best_providers(requested: str | None = None, available: Sequence[str] | None = None) -> list[str]:
+def best_providers(
+    requested: str | None = None, available: Sequence[str] | None = None
+) -> list[str]:
     """Providers in order of preference among those installed (CPU last, always).
 
     ``requested`` ("tensorrt", "cuda", "cpu" or a full provider name) forces one; a

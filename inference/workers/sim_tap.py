@@ -8,7 +8,7 @@ at ``link_gbps``), stamps ``host_receive_ns`` and publishes frame ``k mod n_fram
 of every camera into the tap, as the local server would. It never waits for a reader.
 
 ``python -m inference.workers.sim_tap --calibration C.toml --prefix P --cameras a,b ...``
-runs one until SIGTERM; ``--edges PATH`` writes each pulse's edge time (wall clock, ns).
+runs one until SIGTERM (``--epoch-wall-ns``: the same pulse 0 for every simulated host); ``--edges PATH`` writes each pulse's edge time (wall clock, ns).
 """
 
 from __future__ import annotations
@@ -32,7 +32,9 @@ def render_frames(rig: Rig, n_frames: int, seed: int) -> np.ndarray:
     from acquisition.studio import RenderedFrameSource, simulate_scene
 
     source = RenderedFrameSource(simulate_scene(n_frames, seed=seed), rig)
-    return np.stack([np.stack([source.frame(c, k) for c in range(len(rig))]) for k in range(n_frames)])
+    return np.stack(
+        [np.stack([source.frame(c, k) for c in range(len(rig))]) for k in range(n_frames)]
+    )
 
 
 class SimTap:
@@ -57,7 +59,9 @@ class SimTap:
         self.width, self.height = width, height
         self.delay_ns = int(exposure_us * 1e3 + width * height * 8 / (link_gbps * 1e9) * 1e9)
         self.writers = [
-            LiveTapWriter(prefix, name, slot_bytes=width * height, n_slots=n_slots, directory=directory)
+            LiveTapWriter(
+                prefix, name, slot_bytes=width * height, n_slots=n_slots, directory=directory
+            )
             for name in self.names
         ]
         self.edges_wall_ns: list[int] = []
@@ -66,13 +70,18 @@ class SimTap:
     def stop(self) -> None:
         self._stop.set()
 
-    def run(self, n_pulses: int | None = None, first_index: int = 0) -> None:
+    def run(self, n_pulses: int | None = None, epoch_wall_ns: int | None = None) -> None:
+        """Publish pulse ``k`` at ``epoch_wall_ns + k / rate_hz`` (default epoch: now), from
+        the first pulse still to come: taps given one epoch publish each index together,
+        as hosts on one trigger line do."""
         period_ns = int(1e9 / self.rate_hz)
-        start = time.monotonic_ns() + period_ns
         offset = time.time_ns() - time.monotonic_ns()
+        now = time.monotonic_ns()
+        start = now if epoch_wall_ns is None else epoch_wall_ns - offset
+        first_index = max(0, -(-(now - start) // period_ns))
         k = first_index
         while not self._stop.is_set() and (n_pulses is None or k - first_index < n_pulses):
-            edge = start + (k - first_index) * period_ns
+            edge = start + k * period_ns
             received = edge + self.delay_ns
             wait = (received - time.monotonic_ns()) / 1e9
             if wait > 0 and self._stop.wait(wait):
@@ -81,8 +90,16 @@ class SimTap:
             images = self.frames[k % len(self.frames)]
             host_ns = time.monotonic_ns()
             for writer, image in zip(self.writers, images, strict=True):
-                writer.publish(k, image, pixel_format="Mono8", width=self.width, height=self.height,
-                               stride=self.width, device_frame_id=k, host_receive_ns=host_ns)
+                writer.publish(
+                    k,
+                    image,
+                    pixel_format="Mono8",
+                    width=self.width,
+                    height=self.height,
+                    stride=self.width,
+                    device_frame_id=k,
+                    host_receive_ns=host_ns,
+                )
             k += 1
 
     def close(self) -> None:
@@ -91,7 +108,9 @@ class SimTap:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m inference.workers.sim_tap", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m inference.workers.sim_tap", description=__doc__.splitlines()[0]
+    )
     add = parser.add_argument
     add("--calibration", required=True)
     add("--prefix", required=True)
@@ -101,6 +120,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     add("--frames", type=int, default=10, help="scene frames rendered (looped)")
     add("--seed", type=int, default=0)
     add("--pulses", type=int, default=None)
+    add(
+        "--epoch-wall-ns",
+        type=int,
+        default=None,
+        help="time of pulse 0 (time.time_ns()); default: now",
+    )
     add("--edges", default=None, help="write the pulse edge times (wall ns), one a line")
     args = parser.parse_args(argv)
     rig = Rig(load_calibration(args.calibration)).subset(args.cameras.split(","))
@@ -109,7 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: tap.stop())
     print("sim-tap ready", flush=True)
     try:
-        tap.run(args.pulses)
+        tap.run(args.pulses, args.epoch_wall_ns)
     finally:
         tap.close()
         if args.edges:

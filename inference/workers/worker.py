@@ -98,7 +98,9 @@ class PoseWorker:
 
     def __init__(self, config: WorkerConfig, *, context: zmq.Context | None = None) -> None:
         self.config = config
-        self.model = PoseModel.load(config.model_path, threads=config.threads, providers=list(config.providers))
+        self.model = PoseModel.load(
+            config.model_path, threads=config.threads, providers=list(config.providers)
+        )
         self.provider = self.model.session.get_providers()[0]
         self.names = [c.name for c in config.cameras]
         self.worker_id = f"{config.host}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
@@ -232,7 +234,11 @@ class PoseWorker:
         first_receive = min(f.host_receive_ns for f in frames.values())
         estimate = self._choose_estimate(trigger_index, frames)
         cameras = [c for c in self.config.cameras if c.name in frames]
-        boxes = {} if estimate is None else plan_crops(cameras, estimate, self.model.contract.crop_scale)
+        boxes = (
+            {}
+            if estimate is None
+            else plan_crops(cameras, estimate, self.model.contract.crop_scale)
+        )
         size = self.model.input_size
         crops, used = [], []
         for name, box in boxes.items():
@@ -277,7 +283,9 @@ class PoseWorker:
         self._last_index = int(trigger_index)
         return message
 
-    def _choose_estimate(self, trigger_index: int, frames: dict[str, TapFrame]) -> AnimalEstimate | None:
+    def _choose_estimate(
+        self, trigger_index: int, frames: dict[str, TapFrame]
+    ) -> AnimalEstimate | None:
         """The last pose while it is fresh; else the foreground centroid of these frames."""
         estimate = self._estimate
         fresh = (
@@ -299,7 +307,10 @@ class PoseWorker:
         located = self._locator.locate(centroids, trigger_index)
         if located is not None:
             self._estimate = located
-        elif estimate is not None and trigger_index - estimate.trigger_index > self.config.pose_max_age:
+        elif (
+            estimate is not None
+            and trigger_index - estimate.trigger_index > self.config.pose_max_age
+        ):
             self._estimate = None
         return self._estimate
 
@@ -331,7 +342,9 @@ class PoseWorker:
             self._send(encode_worker_status(status))
 
 
-def host_cameras(calibration: Sequence[Camera], rig_names: Sequence[str], host: str) -> tuple[Camera, ...]:
+def host_cameras(
+    calibration: Sequence[Camera], rig_names: Sequence[str], host: str
+) -> tuple[Camera, ...]:
     """The calibrated cameras among ``rig_names`` (the host's rig cameras), in rig order."""
     by_name = {c.name: c for c in calibration}
     missing = [n for n in rig_names if n not in by_name]
