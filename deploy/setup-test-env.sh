@@ -25,7 +25,23 @@ fi
 python=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$python" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e ".[dev,harvesters,aravis]"
+.venv/bin/python -m pip install -q -e ".[dev,harvesters,aravis,lsl]"
+
+# The pose stream's Node.js client (clients/node) and its test: Node.js with npm. Not in
+# test-apt.txt: a NodeSource nodejs already bundles npm and conflicts with Debian's npm.
+if ! command -v npm >/dev/null 2>&1; then
+  if [ "$(id -u)" -eq 0 ]; then
+    echo "setup: installing Debian packages: nodejs npm"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nodejs npm >/dev/null
+  else
+    echo "setup: not root; no npm (the Node.js client test will skip)" >&2
+  fi
+fi
+if command -v npm >/dev/null 2>&1; then
+  # zeromq 6 ships its prebuilt addon inside the npm package: no download at install time
+  (cd clients/node && npm ci --no-audit --no-fund --loglevel=error)
+fi
 
 if [ "$(id -u)" -eq 0 ]; then
   for f in deploy/sysctl/*.conf; do

@@ -48,7 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(type MoCap; needs the 'lsl' extra: pip install 'openmonkeystudio[lsl]').",
     )
     _endpoint_options(lsl)
-    lsl.add_argument("--animals", type=_ids, default=[0], metavar="ID,ID", help="animal ids to carry, comma-separated (default: 0)")
+    lsl.add_argument("--animals", type=_ids, default="0", metavar="ID,ID", help="animal ids to carry, comma-separated")
     lsl.add_argument("--name", default="OpenMonkeyStudio pose", help="the LSL stream name")
     lsl.add_argument("--count", type=_positive_int, metavar="N", help="stop after N poses")
     lsl.set_defaults(func=run_lsl)

@@ -22,7 +22,7 @@ function f32le(values) {
 }
 
 // The pattern the Python driver publishes: position k of landmark j = index + 0.01 (3j + k),
-// landmark 12 missing; confidence 0.5; views j % 4.
+// landmark 12 missing (NaN position and confidence); confidence 0.5; views j % 4.
 function expectedPosition(index, j, k) {
   return j === 12 ? NaN : index + 0.01 * (3 * j + k);
 }
@@ -35,7 +35,7 @@ function poseBody(overrides = {}, animalOverrides = {}) {
     trigger_time_ns: 1765800000123456789n, trigger_clock: "CLOCK_REALTIME",
     publish_time_ns: 1765800000123999999n, publish_clock: "CLOCK_REALTIME",
     animals: [{
-      id: 0, positions: f64le(positions), confidence: f32le(new Array(13).fill(0.5)),
+      id: 0, positions: f64le(positions), confidence: f32le(Array.from({ length: 13 }, (_, j) => (j === 12 ? NaN : 0.5))),
       views: Uint8Array.from({ length: 13 }, (_, j) => j % 4), ...animalOverrides,
     }],
     ...overrides,
@@ -55,7 +55,8 @@ function checkPattern(pose) {
       else assert.ok(Math.abs(a.positions[3 * j + k] - want) < 1e-12, `landmark ${j} axis ${k}`);
     }
     assert.equal(a.views[j], j % 4);
-    assert.ok(Math.abs(a.confidence[j] - 0.5) < 1e-7);
+    if (j === 12) assert.ok(Number.isNaN(a.confidence[j]));
+    else assert.ok(Math.abs(a.confidence[j] - 0.5) < 1e-7);
   }
 }
 
