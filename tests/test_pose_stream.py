@@ -54,7 +54,7 @@ def test_every_pose_arrives_in_order_with_its_values(publisher: PosePublisher) -
     assert poses[0].positions.shape == (2, 13, 3)
     assert all(p.latency_ns is not None and p.latency_ns >= 0 for p in poses)
     status = publisher.status()
-    assert (status.published, status.dropped_backlog, status.dropped_socket) == (200, 0, 0)
+    assert (status.published, status.dropped) == (200, 0)
 
 
 def test_a_subscriber_that_never_reads_loses_messages_and_blocks_no_one(publisher: PosePublisher) -> None:
@@ -97,7 +97,7 @@ def test_a_subscriber_that_never_reads_loses_messages_and_blocks_no_one(publishe
         gaps = sum(b - a - 1 for a, b in itertools.pairwise(kept))
         assert gaps == n + 1 - len(kept) > 0  # dropped for it alone, visible in seq
         status = publisher.status()
-        assert status.published == n + 1 and status.dropped_backlog == 0
+        assert status.published == n + 1 and status.dropped == 0  # the publisher never refused a send
     finally:
         reader.join(timeout=10)
         sub.close()

@@ -1,26 +1,29 @@
 """The pose-stream publisher: an XPUB socket that sends ``meta`` to every new subscriber.
 
-One thread owns the XPUB socket (ZeroMQ sockets are not thread-safe). ``publish`` may be
-called from any thread: it encodes the pose there and hands the bytes to the publisher
-thread over an ``inproc`` pipe, never blocking. The thread sends poses, answers every
-subscription to ``meta`` with a meta message (``XPUB_VERBOSER`` shows each one), and
-repeats meta every ``meta_interval_s``.
+``publish`` sends from the caller's thread, straight onto the XPUB socket (no hand-off to
+another thread, so no wait for the GIL between the pose and the wire). A small watcher
+thread answers subscriptions: it sleeps in ``select`` on the socket's file descriptor
+(which touches no socket state), then, holding the same lock as ``publish`` (ZeroMQ
+sockets are not thread-safe; the lock is the memory barrier that makes sharing legal),
+reads every subscription message (``XPUB_VERBOSER`` shows each one) and answers a
+subscription to ``meta`` with a meta message. It repeats meta every ``meta_interval_s``.
+``publish`` also checks for pending subscriptions after each send, since a send can
+consume the descriptor's edge-triggered wake-up.
 
 What is counted, and what ZeroMQ cannot tell (docs/pose-stream.md, "Slow subscribers"):
 an XPUB keeps one queue per subscriber, ``sndhwm`` messages deep; when a subscriber's
 queue is full libzmq drops that subscriber's copy silently and sends to the others. No
 API reports those drops per subscriber (only the draft ``ZMQ_EVENT_PIPES_STATS``), so
 each pose carries ``seq`` and every subscriber counts its own losses from the gaps.
-The publisher counts what it can see: poses dropped because its own thread fell behind
-(``dropped_backlog``), sends refused by the socket (``dropped_socket``: non-blocking
-send, ``zmq.Again``; a lossy XPUB never refuses, so this stays 0 unless libzmq changes),
-and the subscriptions it holds.
+The publisher counts what it can see: sends the socket refused (``dropped``:
+non-blocking send, ``zmq.Again``; a lossy XPUB never refuses, so this stays 0 unless
+libzmq changes) and the subscriptions it holds.
 """
 
 from __future__ import annotations
 
-import itertools
 import logging
+import select
 import threading
 import time
 from collections.abc import Sequence
@@ -41,8 +44,7 @@ from inference.stream.messages import (
 log = logging.getLogger(__name__)
 
 DEFAULT_SNDHWM = 1000  # ~33 s of poses at 30 Hz queued per subscriber before it loses any
-_BACKLOG_HWM = 10_000  # poses waiting for the publisher thread
-_instance_ids = itertools.count()
+_WATCH_S = 0.02  # the watcher's longest sleep between looks at the socket
 
 
 @dataclass(frozen=True)
@@ -52,8 +54,7 @@ class PublisherStatus:
     endpoint: str
     session: str
     published: int  # pose messages handed to the XPUB socket
-    dropped_backlog: int  # poses dropped before the socket: the publisher thread fell behind
-    dropped_socket: int  # sends the XPUB refused (zmq.Again)
+    dropped: int  # sends the XPUB refused (zmq.Again): poses no subscriber got
     meta_sent: int
     subscriptions: int  # live subscriptions to 'pose' (a subscriber to everything counts too)
     subscribers_seen: int  # subscriptions to 'pose' ever received
@@ -87,7 +88,6 @@ class PosePublisher:
         self._session = session
         self._trigger_clock = trigger_clock
         self._context = context or zmq.Context.instance()
-        self._pipe_address = f"inproc://oms-pose-publisher-{id(self)}-{next(_instance_ids)}"
         self._xpub = self._context.socket(zmq.XPUB)
         self._xpub.setsockopt(zmq.LINGER, 200)  # close() still flushes the last poses briefly
         self._xpub.setsockopt(zmq.SNDHWM, sndhwm)
@@ -98,25 +98,18 @@ class PosePublisher:
             self._xpub.close()
             raise ValueError(f"pose stream endpoint {endpoint!r}: cannot bind ({exc})") from None
         self.endpoint = self._xpub.getsockopt_string(zmq.LAST_ENDPOINT)
-        self._pull = self._context.socket(zmq.PULL)
-        self._pull.setsockopt(zmq.LINGER, 0)
-        self._pull.bind(self._pipe_address)
-        self._push = self._context.socket(zmq.PUSH)
-        self._push.setsockopt(zmq.LINGER, 0)
-        self._push.setsockopt(zmq.SNDHWM, _BACKLOG_HWM)
-        self._push.connect(self._pipe_address)
-        self._push_lock = threading.Lock()  # publish() may be called from several threads
+        self._fd = self._xpub.getsockopt(zmq.FD)
+        self._lock = threading.Lock()  # every use of the socket, from any thread
         self._seq = 0
         self._published = 0
-        self._dropped_backlog = 0
-        self._dropped_socket = 0
+        self._dropped = 0
         self._meta_sent = 0
         self._subscriptions = 0
         self._subscribers_seen = 0
         self._last_error: str | None = None
         self._closed = False
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="pose-publisher", daemon=True)
+        self._thread = threading.Thread(target=self._watch, name="pose-publisher-meta", daemon=True)
         self._thread.start()
 
     # --- the caller's side --------------------------------------------------------
@@ -131,7 +124,7 @@ class PosePublisher:
     ) -> bool:
         """Queue the pose of one trigger index; False (and counted) if it had to be dropped.
 
-        Never blocks. ``trigger_time_ns`` is on the publisher's ``trigger_clock``; the
+        Never blocks (beyond the lock, held for one send). ``trigger_time_ns`` is on the publisher's ``trigger_clock``; the
         publish time is taken here, on ``CLOCK_REALTIME`` (``time.time_ns()``).
         """
         if self._closed:
@@ -149,7 +142,9 @@ class PosePublisher:
         for a in animals:
             if a.n_landmarks != n:
                 raise ValueError(f"animal {a.id}: {a.n_landmarks} landmarks, the stream's meta names {n}")
-        with self._push_lock:
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("publish() on a closed PosePublisher")
             seq = self._seq
             self._seq += 1
             body = encode_pose(
@@ -163,11 +158,15 @@ class PosePublisher:
                 publish_clock=DEFAULT_CLOCK,
             )
             try:
-                self._push.send(body, zmq.NOBLOCK)
+                self._xpub.send_multipart((POSE_TOPIC, body), zmq.NOBLOCK)
+                self._published += 1
+                sent = True
             except zmq.Again:
-                self._dropped_backlog += 1
-                return False
-        return True
+                self._dropped += 1
+                sent = False
+            if self._xpub.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                self._handle_subscriptions()
+        return sent
 
     def set_session(self, session: str) -> None:
         """The session name later poses carry (``seq`` runs on across sessions)."""
@@ -182,8 +181,7 @@ class PosePublisher:
             endpoint=self.endpoint,
             session=self._session,
             published=self._published,
-            dropped_backlog=self._dropped_backlog,
-            dropped_socket=self._dropped_socket,
+            dropped=self._dropped,
             meta_sent=self._meta_sent,
             subscriptions=self._subscriptions,
             subscribers_seen=self._subscribers_seen,
@@ -192,16 +190,14 @@ class PosePublisher:
         )
 
     def close(self) -> None:
-        """Stop the publisher thread and close the sockets (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
+        """Stop the watcher thread and close the socket (idempotent)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
         self._stop.set()
         self._thread.join(timeout=5)
-        with self._push_lock:
-            self._push.close()
-        if not self._thread.is_alive():  # else the thread still owns them; it closes on exit
-            self._pull.close()
+        with self._lock:
             self._xpub.close()
 
     def __enter__(self) -> PosePublisher:
@@ -212,43 +208,26 @@ class PosePublisher:
 
     # --- the publisher thread -----------------------------------------------------
 
-    def _run(self) -> None:
-        poller = zmq.Poller()
-        poller.register(self._xpub, zmq.POLLIN)
-        poller.register(self._pull, zmq.POLLIN)
+    def _watch(self) -> None:
         interval_ns = int(self._meta.meta_interval_s * 1e9)
         next_meta = time.monotonic_ns() + interval_ns
         try:
             while not self._stop.is_set():
-                timeout_ms = max(0, min(100, (next_meta - time.monotonic_ns()) // 1_000_000))
-                events = dict(poller.poll(timeout_ms))
-                if self._pull in events:
-                    self._drain_poses()
-                if self._xpub in events:
-                    self._handle_subscriptions()
-                if time.monotonic_ns() >= next_meta:
-                    self._send_meta()
-                    next_meta = time.monotonic_ns() + interval_ns
-            self._drain_poses()  # what publish() queued before close() still goes out
+                # Bounded wait: ZMQ_FD is edge-triggered, so a wake-up consumed elsewhere
+                # delays a subscription's meta by at most _WATCH_S.
+                wait_s = max(0.0, min(_WATCH_S, (next_meta - time.monotonic_ns()) / 1e9))
+                select.select([self._fd], [], [], wait_s)
+                with self._lock:
+                    if self._closed:
+                        return
+                    if self._xpub.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                        self._handle_subscriptions()
+                    if time.monotonic_ns() >= next_meta:
+                        self._send_meta()
+                        next_meta = time.monotonic_ns() + interval_ns
         except Exception as exc:  # a bug here must show in status(), not vanish with the thread
             self._last_error = f"{type(exc).__name__}: {exc}"
-            log.exception("pose publisher thread stopped")
-        finally:
-            if self._closed:
-                self._pull.close()
-                self._xpub.close()
-
-    def _drain_poses(self) -> None:
-        for _ in range(_BACKLOG_HWM):  # bounded, so subscriptions and meta keep their turn
-            try:
-                body = self._pull.recv(zmq.NOBLOCK, copy=True)
-            except zmq.Again:
-                return
-            try:
-                self._xpub.send_multipart((POSE_TOPIC, body), zmq.NOBLOCK)
-                self._published += 1
-            except zmq.Again:
-                self._dropped_socket += 1
+            log.exception("pose publisher watcher stopped")
 
     def _handle_subscriptions(self) -> None:
         send_meta = False
@@ -277,4 +256,4 @@ class PosePublisher:
             self._xpub.send_multipart((META_TOPIC, body), zmq.NOBLOCK)
             self._meta_sent += 1
         except zmq.Again:
-            self._dropped_socket += 1
+            self._dropped += 1
