@@ -19,12 +19,14 @@ sighting, and is NaN after that until it is seen again.
 
 from __future__ import annotations
 
+import enum
 from collections import deque
 from typing import Any
 
 import numpy as np
 
-from inference.geometry.limbs import RunningLimbLengths
+from inference.geometry import causal_kernel
+from inference.geometry.limbs import RunningLimbLengths, edge_arrays
 from inference.geometry.packed_cameras import pack_camera_array
 from inference.geometry.refine import (
     DEFAULT_MAX_GAP_FRAMES,
@@ -39,6 +41,7 @@ from inference.geometry.refine_problem import (
     MAX_PREFIX_FRAMES,
     FrameEvidence,
     RefinementWeights,
+    RobustLoss,
     SequenceProblem,
     frame_evidence,
     observation_weights,
@@ -50,6 +53,23 @@ DEFAULT_LAG_FRAMES = 5
 DEFAULT_WINDOW_FRAMES = 15
 DEFAULT_ITERATIONS_PER_FRAME = 3
 MIN_WINDOW_FRAMES = 3  # the smallest window with one second difference
+
+
+class CausalSolver(enum.Enum):
+    """How the window is solved: the same objective and iteration either way."""
+
+    COMPILED = "compiled"  # inference.geometry.causal_kernel: one numba call, ~1 ms at 62 views
+    SPARSE = "sparse"  # the reference: SequenceProblem + scipy sparse + banded Cholesky
+
+
+_LOSS_CODES = {
+    RobustLoss.LINEAR: causal_kernel.LOSS_LINEAR,
+    RobustLoss.SOFT_L1: causal_kernel.LOSS_SOFT_L1,
+    RobustLoss.CAUCHY: causal_kernel.LOSS_CAUCHY,
+}
+# gauss_newton.solve_robust_least_squares's defaults, which the reference path uses
+_STEP_TOLERANCE = 1e-6
+_COST_TOLERANCE = 1e-6
 
 
 def _is_count(value: object) -> bool:
@@ -70,6 +90,7 @@ class CausalRefiner:
         max_gap_frames: int = DEFAULT_MAX_GAP_FRAMES,
         limb_history_frames: int = 900,
         iterations_per_frame: int = DEFAULT_ITERATIONS_PER_FRAME,
+        solver: CausalSolver = CausalSolver.COMPILED,
     ) -> None:
         if not isinstance(rig, Rig):
             raise TypeError(f"rig must be a Rig, got {type(rig).__name__}")
@@ -85,8 +106,32 @@ class CausalRefiner:
             raise ValueError(f"max_gap_frames must be an integer >= 0, got {max_gap_frames!r}")
         if not _is_count(iterations_per_frame) or iterations_per_frame < 1:
             raise ValueError(f"iterations_per_frame must be an integer >= 1, got {iterations_per_frame!r}")
+        if not isinstance(solver, CausalSolver):
+            raise ValueError(f"solver must be a CausalSolver, got {solver!r}")
+        self._solver = solver
         self._rig = rig
         self._cameras = pack_camera_array(rig)
+        self._rotations = np.ascontiguousarray(rig.extrinsics[:, :, :3])
+        self._translations = np.ascontiguousarray(rig.extrinsics[:, :, 3])
+        parents, children = edge_arrays(skeleton)
+        self._parents, self._children = np.ascontiguousarray(parents), np.ascontiguousarray(children)
+        self._params = np.array(
+            [
+                _LOSS_CODES[weights.loss],
+                weights.reprojection_scale_px,
+                weights.limb_sigma_m,
+                weights.smoothness_sigma_m,
+                weights.anchor_sigma_m,
+            ],
+            dtype=np.float64,
+        )
+        self._smoothness: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        # The compiled solver reads the window's evidence from rings, one slot a frame
+        # (frame k of the sequence in slot k % window), so no push copies the window.
+        n_views, n_landmarks = len(rig), skeleton.n_landmarks
+        self._ring_target = np.zeros((int(window_frames), n_views, n_landmarks, 2))
+        self._ring_metric = np.zeros((int(window_frames), n_views, n_landmarks, 2, 2))
+        self._ring_observed = np.zeros((int(window_frames), n_views, n_landmarks), dtype=np.bool_)
         self._lag = int(lag_frames)
         self._window = int(window_frames)
         self._weights = weights
@@ -174,6 +219,10 @@ class CausalRefiner:
 
         start = self._fill_start(initial_points3d, triangulated)
         self._evidence.append(evidence)
+        slot = self._frames_pushed % self._window
+        self._ring_target[slot] = evidence.normalised[0]
+        np.multiply(np.sqrt(evidence.weight[0])[..., None, None], evidence.lens[0], out=self._ring_metric[slot])
+        np.greater(evidence.weight[0], 0.0, out=self._ring_observed[slot])
         self._anchors.append(start)
         self._estimates.append(start)
         if len(self._estimates) > self._window:
@@ -212,6 +261,44 @@ class CausalRefiner:
         return np.where(triangulated[:, None], initial, previous)
 
     def _solve_window(self) -> None:
+        if self._solver is CausalSolver.COMPILED:
+            self._solve_window_compiled()
+        else:
+            self._solve_window_sparse()
+
+    def _solve_window_compiled(self) -> None:
+        n_frames = len(self._estimates)
+        prefix = np.stack(self._prefix) if self._prefix else np.zeros((0, self._skeleton.n_landmarks, 3))
+        key = (prefix.shape[0], n_frames)
+        if key not in self._smoothness:  # a handful of shapes: the window filling, then steady
+            self._smoothness[key] = causal_kernel.second_differences(*key, self._weights.smoothness_sigma_m)
+        smooth_d, smooth_s = self._smoothness[key]
+        lengths = self._limbs.lengths
+        known = np.isfinite(lengths)  # the kernel takes the limbs of known length only
+        slots = np.arange(self._frames_pushed - n_frames, self._frames_pushed) % self._window
+        solution, _, _ = causal_kernel.solve_window(
+            np.stack(self._estimates),
+            np.stack(self._anchors),
+            prefix,
+            self._rotations,
+            self._translations,
+            self._ring_target,
+            self._ring_metric,
+            self._ring_observed,
+            slots,
+            self._parents[known],
+            self._children[known],
+            lengths[known],
+            smooth_d,
+            smooth_s,
+            self._params,
+            self._iterations,
+            _STEP_TOLERANCE,
+            _COST_TOLERANCE,
+        )
+        self._estimates = deque(solution)
+
+    def _solve_window_sparse(self) -> None:
         evidence = FrameEvidence(
             np.concatenate([e.normalised for e in self._evidence]),
             np.concatenate([e.lens for e in self._evidence]),
