@@ -25,6 +25,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from inference.geometry.lens_numba import undistort_point
+from inference.geometry.packed_cameras import COL_DIST, COL_FISHEYE, COL_FX, COL_FY, COL_SKEW
+
 LOSS_LINEAR, LOSS_SOFT_L1, LOSS_CAUCHY = 0, 1, 2
 _MIN_DEPTH_M = 1e-3  # as refine_problem: depth kept positive inside the solver
 _INITIAL_DAMPING = 1e-4  # as gauss_newton
@@ -428,3 +431,110 @@ def second_differences(n_prefix: int, n_frames: int, smoothness_sigma_m: float) 
         dense[row, centre - 1 : centre + 2] = coefficients[row]
     window = dense[:, n_prefix:] / smoothness_sigma_m
     return coefficients, np.ascontiguousarray(window.T @ window)
+
+
+@_guarded_jit
+def column_nanmedians(history: np.ndarray, count: int) -> np.ndarray:
+    """(H, E) ring of rows, the first ``count`` filled -> (E,) median of each column's
+    finite values (NaN for none): ``np.nanmedian`` of those rows, without its masked-array
+    machinery (~1 ms a call on 900 rows; this is ~50 us)."""
+    n_columns = history.shape[1]
+    out = np.empty(n_columns)
+    buffer = np.empty(count)
+    for e in range(n_columns):
+        n = 0
+        for row in range(count):
+            value = history[row, e]
+            if np.isfinite(value):
+                buffer[n] = value
+                n += 1
+        out[e] = np.median(buffer[:n]) if n else np.nan
+    return out
+
+
+class RunningLimbMedian:
+    """:class:`inference.geometry.limbs.RunningLimbLengths` (same history rule, same
+    medians) over a preallocated ring, with the compiled median above."""
+
+    def __init__(self, n_limbs: int, history_frames: int) -> None:
+        if isinstance(history_frames, bool) or not isinstance(history_frames, int) or history_frames < 1:
+            raise ValueError(f"history_frames must be an integer >= 1, got {history_frames!r}")
+        self._history = np.full((history_frames, n_limbs), np.nan)
+        self._count = 0
+        self._next = 0
+        self._lengths = np.full(n_limbs, np.nan)
+        self._stale = False
+
+    def update(self, lengths: np.ndarray) -> None:
+        """Add one frame's (E,) limb lengths (NaN = not seen whole); a frame without any
+        whole limb is not history."""
+        if np.isfinite(lengths).any():
+            self._history[self._next] = lengths
+            self._next = (self._next + 1) % self._history.shape[0]
+            self._count = min(self._count + 1, self._history.shape[0])
+            self._stale = True
+
+    @property
+    def n_frames(self) -> int:
+        return self._count
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """(E,) median length of each limb over the history, metres (NaN: not yet seen)."""
+        if self._stale:
+            self._lengths = column_nanmedians(self._history, self._count)
+            self._stale = False
+        return self._lengths.copy()
+
+
+@_guarded_jit
+def _pixel_jacobian(cam: np.ndarray, v: int, x: float, y: float) -> tuple[float, float, float, float]:
+    """d(distorted px)/d(normalised x, y) at one point: lens_numpy.pixel_jacobian's maths."""
+    d0, d1, d2 = cam[v, COL_DIST], cam[v, COL_DIST + 1], cam[v, COL_DIST + 2]
+    d3, d4 = cam[v, COL_DIST + 3], cam[v, COL_DIST + 4]
+    if cam[v, COL_FISHEYE] != 0.0:
+        r = np.hypot(x, y)
+        if r < 1e-9:
+            j11, j12, j22 = 1.0, 0.0, 1.0
+        else:
+            theta = np.arctan(r)
+            t2 = theta * theta
+            theta_d = theta * (1.0 + t2 * (d0 + t2 * (d1 + t2 * (d2 + t2 * d3))))
+            d_theta_d = 1.0 + t2 * (3.0 * d0 + t2 * (5.0 * d1 + t2 * (7.0 * d2 + t2 * 9.0 * d3)))
+            scale = theta_d / r
+            w = (d_theta_d / (1.0 + r * r) - scale) / r / r
+            j11, j12, j22 = scale + w * x * x, w * x * y, scale + w * y * y
+    else:
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (d0 + r2 * (d1 + r2 * d4))
+        d_radial = d0 + r2 * (2.0 * d1 + 3.0 * d4 * r2)
+        j11 = radial + 2.0 * x * x * d_radial + 2.0 * d2 * y + 6.0 * d3 * x
+        j12 = 2.0 * x * y * d_radial + 2.0 * d2 * x + 2.0 * d3 * y
+        j22 = radial + 2.0 * y * y * d_radial + 6.0 * d2 * y + 2.0 * d3 * x
+    fx, fy, skew = cam[v, COL_FX], cam[v, COL_FY], cam[v, COL_SKEW]
+    return fx * j11 + skew * j12, fx * j12 + skew * j22, fy * j12, fy * j22
+
+
+@_guarded_jit
+def frame_evidence_into(cam, points2d, weight, target, metric, observed):
+    """One frame's (V, J, 2) distorted pixels and (V, J) weights -> the solver's evidence,
+    written into ``target`` (V, J, 2) undistorted normalised coordinates, ``metric``
+    (V, J, 2, 2) sqrt(weight) times the lens Jacobian and ``observed`` (V, J) weight > 0
+    (zeros where not observed): ``refine_problem.frame_evidence`` for the compiled path."""
+    n_views, n_landmarks = weight.shape
+    for v in range(n_views):
+        for j in range(n_landmarks):
+            u_px, v_px = points2d[v, j, 0], points2d[v, j, 1]
+            w = weight[v, j]
+            if w > 0.0 and np.isfinite(u_px) and np.isfinite(v_px):
+                x, y = undistort_point(cam, v, u_px, v_px)
+                a00, a01, a10, a11 = _pixel_jacobian(cam, v, x, y)
+                root = np.sqrt(w)
+                target[v, j, 0], target[v, j, 1] = x, y
+                metric[v, j, 0, 0], metric[v, j, 0, 1] = root * a00, root * a01
+                metric[v, j, 1, 0], metric[v, j, 1, 1] = root * a10, root * a11
+                observed[v, j] = True
+            else:
+                target[v, j, 0] = target[v, j, 1] = 0.0
+                metric[v, j, 0, 0] = metric[v, j, 0, 1] = metric[v, j, 1, 0] = metric[v, j, 1, 1] = 0.0
+                observed[v, j] = False

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from inference.geometry import causal_kernel
-from inference.geometry.limbs import RunningLimbLengths, edge_arrays
+from inference.geometry.limbs import edge_arrays, limb_lengths_per_frame
 from inference.geometry.packed_cameras import pack_camera_array
 from inference.geometry.refine import (
     DEFAULT_MAX_GAP_FRAMES,
@@ -138,7 +138,7 @@ class CausalRefiner:
         self._skeleton = skeleton
         self._max_gap = int(max_gap_frames)
         self._iterations = int(iterations_per_frame)
-        self._limbs = RunningLimbLengths(skeleton, history_frames=limb_history_frames)
+        self._limbs = causal_kernel.RunningLimbMedian(len(skeleton.edges), limb_history_frames)
         self._reset_window()
 
     def _reset_window(self) -> None:
@@ -212,23 +212,29 @@ class CausalRefiner:
             None if inliers is None else inliers[None],
             self._weights.outlier_weight,
         )
-        evidence = frame_evidence(self._cameras, points2d[None], weight)
+        slot = self._frames_pushed % self._window
+        if self._solver is CausalSolver.COMPILED:
+            causal_kernel.frame_evidence_into(
+                self._cameras, points2d, weight[0], self._ring_target[slot], self._ring_metric[slot],
+                self._ring_observed[slot],
+            )
+            n_views_seen = self._ring_observed[slot].sum(axis=0)
+        else:
+            evidence = frame_evidence(self._cameras, points2d[None], weight)
+            self._evidence.append(evidence)
+            n_views_seen = evidence.n_views[0]
         triangulated = np.isfinite(initial_points3d).all(axis=-1)
-        self._sightings.append(triangulated | (evidence.n_views[0] >= 2))
-        self._limbs.update(initial_points3d)
+        self._sightings.append(triangulated | (n_views_seen >= 2))
+        self._limbs.update(limb_lengths_per_frame(initial_points3d, self._skeleton))
 
         start = self._fill_start(initial_points3d, triangulated)
-        self._evidence.append(evidence)
-        slot = self._frames_pushed % self._window
-        self._ring_target[slot] = evidence.normalised[0]
-        np.multiply(np.sqrt(evidence.weight[0])[..., None, None], evidence.lens[0], out=self._ring_metric[slot])
-        np.greater(evidence.weight[0], 0.0, out=self._ring_observed[slot])
         self._anchors.append(start)
         self._estimates.append(start)
         if len(self._estimates) > self._window:
             self._prefix.append(self._estimates.popleft())
             self._anchors.popleft()
-            self._evidence.popleft()
+            if self._evidence:
+                self._evidence.popleft()
         self._frames_pushed += 1
         self._solve_window()
 
