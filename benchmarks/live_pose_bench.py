@@ -170,7 +170,7 @@ def latency(
         subprocess.Popen([sys.executable, *c], cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
         for c in cmds
     ]
-    received = {}
+    received, positions = {}, {}
     subscriber = PoseSubscriber(pose_stream)
     try:
         end = time.monotonic() + (epoch - time.time_ns()) / 1e9 + seconds
@@ -180,6 +180,7 @@ def latency(
             except TimeoutError:
                 continue
             received[pose.trigger_index] = (pose.received_ns, pose.publish_time_ns)
+            positions[pose.trigger_index] = pose.animals[0].positions if pose.animals else None
     finally:
         subscriber.close()
         for p in reversed(procs):
@@ -217,6 +218,17 @@ def latency(
     print(f"  pulse edge -> pose received: {percentiles(total)}")
     for name, values in parts.items():
         print(f"    {name:38s} {percentiles(values)}")
+    truth = simulate_scene(8, seed=SEED).points3d[:, 0]  # what the simulated tap renders, looped
+    errors, known = [], []
+    for t in rows:
+        k = t["trigger_index"]
+        if positions.get(k) is not None:
+            distance = np.linalg.norm(positions[k] - truth[k % 8], axis=-1)
+            known.append(np.isfinite(distance).mean())
+            errors += list(distance[np.isfinite(distance)])
+    if errors:
+        print(f"  accuracy against the scene: median 3D error {np.median(errors) * 1000:.0f} mm, "
+              f"p90 {np.percentile(errors, 90) * 1000:.0f} mm; {np.mean(known):.0%} of landmarks published")
     for log in logs:
         lines = [line for line in log.splitlines() if line.startswith("pose-")]
         if lines:

@@ -119,3 +119,18 @@ def test_best_provider_prefers_tensorrt_then_cuda_and_always_keeps_cpu():
         match=r"^ONNX Runtime provider 'cuda' is not installed here; installed: CPUExecutionProvider$",
     ):
         best_providers("cuda", available=["CPUExecutionProvider"])
+
+
+def test_the_workers_mono8_crop_is_the_runtimes_crop():
+    from acquisition.cameras.protocol import PixelFormat
+    from inference.model import CropBox, crop_frame
+    from inference.workers.worker import _crop_view
+
+    image = np.random.default_rng(1).integers(0, 256, (128, 160), dtype=np.uint8)
+
+    class Frame:
+        pixels = image
+        pixel_format = "Mono8"
+
+    for box in (CropBox(10, 20, 64), CropBox(-30, -10, 90), CropBox(120, 100, 17)):
+        np.testing.assert_array_equal(_crop_view(Frame, box, 32), crop_frame(image, PixelFormat.MONO8, box, 32))

@@ -39,7 +39,8 @@ from inference.live.detections_wire import (
     encode_detections,
     encode_worker_status,
 )
-from inference.model import PoseModel, crop_frame
+from inference.model import CropBox, PoseModel, crop_frame
+from inference.model.crops import crop_image
 from inference.workers.crop_plan import AnimalEstimate, estimate_from_pose, plan_crops
 from inference.workers.foreground import ForegroundLocator
 
@@ -243,7 +244,7 @@ class PoseWorker:
         crops, used = [], []
         for name, box in boxes.items():
             frame = frames[name]
-            crop = crop_frame(frame.pixels, PixelFormat(frame.pixel_format), box, size)
+            crop = _crop_view(frame, box, size)
             if frame.valid():
                 crops.append(crop)
                 used.append(name)
@@ -340,6 +341,15 @@ class PoseWorker:
         )
         with contextlib.suppress(zmq.ZMQError):
             self._send(encode_worker_status(status))
+
+
+def _crop_view(frame: TapFrame, box: CropBox, size: int) -> np.ndarray:
+    """(size, size, 3) RGB crop as ``crop_frame`` makes it; a Mono8 frame is cropped
+    before its grey is replicated into three channels (the same pixels, without
+    converting the whole frame first)."""
+    if frame.pixel_format == PixelFormat.MONO8.value:
+        return np.repeat(crop_image(frame.pixels, box, size)[..., None], 3, axis=-1)
+    return crop_frame(frame.pixels, PixelFormat(frame.pixel_format), box, size)
 
 
 def host_cameras(
