@@ -123,6 +123,7 @@ class PoseWorker:
         self._processed = self._dropped = self._incomplete = 0
         self._overwritten = self._send_dropped = self._views_run = 0
         self._last_index: int | None = None
+        self._next_index: int | None = None  # where run() goes on
         self._last_status = 0.0
         self._last_published: dict[str, int] = {}
         self._last_progress = time.monotonic()
@@ -151,7 +152,7 @@ class PoseWorker:
 
     def run(self, max_indices: int | None = None) -> None:
         """Work until :meth:`stop` (or ``max_indices`` indices done, for tests and benchmarks)."""
-        next_k: int | None = None
+        next_k = self._next_index
         done = 0
         while not self._stop.is_set() and (max_indices is None or done < max_indices):
             self._poll_poses()
@@ -177,6 +178,7 @@ class PoseWorker:
             else:
                 self._dropped += 1  # every camera's slot already moved past it
             next_k += 1
+            self._next_index = next_k
 
     def _attach(self) -> bool:
         """Open the taps (again, after a local-server restart replaced them)."""
