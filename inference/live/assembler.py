@@ -4,9 +4,10 @@ An index is complete when every live worker has reported it; otherwise it is fin
 anyway ``deadline_ms`` after its first report (views still missing are missing). Indices
 finish in trigger order: when a newer index finishes, every older one pending finishes
 with it. A report for an index already finished is late (counted, dropped). A worker is
-live while it sent anything in the last ``worker_timeout_s``; a killed worker therefore
-delays indices only until it is declared gone, and a restarted one counts again from its
-first message.
+waited for while it sent detections in the last ``worker_timeout_s`` (its status messages
+alone do not count: a worker still waiting for its live tap must not hold every pose up
+to the deadline); a killed worker therefore delays indices only until it is declared
+gone, and a restarted one counts again from its first detections.
 """
 
 from __future__ import annotations
@@ -51,7 +52,8 @@ class IndexAssembler:
         self.deadline_ns = int(deadline_ms * 1e6)
         self.worker_timeout_ns = int(worker_timeout_s * 1e9)
         self._pending: dict[int, PendingIndex] = {}
-        self._last_seen: dict[str, int] = {}  # host -> monotonic ns of its last message
+        self._last_seen: dict[str, int] = {}  # host -> monotonic ns of its last detections
+        self._statuses: dict[str, WorkerStatus] = {}
         self._finished_up_to = -1
         self._complete = self._partial = self._late = 0
 
@@ -64,7 +66,11 @@ class IndexAssembler:
         )
 
     def seen(self, status: WorkerStatus, now_ns: int) -> None:
-        self._last_seen[status.host] = now_ns
+        """File a worker's status (shown in :meth:`statuses`; liveness is by detections)."""
+        self._statuses[status.host] = status
+
+    def statuses(self) -> dict[str, WorkerStatus]:
+        return dict(self._statuses)
 
     def add(self, report: Detections, now_ns: int, wall_ns: int) -> list[PendingIndex]:
         """File one worker's report; returns the indices it finishes (oldest first)."""
