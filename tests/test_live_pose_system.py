@@ -171,5 +171,6 @@ def test_poses_flow_survive_a_killed_worker_and_a_malformed_message(tmp_path):
     assert codes[id(server)] == 0, server.lines[-5:]
     summary = server.lines[-1]
     assert "1 malformed messages" in summary, server.lines[-5:]
+    assert "fell behind: h1 " in summary and ", h2 " in summary, summary  # the workers' drop counts
     assert "sent" in workers["h1"].lines[-1] and codes[id(workers["h1"])] == 0
     assert any("rejected a detection message" in line for line in server.lines)

@@ -113,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"pose-server: {s.published} poses published ({s.complete} complete, {s.partial} with "
             f"workers missing), {s.late} late reports, {s.malformed} malformed messages, "
-            f"{s.indices_missing} trigger indices no worker reported",
+            f"{s.indices_missing} trigger indices no worker reported; dropped by workers that fell "
+            f"behind: {', '.join(f'{h} {n}' for h, n in s.worker_dropped.items()) or 'none reported'}",
             file=sys.stderr,
             flush=True,
         )

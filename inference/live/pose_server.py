@@ -75,6 +75,7 @@ class PoseServerCounters:
     indices_missing: int
     live_hosts: tuple[str, ...]
     publisher_dropped: int
+    worker_dropped: dict[str, int]  # per host, from its latest status: indices it skipped, behind
 
 
 class PoseServer:
@@ -145,6 +146,7 @@ class PoseServer:
         return PoseServerCounters(
             self._published, a.complete, a.partial, a.late, self._malformed, self._missing,
             a.live_hosts, p.dropped,
+            {h: s.dropped for h, s in sorted(self._assembler.statuses().items())},
         )  # fmt: skip
 
     def close(self) -> None:
