@@ -1,0 +1,122 @@
+"""The causal refiner's compiled solver agrees with the reference (sparse) solver."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from inference.geometry import causal_kernel
+from inference.geometry.causal_refine import CausalRefiner, CausalSolver
+from inference.geometry.limbs import RunningLimbLengths, limb_lengths_per_frame
+from inference.geometry.packed_cameras import pack_camera_array
+from inference.geometry.refine_problem import RefinementWeights, RobustLoss, frame_evidence
+from inference.geometry.studio_rig import studio_rig
+from inference.geometry.triangulation import triangulate
+from inference.geometry.triangulation_synthetic import macaque_motion, observe_motion
+from tests.test_refine_lens import mixed_rig
+
+SEED = 11
+
+
+def observed_scene(rig, n_frames: int, rng: np.random.Generator):
+    truth = macaque_motion(rng, n_frames, wander_m=(0.2, 0.2, 0.05), wander_sigma_frames=10.0)
+    points2d, _ = observe_motion(
+        rig, truth, rng, noise_px=2.0, outlier_fraction=0.1, outlier_offset_px=(20.0, 200.0)
+    )
+    points2d[4:9, :, 4] = np.nan  # the right hand unseen for 5 frames: limbs and smoothness carry it
+    confidence = rng.uniform(0.3, 1.0, points2d.shape[:3])
+    return truth, points2d, confidence
+
+
+def run(rig, points2d, confidence, initial, solver: CausalSolver, **kwargs) -> np.ndarray:
+    refiner = CausalRefiner(rig, solver=solver, **kwargs)
+    out = []
+    for f in range(points2d.shape[0]):
+        result = SimpleNamespace(points3d=initial.points3d[f], inliers=initial.inliers[f], swapped=initial.swapped[f])
+        frame = refiner.push(points2d[f], result, confidence[f])
+        if frame is not None:
+            out.append(frame)
+    return np.concatenate([np.stack(out), refiner.flush()])
+
+
+@pytest.mark.parametrize("loss", list(RobustLoss))
+def test_compiled_solver_gives_the_reference_solution_on_every_lens_kind(loss: RobustLoss) -> None:
+    rng = np.random.default_rng(SEED)
+    rig = mixed_rig(rng)
+    truth, points2d, confidence = observed_scene(rig, 24, rng)
+    initial = triangulate(points2d, rig)
+    weights = RefinementWeights(loss=loss)
+    kwargs = {"lag_frames": 2, "window_frames": 8, "weights": weights, "max_gap_frames": 3}
+    compiled = run(rig, points2d, confidence, initial, CausalSolver.COMPILED, **kwargs)
+    reference = run(rig, points2d, confidence, initial, CausalSolver.SPARSE, **kwargs)
+    np.testing.assert_array_equal(np.isnan(compiled), np.isnan(reference))
+    np.testing.assert_allclose(compiled, reference, rtol=0, atol=1e-9)
+    assert np.isnan(compiled[8, 4]).all()  # past max_gap_frames unseen: NaN, as the reference
+    assert np.nanmedian(np.linalg.norm(compiled - truth, axis=-1)) < 0.02
+
+
+def test_compiled_solver_matches_at_many_views() -> None:
+    rng = np.random.default_rng(SEED + 1)
+    rig = studio_rig(32)
+    _, points2d, confidence = observed_scene(rig, 20, rng)
+    initial = triangulate(points2d, rig)
+    compiled = run(rig, points2d, confidence, initial, CausalSolver.COMPILED)
+    reference = run(rig, points2d, confidence, initial, CausalSolver.SPARSE)
+    np.testing.assert_allclose(compiled, reference, rtol=0, atol=1e-9)
+
+
+def test_compiled_frame_evidence_is_frame_evidence() -> None:
+    rng = np.random.default_rng(SEED)
+    rig = mixed_rig(rng)
+    cameras = pack_camera_array(rig)
+    points2d = rng.uniform([200, 150], [1080, 870], size=(len(rig), 13, 2))
+    points2d[1, 3] = np.nan
+    weight = rng.uniform(0, 1, (len(rig), 13))
+    weight[2, 5] = 0.0
+    weight[1, 3] = 0.0  # as observation_weights gives a missing detection
+    reference = frame_evidence(cameras, points2d[None], weight[None])
+    target = np.full((len(rig), 13, 2), 7.0)
+    metric = np.full((len(rig), 13, 2, 2), 7.0)
+    observed = np.zeros((len(rig), 13), dtype=np.bool_)
+    causal_kernel.frame_evidence_into(cameras, points2d, weight, target, metric, observed)
+    np.testing.assert_array_equal(observed, weight > 0)
+    keep = observed[..., None]
+    np.testing.assert_allclose(np.where(keep, target, 0.0), np.where(keep, reference.normalised[0], 0.0), atol=1e-12)
+    expected_metric = np.sqrt(weight)[..., None, None] * reference.lens[0]
+    np.testing.assert_allclose(metric, expected_metric, rtol=1e-12, atol=1e-9)
+    assert (target[~observed] == 0).all() and (metric[~observed] == 0).all()
+
+
+def test_running_limb_median_is_running_limb_lengths() -> None:
+    rng = np.random.default_rng(SEED)
+    reference, compiled = RunningLimbLengths(history_frames=5), causal_kernel.RunningLimbMedian(12, 5)
+    for k in range(12):
+        points = rng.normal(size=(13, 3))
+        if k % 3 == 0:
+            points[[0, 4, 9]] = np.nan
+        if k == 7:
+            points[:] = np.nan  # no whole limb: not history
+        reference.update(points)
+        compiled.update(limb_lengths_per_frame(points))
+        np.testing.assert_array_equal(compiled.lengths, reference.lengths)
+        assert compiled.n_frames == reference.n_frames
+    with pytest.raises(ValueError, match=r"^history_frames must be an integer >= 1, got 0$"):
+        causal_kernel.RunningLimbMedian(12, 0)
+
+
+def test_column_nanmedians_is_nanmedian() -> None:
+    rng = np.random.default_rng(SEED)
+    history = rng.normal(size=(9, 4))
+    history[rng.uniform(size=history.shape) < 0.3] = np.nan
+    history[:, 2] = np.nan
+    got = causal_kernel.column_nanmedians(history, 7)
+    with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):
+        expected = np.nanmedian(history[:7], axis=0)
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_solver_must_be_a_causal_solver() -> None:
+    with pytest.raises(ValueError, match=r"^solver must be a CausalSolver, got 'compiled'$"):
+        CausalRefiner(studio_rig(4), solver="compiled")
