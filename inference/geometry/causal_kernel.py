@@ -35,7 +35,7 @@ _DAMPING_DOWN = 0.3
 _DAMPING_UP = 10.0
 _MAX_DAMPING = 1e8
 _DIAGONAL_FLOOR = 1e-12
-_CG_TOLERANCE = 1e-10  # relative residual of the damped Newton system
+_CG_TOLERANCE = 1e-10  # relative residual of the damped Newton system: the direct solve to rounding
 _CG_MAX_ITERATIONS = 300
 _BAND = 6  # chain preconditioner: unknown (f, c) couples to (f, c') and (f +- 2, c): 3 * 2 apart
 
@@ -248,7 +248,7 @@ def _apply(blocks, diagonal, limb_blocks, parents, children, smooth_s, vec, out)
 def _factor_chains(blocks, diagonal, smooth_s, chains):
     """Banded Cholesky of each landmark's time chain: unknowns (f, c) in that order, the
     point blocks with the damped diagonal plus S ⊗ I. chains (J, 3F, _BAND + 1): row i
-    holds L[i, i - _BAND .. i]."""
+    holds L[i, i - _BAND .. i - 1] and, last, 1 / L[i, i]."""
     n_landmarks, n_frames = blocks.shape[0], blocks.shape[1]
     n = 3 * n_frames
     for j in range(n_landmarks):
@@ -269,9 +269,9 @@ def _factor_chains(blocks, diagonal, smooth_s, chains):
                 for k in range(max(low, col - _BAND), col):
                     value -= factor[row, _BAND + k - row] * factor[col, _BAND + k - col]
                 if col == row:
-                    factor[row, _BAND] = np.sqrt(max(value, 1e-300))
+                    factor[row, _BAND] = 1.0 / np.sqrt(max(value, 1e-300))
                 else:
-                    factor[row, _BAND + col - row] = value / factor[col, _BAND]
+                    factor[row, _BAND + col - row] = value * factor[col, _BAND]
 
 
 @_jit
@@ -283,16 +283,80 @@ def _precondition(chains, residual, out):
         factor = chains[j]
         r = residual[j].reshape(n)
         y = out[j].reshape(n)
-        for row in range(n):  # L y = r
+        for row in range(_BAND):  # L y = r; the first rows have a shorter band
             s = r[row]
-            for k in range(max(0, row - _BAND), row):
-                s -= factor[row, _BAND + k - row] * y[k]
-            y[row] = s / factor[row, _BAND]
-        for row in range(n - 1, -1, -1):  # L^T z = y
+            for k in range(1, row + 1):
+                s -= factor[row, _BAND - k] * y[row - k]
+            y[row] = s * factor[row, _BAND]
+        for row in range(_BAND, n):
+            s = r[row]
+            for k in range(1, _BAND + 1):  # a fixed trip count: unrolled
+                s -= factor[row, _BAND - k] * y[row - k]
+            y[row] = s * factor[row, _BAND]
+        for row in range(n - 1, n - 1 - _BAND, -1):  # L^T z = y
             s = y[row]
-            for k in range(row + 1, min(n, row + _BAND + 1)):
-                s -= factor[k, _BAND + row - k] * y[k]
-            y[row] = s / factor[row, _BAND]
+            for k in range(1, n - row):
+                s -= factor[row + k, _BAND - k] * y[row + k]
+            y[row] = s * factor[row, _BAND]
+        for row in range(n - 1 - _BAND, -1, -1):
+            s = y[row]
+            for k in range(1, _BAND + 1):
+                s -= factor[row + k, _BAND - k] * y[row + k]
+            y[row] = s * factor[row, _BAND]
+
+
+@_jit
+def _factor_frames(blocks, diagonal, limb_blocks, parents, children, frames):
+    """Dense Cholesky of each frame's (3J, 3J) block: point blocks with the damped diagonal
+    and the limbs' coupling. Without smoothness (a window of one or two frames and no
+    prefix) these blocks are the whole matrix, so preconditioning with them solves it."""
+    n_landmarks, n_frames = blocks.shape[0], blocks.shape[1]
+    n = 3 * n_landmarks
+    for f in range(n_frames):
+        m = frames[f]
+        m[:] = 0.0
+        for j in range(n_landmarks):
+            for a in range(3):
+                for b in range(3):
+                    m[3 * j + a, 3 * j + b] = diagonal[j, f, a] if a == b else blocks[j, f, a, b]
+        for e in range(parents.size):
+            ch, pa = children[e], parents[e]
+            for a in range(3):
+                for b in range(3):
+                    m[3 * ch + a, 3 * pa + b] -= limb_blocks[e, f, a, b]
+                    m[3 * pa + a, 3 * ch + b] -= limb_blocks[e, f, b, a]
+        for col in range(n):  # in place, lower triangle; the diagonal holds 1 / L[i, i]
+            value = m[col, col]
+            for k in range(col):
+                value -= m[col, k] * m[col, k]
+            inv = 1.0 / np.sqrt(max(value, 1e-300))
+            m[col, col] = inv
+            for row in range(col + 1, n):
+                value = m[row, col]
+                for k in range(col):
+                    value -= m[row, k] * m[col, k]
+                m[row, col] = value * inv
+
+
+@_jit
+def _precondition_frames(frames, residual, out):
+    n_landmarks, n_frames = residual.shape[0], residual.shape[1]
+    n = 3 * n_landmarks
+    y = np.empty(n)
+    for f in range(n_frames):
+        m = frames[f]
+        for row in range(n):
+            s = residual[row // 3, f, row % 3]
+            for k in range(row):
+                s -= m[row, k] * y[k]
+            y[row] = s * m[row, row]
+        for row in range(n - 1, -1, -1):
+            s = y[row]
+            for k in range(row + 1, n):
+                s -= m[k, row] * y[k]
+            y[row] = s * m[row, row]
+        for row in range(n):
+            out[row // 3, f, row % 3] = y[row]
 
 
 @_jit
@@ -305,9 +369,16 @@ def _dot(a, b):
 
 
 @_jit
-def _conjugate_gradients(blocks, diagonal, limb_blocks, parents, children, smooth_s, rhs, step, chains, work):
-    """step with H_damped step = rhs (landmark-major); returns the iterations used."""
-    _factor_chains(blocks, diagonal, smooth_s, chains)
+def _conjugate_gradients(blocks, diagonal, limb_blocks, parents, children, smooth_s, smooth, rhs, step, chains,
+                         frames, work):
+    """step with H_damped step = rhs (landmark-major); returns the iterations used.
+
+    Preconditioner: each landmark's time chain where the window has smoothness, else
+    (no coupling between frames) each frame's block, which makes it a direct solve."""
+    if smooth:
+        _factor_chains(blocks, diagonal, smooth_s, chains)
+    else:
+        _factor_frames(blocks, diagonal, limb_blocks, parents, children, frames)
     residual, z, direction, h_direction = work[0], work[1], work[2], work[3]
     n = rhs.size
     s1, r1, z1, d1, h1 = step.reshape(n), residual.reshape(n), z.reshape(n), direction.reshape(n), h_direction.reshape(n)
@@ -315,7 +386,10 @@ def _conjugate_gradients(blocks, diagonal, limb_blocks, parents, children, smoot
     for i in range(n):
         s1[i] = 0.0
         r1[i] = rhs1[i]
-    _precondition(chains, residual, z)
+    if smooth:
+        _precondition(chains, residual, z)
+    else:
+        _precondition_frames(frames, residual, z)
     for i in range(n):
         d1[i] = z1[i]
     rz = _dot(residual, z)
@@ -331,7 +405,10 @@ def _conjugate_gradients(blocks, diagonal, limb_blocks, parents, children, smoot
         for i in range(n):
             s1[i] += alpha * d1[i]
             r1[i] -= alpha * h1[i]
-        _precondition(chains, residual, z)
+        if smooth:
+            _precondition(chains, residual, z)
+        else:
+            _precondition_frames(frames, residual, z)
         rz_next = _dot(residual, z)
         beta = rz_next / rz
         for i in range(n):
@@ -367,6 +444,8 @@ def solve_window(x0, anchor, prefix, rot, trans, ring_target, ring_metric, ring_
     step = np.empty((n_landmarks, n_frames, 3))
     work = np.empty((4, n_landmarks, n_frames, 3))
     chains = np.empty((n_landmarks, 3 * n_frames, _BAND + 1))
+    smooth = smooth_d.shape[0] > 0
+    frames = np.empty((0 if smooth else n_frames, 3 * n_landmarks, 3 * n_landmarks))
     x_trial = np.empty_like(x)
     # One pass gives a point's cost and its normal equations, so a trial that is kept
     # already carries the next iteration's system.
@@ -391,8 +470,8 @@ def solve_window(x0, anchor, prefix, rot, trans, ring_target, ring_metric, ring_
                 for f in range(n_frames):
                     for k in range(3):
                         diagonal[j, f, k] = raw_diagonal[j, f, k] * (1.0 + damping)
-            cg_total += _conjugate_gradients(blocks, diagonal, limb_blocks, parents, children, smooth_s,
-                                             rhs, step, chains, work)
+            cg_total += _conjugate_gradients(blocks, diagonal, limb_blocks, parents, children, smooth_s, smooth,
+                                             rhs, step, chains, frames, work)
             largest_step = 0.0
             for f in range(n_frames):
                 for j in range(n_landmarks):
