@@ -1,0 +1,207 @@
+"""Geometric verification of annotations: leave-one-out reprojection per (view, landmark).
+
+Each annotation is scored by triangulating its landmark from the *other* annotated views
+of the same frame and reprojecting into its own: an annotation that took part in its own
+fit pulls the point towards itself, so with three views a 15 px error reprojects as ~10
+px, while left out it shows at full size. Per (frame, landmark) the worst annotation
+above the threshold is flagged and left out, and the rest are scored again, until none
+is above it or fewer than three annotations remain (two views cannot check each other).
+
+The threshold is an angle, like the triangulator's (``threshold_mrad``: milliradians,
+i.e. pixels at a 1000 px focal length), so one default means the same on a 787 px and
+a 1675 px lens; it is converted per camera to pixels with that camera's focal length.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from inference.dataset.annotations import Annotations
+from inference.geometry.rig import Rig
+from inference.geometry.skeleton import MACAQUE
+from inference.geometry.triangulation import triangulate
+
+# 10 px on the released OpenMonkeyStudio calibration (f ~ 787 px) is 12.7 mrad.
+DEFAULT_THRESHOLD_MRAD = 12.5
+CORRECTIONS_FORMAT = "oms-annotation-corrections"
+ACTIONS = ("drop", "keep", "move")
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Per annotation (N, 13): ``error_px`` leave-one-out reprojection error (NaN: not
+    labelled or untested), ``threshold_px`` the threshold in that camera's pixels,
+    ``flagged``, and ``reprojected`` (N, 13, 2) where the others put the landmark."""
+
+    error_px: np.ndarray
+    threshold_px: np.ndarray
+    flagged: np.ndarray
+    reprojected: np.ndarray
+
+
+def _loo(annotations: Annotations, rig: Rig, usable: np.ndarray):
+    """Leave-one-out errors (N, 13) and reprojections (N, 13, 2) over the ``usable`` points."""
+    n = len(annotations.frames)
+    view_of = rig.indices_of(list(annotations.cameras))
+    frames = np.unique(annotations.frames)
+    row_of = {f: i for i, f in enumerate(frames)}
+    frame_row = np.array([row_of[f] for f in annotations.frames], dtype=int)
+    points = np.where(usable[..., None], annotations.points, np.nan)
+    full = np.full((len(frames), len(rig), MACAQUE.n_landmarks, 2), np.nan)
+    full[frame_row, view_of] = points
+    variants = full[frame_row].copy()  # (N, R, 13, 2): each annotation's frame without it
+    variants[np.arange(n), view_of] = np.nan
+    result = triangulate(variants, rig, mode="dlt")
+    reprojected = np.full((n, MACAQUE.n_landmarks, 2), np.nan)
+    for v in np.unique(view_of):
+        rows = view_of == v
+        reprojected[rows] = rig[int(v)].project(result.points3d[rows])
+    present = np.isfinite(variants[..., 0]).sum(axis=1)  # other views of each landmark
+    error = np.linalg.norm(reprojected - points, axis=-1)
+    error[(present < 2) | ~usable] = np.nan
+    return error, reprojected
+
+
+def verify_annotations(
+    annotations: Annotations, rig: Rig, *, threshold_mrad: float = DEFAULT_THRESHOLD_MRAD
+) -> Verification:
+    """Leave-one-out scores and flags of every annotation; see the module docstring."""
+    if not threshold_mrad > 0:
+        raise ValueError(f"threshold_mrad must be > 0, got {threshold_mrad!r}")
+    for name in set(annotations.cameras):
+        if name not in rig.names:
+            raise ValueError(f"annotations name camera {name!r}, which the rig does not have")
+    focal = rig.focal_lengths[rig.indices_of(list(annotations.cameras))]
+    threshold_px = np.repeat((threshold_mrad * focal / 1000.0)[:, None], MACAQUE.n_landmarks, 1)
+    labelled = np.all(np.isfinite(annotations.points), axis=-1)
+    flagged = np.zeros_like(labelled)
+    keys = annotations.frames[:, None] * MACAQUE.n_landmarks + np.arange(MACAQUE.n_landmarks)
+    while True:
+        error, reprojected = _loo(annotations, rig, labelled & ~flagged)
+        ratio = np.where(np.isfinite(error), error / threshold_px, 0.0)
+        over = ratio > 1.0
+        if not over.any():
+            break
+        # flag only the worst of each (frame, landmark), then rescore without it
+        order = np.lexsort((-ratio[over], keys[over]))
+        rows, cols = np.nonzero(over)
+        first = np.unique(keys[over][order], return_index=True)[1]
+        flagged[rows[order][first], cols[order][first]] = True
+    # a flagged annotation's own score: against the fit of the unflagged rest
+    final_error, final_reproj = _score_flagged(annotations, rig, labelled, flagged, error, reprojected)
+    return Verification(final_error, threshold_px, flagged, final_reproj)
+
+
+def _score_flagged(annotations, rig, labelled, flagged, error, reprojected):
+    """Flagged annotations scored against the triangulation of the unflagged views."""
+    error, reprojected = error.copy(), reprojected.copy()
+    if not flagged.any():
+        return error, reprojected
+    clean = labelled & ~flagged
+    for row, col in zip(*np.nonzero(flagged), strict=True):
+        usable = clean.copy()
+        usable[row, col] = True
+        e, r = _loo_one(annotations, rig, usable, row, col)
+        error[row, col], reprojected[row, col] = e, r
+    return error, reprojected
+
+
+def _loo_one(annotations, rig, usable, row, col):
+    same = np.flatnonzero((annotations.frames == annotations.frames[row]) & usable[:, col])
+    others = [i for i in same if i != row]
+    if len(others) < 2:
+        return np.nan, np.full(2, np.nan)
+    names = [annotations.cameras[i] for i in others]
+    pts = annotations.points[others][:, col : col + 1]
+    result = triangulate(pts, rig, camera_names=names, mode="dlt")
+    r = rig[annotations.cameras[row]].project(result.points3d)[0]
+    return float(np.linalg.norm(r - annotations.points[row, col])), r
+
+
+def write_report(path: Path, annotations: Annotations, verification: Verification) -> int:
+    """CSV, one row per labelled (image, landmark); returns the number of rows."""
+    rows = 0
+    with Path(path).open("w", newline="") as handle:
+        out = csv.writer(handle)
+        out.writerow(["frame", "camera", "landmark", "x_px", "y_px", "loo_error_px",
+                      "threshold_px", "flagged", "reprojected_x_px", "reprojected_y_px"])  # fmt: skip
+        for i, (frame, camera) in enumerate(zip(annotations.frames, annotations.cameras, strict=True)):
+            for j, name in enumerate(MACAQUE.landmarks):
+                x, y = annotations.points[i, j]
+                if not np.isfinite(x):
+                    continue
+                e = verification.error_px[i, j]
+                rx, ry = verification.reprojected[i, j]
+                out.writerow([int(frame), camera, name, f"{x:.2f}", f"{y:.2f}",
+                              "" if np.isnan(e) else f"{e:.2f}", f"{verification.threshold_px[i, j]:.2f}",
+                              int(verification.flagged[i, j]),
+                              "" if np.isnan(rx) else f"{rx:.2f}", "" if np.isnan(ry) else f"{ry:.2f}"])  # fmt: skip
+                rows += 1
+    return rows
+
+
+def corrections_template(annotations: Annotations, verification: Verification) -> dict:
+    """The corrections file written beside the report: one entry per flagged annotation,
+    ``action`` "drop" (the default: left out), which the annotator may change to "keep"
+    (use it as labelled) or "move" with ``xy`` (full-frame pixels of the right place)."""
+    entries = []
+    for i, j in zip(*np.nonzero(verification.flagged), strict=True):
+        entries.append({
+            "frame": int(annotations.frames[i]), "camera": annotations.cameras[i],
+            "landmark": MACAQUE.landmarks[j], "action": "drop",
+            "xy": [float(v) for v in annotations.points[i, j]],
+            "loo_error_px": round(float(verification.error_px[i, j]), 2),
+        })  # fmt: skip
+    return {"format": CORRECTIONS_FORMAT, "version": 1, "corrections": entries}
+
+
+def apply_corrections(
+    annotations: Annotations, verification_flags: np.ndarray | None, corrections: dict, source: str
+) -> Annotations:
+    """The annotations to propagate: flagged ones left out unless a correction keeps or
+    moves them; corrections may also drop or move unflagged ones. ``source`` names the
+    corrections file in errors."""
+    if not isinstance(corrections, dict) or corrections.get("format") != CORRECTIONS_FORMAT:
+        raise ValueError(f"{source}: format must be {CORRECTIONS_FORMAT!r}")
+    points = annotations.points.copy()
+    drop = np.zeros(points.shape[:2], dtype=bool) if verification_flags is None else verification_flags.copy()
+    index = {(int(f), c): i for i, (f, c) in enumerate(zip(annotations.frames, annotations.cameras, strict=True))}
+    for k, entry in enumerate(corrections.get("corrections", [])):
+        where = f"{source}: corrections[{k}]"
+        try:
+            key = (int(entry["frame"]), str(entry["camera"]))
+            landmark, action = str(entry["landmark"]), entry.get("action", "drop")
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"{where}: needs frame, camera and landmark") from None
+        if key not in index:
+            raise ValueError(f"{where}: no annotation of frame {key[0]} in camera {key[1]!r}")
+        if landmark not in MACAQUE.landmarks:
+            raise ValueError(f"{where}: unknown landmark {landmark!r}")
+        if action not in ACTIONS:
+            raise ValueError(f"{where}: action must be one of {', '.join(ACTIONS)}, got {action!r}")
+        i, j = index[key], MACAQUE.index(landmark)
+        if action == "drop":
+            drop[i, j] = True
+        elif action == "keep":
+            drop[i, j] = False
+        else:
+            xy = np.asarray(entry.get("xy", []), dtype=np.float64)
+            if xy.shape != (2,) or not np.all(np.isfinite(xy)):
+                raise ValueError(f"{where}: action 'move' needs xy, two finite numbers")
+            points[i, j], drop[i, j] = xy, False
+    points[drop] = np.nan
+    return Annotations(annotations.frames.copy(), annotations.cameras, points)
+
+
+def load_corrections(path: Path) -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such corrections file") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not JSON ({exc})") from None
