@@ -42,6 +42,9 @@ from inference.dataset.verification import DEFAULT_THRESHOLD_MRAD, verify_annota
 from inference.geometry import studio_rig
 
 SEED = 17
+REAL_CALIBRATION = (
+    Path(__file__).resolve().parents[1] / "tests/data/reference/pose2sim_demo_calib_scene.toml"
+)
 
 
 def figure_keyframes(n_frames: int, ratio: float) -> dict:
@@ -49,7 +52,9 @@ def figure_keyframes(n_frames: int, ratio: float) -> dict:
     rig = scaled_rig(studio_rig(8), 4)
     renderer = StudioRenderer(rig, noise_seed=SEED)
     t0 = time.perf_counter()
-    views = [np.stack([renderer.render(scene, v, f) for f in range(n_frames)]) for v in range(len(rig))]
+    views = [
+        np.stack([renderer.render(scene, v, f) for f in range(n_frames)]) for v in range(len(rig))
+    ]
     backgrounds = [renderer.view(v).background[None] for v in range(len(rig))]
     render_s = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -103,7 +108,13 @@ def figure_verify(n_frames: int, thresholds: list[float]) -> dict:
     scene = simulate_scene(n_frames, seed=SEED)
     rig = studio_rig(62)
     keys = np.arange(0, n_frames, 3)
-    out = {"keyframes": len(keys), "sigma_px": 2.5, "error_share": 0.1, "views_per_keyframe": 4, "runs": []}
+    out = {
+        "keyframes": len(keys),
+        "sigma_px": 2.5,
+        "error_share": 0.1,
+        "views_per_keyframe": 4,
+        "runs": [],
+    }
     rng = np.random.default_rng(SEED)
     ann, labelled, injected, _, _ = annotate(scene, rig, keys, rng, sigma_px=2.5, error_share=0.1)
     for threshold in thresholds:
@@ -119,6 +130,75 @@ def figure_verify(n_frames: int, thresholds: list[float]) -> dict:
             "untestable_share": float((~tested[labelled]).mean()),
             "annotations": int(labelled.sum()), "injected": int(injected.sum()),
             "seconds": round(time.perf_counter() - t0, 2),
+        })  # fmt: skip
+    return out
+
+
+def _axes_meeting_point(rig) -> np.ndarray:
+    """The point nearest every camera's optical axis (least squares)."""
+    a, b = np.zeros((3, 3)), np.zeros(3)
+    for camera in rig:
+        d = camera.rotation[2]
+        m = np.eye(3) - np.outer(d, d)
+        a += m
+        b += m @ camera.center
+    return np.linalg.solve(a, b)
+
+
+def figure_verify_real(n_frames: int, threshold_mrad: float) -> dict:
+    """The default threshold on the released 4-camera Pose2Sim calibration (f ~ 1675 px):
+    simulated macaque poses moved to where the cameras look, every landmark in frame and
+    not occluded (body model) annotated in all 4 views; noise and errors either fixed in
+    pixels or scaled with the focal length (the animal's image is 2.1 x larger there)."""
+    from inference.dataset.propagation import occluded
+    from inference.geometry import Rig
+
+    rig = Rig.load(REAL_CALIBRATION)
+    scene = simulate_scene(n_frames, seed=SEED)
+    keys = np.arange(0, n_frames, 3)
+    poses = scene.points3d[keys, 0]
+    poses = poses - poses.mean(axis=1, keepdims=True) + _axes_meeting_point(rig)
+    poses[..., 2] += 0.3
+    out = {"calibration": str(REAL_CALIBRATION.name), "focal_px": rig.focal_lengths.round(1).tolist(),
+           "threshold_mrad": threshold_mrad, "threshold_px": (threshold_mrad * rig.focal_lengths / 1000).round(1).tolist(),
+           "runs": []}  # fmt: skip
+    for scaled in (False, True):
+        rng = np.random.default_rng(SEED)
+        frames, cams, points, labelled = [], [], [], []
+        for k in range(len(keys)):
+            for camera in rig:
+                uv = camera.project(poses[k])
+                w, h = camera.size
+                seen = (
+                    ~occluded(camera.center, poses[k])
+                    & (uv[:, 0] >= 0)
+                    & (uv[:, 0] < w)
+                    & (uv[:, 1] >= 0)
+                    & (uv[:, 1] < h)
+                )
+                scale = camera.focal / 787.0 if scaled else 1.0
+                noisy = uv + rng.normal(0, 2.5 * scale, uv.shape)
+                frames.append(k)
+                cams.append(camera.name)
+                points.append(np.where(seen[:, None], noisy, np.nan))
+                labelled.append(seen)
+        points, labelled = np.array(points), np.array(labelled)
+        injected = labelled & (rng.random(labelled.shape) < 0.1)
+        angle = rng.uniform(0, 2 * np.pi, labelled.shape)
+        focal = rig.focal_lengths[rig.indices_of(cams)][:, None]
+        size = rng.uniform(20, 40, labelled.shape) * (focal / 787.0 if scaled else 1.0)
+        points[injected] += (np.stack([np.cos(angle), np.sin(angle)], -1) * size[..., None])[
+            injected
+        ]
+        ver = verify_annotations(
+            Annotations(np.array(frames), tuple(cams), points), rig, threshold_mrad=threshold_mrad
+        )
+        tested = np.isfinite(ver.error_px) | ver.flagged
+        out["runs"].append({
+            "noise_and_errors": "scaled by f/787" if scaled else "fixed px (sigma 2.5, 20-40 px)",
+            "injected_flagged_of_tested": float(ver.flagged[injected & tested].mean()),
+            "clean_flagged_of_tested": float(ver.flagged[labelled & ~injected & tested].mean()),
+            "untestable_share": float((~tested[labelled]).mean()),
         })  # fmt: skip
     return out
 
@@ -148,19 +228,28 @@ def figure_propagate(n_frames: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--figure", default="all", choices=["keyframes", "verify", "propagate", "train", "all"])
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--figure", default="all", choices=["keyframes", "verify", "propagate", "train", "all"]
+    )
     parser.add_argument("--frames", type=int, default=900, help="sequence length (30 fps)")
-    parser.add_argument("--keyframe-frames", type=int, default=600, help="sequence length for keyframes (rendered)")
+    parser.add_argument(
+        "--keyframe-frames", type=int, default=600, help="sequence length for keyframes (rendered)"
+    )
     parser.add_argument("--ratio", type=float, default=0.05)
-    parser.add_argument("--train-steps", type=int, default=0, help="train figure: optimiser steps per run (0: skip)")
+    parser.add_argument(
+        "--train-steps", type=int, default=0, help="train figure: optimiser steps per run (0: skip)"
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     results: dict = {"seed": SEED}
     if args.figure in ("keyframes", "all"):
         results["keyframes"] = figure_keyframes(args.keyframe_frames, args.ratio)
     if args.figure in ("verify", "all"):
-        results["verify"] = figure_verify(args.frames, [DEFAULT_THRESHOLD_MRAD, 12.5, 15.0, 17.5, 20.0])
+        results["verify"] = figure_verify(args.frames, [10.0, DEFAULT_THRESHOLD_MRAD, 15.0, 20.0])
+        results["verify_real_calibration"] = figure_verify_real(args.frames, DEFAULT_THRESHOLD_MRAD)
     if args.figure in ("propagate", "all"):
         results["propagate"] = figure_propagate(args.frames)
     if args.figure in ("train", "all") and args.train_steps > 0:

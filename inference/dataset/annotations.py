@@ -56,7 +56,9 @@ class Annotations:
         frames, cameras, points = [], [], []
         for i, row in enumerate(doc.get("annotations", [])):
             try:
-                pts = np.array([[np.nan if v is None else v for v in p] for p in row["points"]], float)
+                pts = np.array(
+                    [[np.nan if v is None else v for v in p] for p in row["points"]], float
+                )
                 if pts.shape != (MACAQUE.n_landmarks, 2):
                     raise ValueError(f"points must be 13 x 2, got {pts.shape}")
                 frames.append(int(row["frame"]))
@@ -111,7 +113,9 @@ def import_coco(path: Path, task: list[TaskImage]) -> Annotations:
         raise ValueError(f"{path}: no such COCO file") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not JSON ({exc})") from None
-    if not isinstance(doc, dict) or not all(k in doc for k in ("images", "annotations", "categories")):
+    if not isinstance(doc, dict) or not all(
+        k in doc for k in ("images", "annotations", "categories")
+    ):
         raise ValueError(f"{path}: a COCO keypoints file needs images, annotations and categories")
     try:
         names = list(doc["categories"][0]["keypoints"])
@@ -128,19 +132,25 @@ def import_coco(path: Path, task: list[TaskImage]) -> Annotations:
     for i, entry in enumerate(doc["images"]):
         name = PurePosixPath(str(entry.get("file_name", ""))).name
         if name not in by_file:
-            raise ValueError(f"{path}: images[{i}]: file {entry.get('file_name')!r} is not an image of the task")
+            raise ValueError(
+                f"{path}: images[{i}]: file {entry.get('file_name')!r} is not an image of the task"
+            )
         images[entry.get("id")] = by_file[name]
     entries: dict[int, tuple[TaskImage, np.ndarray]] = {}
     for i, ann in enumerate(doc["annotations"]):
         row = f"annotations[{i}]"
         image = images.get(ann.get("image_id"))
         if image is None:
-            raise ValueError(f"{path}: {row}: image_id {ann.get('image_id')!r} is not among the file's images")
+            raise ValueError(
+                f"{path}: {row}: image_id {ann.get('image_id')!r} is not among the file's images"
+            )
         if image.id in entries:
             raise ValueError(f"{path}: {row}: a second annotation of {image.file}")
         values = np.asarray(ann.get("keypoints", []), dtype=np.float64)
         if values.shape != (3 * len(names),):
-            raise ValueError(f"{path}: {row}: keypoints must hold {3 * len(names)} numbers, got {values.size}")
+            raise ValueError(
+                f"{path}: {row}: keypoints must hold {3 * len(names)} numbers, got {values.size}"
+            )
         triples = values.reshape(-1, 3)
         crop_xy = np.full((MACAQUE.n_landmarks, 2), np.nan)
         crop_xy[columns] = triples[:, :2]
@@ -161,8 +171,12 @@ def import_dlc(path: Path, task: list[TaskImage]) -> Annotations:
     except FileNotFoundError:
         raise ValueError(f"{path}: no such DeepLabCut file") from None
     if len(rows) < 3 or rows[0][:1] != ["scorer"]:
-        raise ValueError(f"{path}: not a DeepLabCut CSV (expected header rows scorer, bodyparts, coords)")
-    header = {r[0]: r for r in rows[:4] if r}
+        raise ValueError(
+            f"{path}: not a DeepLabCut CSV (expected header rows scorer, bodyparts, coords)"
+        )
+    header = {
+        r[0]: r for r in rows[:4] if r and r[0] in ("scorer", "individuals", "bodyparts", "coords")
+    }
     if "bodyparts" not in header or "coords" not in header:
         raise ValueError(f"{path}: missing the bodyparts or coords header row")
     parts, coords = header["bodyparts"], header["coords"]
@@ -174,9 +188,11 @@ def import_dlc(path: Path, task: list[TaskImage]) -> Annotations:
                 f"{path}: line 2, column {c + 1}: unknown landmark {parts[c]!r}; expected names of {', '.join(MACAQUE.landmarks)}"
             )
         if coords[c] not in ("x", "y"):
-            raise ValueError(f"{path}: line 3, column {c + 1}: coords must be x or y, got {coords[c]!r}")
+            raise ValueError(
+                f"{path}: line 3, column {c + 1}: coords must be x or y, got {coords[c]!r}"
+            )
         columns.append((c, MACAQUE.index(parts[c]), 0 if coords[c] == "x" else 1))
-    start = len(header) if "individuals" not in header else 4
+    start = len(header)
     by_file = _task_by_file(task)
     entries: dict[int, tuple[TaskImage, np.ndarray]] = {}
     for line, cells in enumerate(rows[start:], start=start + 1):

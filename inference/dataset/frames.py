@@ -42,7 +42,9 @@ class FrameFolder:
         folder = self.root / camera
         if not folder.is_dir():
             raise ValueError(f"no folder for camera {camera!r} in {self.root}")
-        return sorted(int(p.stem) for p in folder.iterdir() if p.suffix in SUFFIXES and p.stem.isdigit())
+        return sorted(
+            int(p.stem) for p in folder.iterdir() if p.suffix in SUFFIXES and p.stem.isdigit()
+        )
 
     def frame(self, camera: str, index: int) -> np.ndarray:
         path = self.path(camera, index)

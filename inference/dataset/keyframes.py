@@ -47,14 +47,16 @@ class CentreTrack:
     n_views: np.ndarray
 
 
-def _check_frames(frames: np.ndarray) -> np.ndarray:
+def _check_frames(frames: np.ndarray, minimum: int = 2) -> np.ndarray:
     frames = np.asarray(frames)
     if frames.ndim not in (3, 4) or frames.dtype != np.uint8:
         raise ValueError(
             f"frames must be (T, H, W) or (T, H, W, 3) uint8, got {frames.shape} {frames.dtype}"
         )
-    if len(frames) < 2:
-        raise ValueError(f"background subtraction needs at least 2 frames, got {len(frames)}")
+    if len(frames) < minimum:
+        raise ValueError(
+            f"background subtraction needs at least {minimum} frames, got {len(frames)}"
+        )
     return frames
 
 
@@ -75,7 +77,7 @@ def foreground_masks(
     most of it becomes background. A 5 x 5 opening removes sensor-noise speckle.
     """
     frames = _check_frames(frames)
-    learn = frames if background is None else _check_frames(np.asarray(background))
+    learn = frames if background is None else _check_frames(np.asarray(background), 1)
     if learn.shape[1:] != frames.shape[1:]:
         raise ValueError(f"background frames are {learn.shape[1:]}, the frames {frames.shape[1:]}")
     subtractor = cv2.createBackgroundSubtractorMOG2(

@@ -21,7 +21,9 @@ from inference.geometry.triangulation import triangulate
 
 # Capsule radii of an 8 kg macaque per MACAQUE edge, edge order (neck-head, head-nose,
 # neck-shoulder, arm, ..., neck-hip trunk, thighs, shins, tail), and its trunk length.
-EDGE_RADII_M = np.array([0.052, 0.042, 0.040, 0.030, 0.040, 0.030, 0.075, 0.042, 0.025, 0.042, 0.025, 0.013])
+EDGE_RADII_M = np.array(
+    [0.052, 0.042, 0.040, 0.030, 0.040, 0.030, 0.075, 0.042, 0.025, 0.042, 0.025, 0.013]
+)
 HEAD_RADIUS_M = 0.040
 REFERENCE_TRUNK_M = 0.30
 OCCLUSION_TOLERANCE_M = 0.01
@@ -54,7 +56,9 @@ class Labels:
                 return cls(d["frames"], tuple(str(c) for c in d["cameras"]), d["points"], d["visible"],
                            d["annotated"], d["points3d"], d["frame_ids"])  # fmt: skip
         except (OSError, KeyError, ValueError) as exc:
-            raise ValueError(f"{path}: not a labels file of 'oms dataset propagate' ({exc})") from None
+            raise ValueError(
+                f"{path}: not a labels file of 'oms dataset propagate' ({exc})"
+            ) from None
 
 
 def body_capsules(points3d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -94,7 +98,9 @@ def occluded(camera_centre: np.ndarray, points3d: np.ndarray) -> np.ndarray:
         t = np.where(ee > 1e-12, (bb * s + ff) / ee, 0.0)
         t = np.clip(t, 0.0, 1.0)
         s = np.where(aa > 1e-12, np.clip((bb * t - cc) / aa, 0.0, 1.0), 0.0)
-    closest = np.linalg.norm(camera_centre + s[..., None] * d1 - (a[..., None, :, :] + t[..., None] * d2), axis=-1)
+    closest = np.linalg.norm(
+        camera_centre + s[..., None] * d1 - (a[..., None, :, :] + t[..., None] * d2), axis=-1
+    )
     length = np.sqrt(aa)
     before = s < 1.0 - (radius[..., None, :] + OCCLUSION_TOLERANCE_M) / np.maximum(length, 1e-9)
     hits = (closest < radius[..., None, :]) & before & ~attached
@@ -116,7 +122,13 @@ def propagate(annotations: Annotations, rig: Rig) -> Labels:
         uv = camera.project(points3d)  # (F, 13, 2)
         depth = camera.world_to_camera(points3d)[..., 2]
         w, h = camera.size
-        inside = (depth > 0) & (uv[..., 0] >= -0.5) & (uv[..., 0] < w - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] < h - 0.5)
+        inside = (
+            (depth > 0)
+            & (uv[..., 0] >= -0.5)
+            & (uv[..., 0] < w - 0.5)
+            & (uv[..., 1] >= -0.5)
+            & (uv[..., 1] < h - 0.5)
+        )
         seen = inside & ~occluded(camera.center, points3d) & np.isfinite(uv[..., 0])
         own = np.isfinite(full[:, v, :, 0])
         label = np.where(own[..., None], full[:, v], uv)

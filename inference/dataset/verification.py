@@ -34,8 +34,8 @@ ACTIONS = ("drop", "keep", "move")
 
 @dataclass(frozen=True)
 class Verification:
-    """Per annotation (N, 13): ``error_px`` leave-one-out reprojection error (NaN: not
-    labelled or untested), ``threshold_px`` the threshold in that camera's pixels,
+    """Per annotation (N, 13): ``error_px`` leave-one-out reprojection error, normalised by
+    the geometry of the other views (see :func:`_loo`; NaN: not labelled or untested), ``threshold_px`` the threshold in that camera's pixels,
     ``flagged``, and ``reprojected`` (N, 13, 2) where the others put the landmark."""
 
     error_px: np.ndarray
@@ -44,8 +44,29 @@ class Verification:
     reprojected: np.ndarray
 
 
+def _jacobians(rig: Rig, points3d: np.ndarray) -> np.ndarray:
+    """(R, ..., 2, 3) pinhole Jacobians of every camera's projection at points (..., 3)
+    (distortion left out: it changes the scale of a residual by a few per cent at most)."""
+    out = np.empty((len(rig), *points3d.shape[:-1], 2, 3))
+    for c, camera in enumerate(rig):
+        local = camera.world_to_camera(points3d)
+        z = local[..., 2:3]
+        fx, fy = camera.matrix[0, 0], camera.matrix[1, 1]
+        du = np.concatenate([np.ones_like(z), np.zeros_like(z), -local[..., :1] / z], -1) * fx
+        dv = np.concatenate([np.zeros_like(z), np.ones_like(z), -local[..., 1:2] / z], -1) * fy
+        out[c] = np.stack([du, dv], axis=-2) / z[..., None] @ camera.rotation
+    return out
+
+
 def _loo(annotations: Annotations, rig: Rig, usable: np.ndarray):
-    """Leave-one-out errors (N, 13) and reprojections (N, 13, 2) over the ``usable`` points."""
+    """Leave-one-out errors (N, 13) and reprojections (N, 13, 2) over the ``usable`` points.
+
+    The error is the residual normalised by the geometry: with annotation noise sigma in
+    every view, the residual's covariance is sigma^2 (I + J_v H^-1 J_v^T), H = sum over
+    the other views of J^T J; the error reported is sqrt(r^T (I + J_v H^-1 J_v^T)^-1 r),
+    the residual in pixels of one annotation's noise. A raw residual would punish a view
+    for a badly conditioned pair of others; this one does not.
+    """
     n = len(annotations.frames)
     view_of = rig.indices_of(list(annotations.cameras))
     frames = np.unique(annotations.frames)
@@ -61,9 +82,19 @@ def _loo(annotations: Annotations, rig: Rig, usable: np.ndarray):
     for v in np.unique(view_of):
         rows = view_of == v
         reprojected[rows] = rig[int(v)].project(result.points3d[rows])
-    present = np.isfinite(variants[..., 0]).sum(axis=1)  # other views of each landmark
-    error = np.linalg.norm(reprojected - points, axis=-1)
-    error[(present < 2) | ~usable] = np.nan
+    others = np.isfinite(variants[..., 0])  # (N, R, 13)
+    jac = _jacobians(rig, np.nan_to_num(result.points3d, nan=0.0))  # (R, N, 13, 2, 3)
+    jac = np.nan_to_num(jac)
+    weights = np.moveaxis(others, 1, 0)[..., None, None]  # (R, N, 13, 1, 1)
+    h = np.sum(np.swapaxes(jac, -1, -2) @ jac * weights, axis=0)  # (N, 13, 3, 3)
+    h += np.eye(3) * 1e-9
+    own = jac[view_of, np.arange(n)]  # (N, 13, 2, 3)
+    cov = np.eye(2) + own @ np.linalg.solve(h, np.swapaxes(own, -1, -2))
+    residual = points - reprojected
+    safe = np.where(np.isfinite(residual), residual, 0.0)
+    d2 = np.einsum("...i,...i->...", safe, np.linalg.solve(cov, safe[..., None])[..., 0])
+    error = np.sqrt(np.maximum(d2, 0.0))
+    error[(others.sum(axis=1) < 2) | ~usable | ~np.isfinite(residual[..., 0])] = np.nan
     return error, reprojected
 
 
@@ -93,34 +124,29 @@ def verify_annotations(
         first = np.unique(keys[over][order], return_index=True)[1]
         flagged[rows[order][first], cols[order][first]] = True
     # a flagged annotation's own score: against the fit of the unflagged rest
-    final_error, final_reproj = _score_flagged(annotations, rig, labelled, flagged, error, reprojected)
+    final_error, final_reproj = _score_flagged(
+        annotations, rig, labelled, flagged, error, reprojected
+    )
     return Verification(final_error, threshold_px, flagged, final_reproj)
 
 
 def _score_flagged(annotations, rig, labelled, flagged, error, reprojected):
-    """Flagged annotations scored against the triangulation of the unflagged views."""
+    """Flagged annotations scored against the triangulation of the unflagged views: each
+    flagged one is added back alone (one pass per round of flags of a landmark)."""
     error, reprojected = error.copy(), reprojected.copy()
-    if not flagged.any():
-        return error, reprojected
     clean = labelled & ~flagged
-    for row, col in zip(*np.nonzero(flagged), strict=True):
-        usable = clean.copy()
-        usable[row, col] = True
-        e, r = _loo_one(annotations, rig, usable, row, col)
-        error[row, col], reprojected[row, col] = e, r
+    remaining = flagged.copy()
+    while remaining.any():
+        # one flagged annotation per (frame, landmark) at a time keeps the others out of its fit
+        keys = annotations.frames[:, None] * MACAQUE.n_landmarks + np.arange(MACAQUE.n_landmarks)
+        rows, cols = np.nonzero(remaining)
+        first = np.unique(keys[rows, cols], return_index=True)[1]
+        batch = np.zeros_like(remaining)
+        batch[rows[first], cols[first]] = True
+        e, r = _loo(annotations, rig, clean | batch)
+        error[batch], reprojected[batch] = e[batch], r[batch]
+        remaining &= ~batch
     return error, reprojected
-
-
-def _loo_one(annotations, rig, usable, row, col):
-    same = np.flatnonzero((annotations.frames == annotations.frames[row]) & usable[:, col])
-    others = [i for i in same if i != row]
-    if len(others) < 2:
-        return np.nan, np.full(2, np.nan)
-    names = [annotations.cameras[i] for i in others]
-    pts = annotations.points[others][:, col : col + 1]
-    result = triangulate(pts, rig, camera_names=names, mode="dlt")
-    r = rig[annotations.cameras[row]].project(result.points3d)[0]
-    return float(np.linalg.norm(r - annotations.points[row, col])), r
 
 
 def write_report(path: Path, annotations: Annotations, verification: Verification) -> int:
@@ -130,7 +156,9 @@ def write_report(path: Path, annotations: Annotations, verification: Verificatio
         out = csv.writer(handle)
         out.writerow(["frame", "camera", "landmark", "x_px", "y_px", "loo_error_px",
                       "threshold_px", "flagged", "reprojected_x_px", "reprojected_y_px"])  # fmt: skip
-        for i, (frame, camera) in enumerate(zip(annotations.frames, annotations.cameras, strict=True)):
+        for i, (frame, camera) in enumerate(
+            zip(annotations.frames, annotations.cameras, strict=True)
+        ):
             for j, name in enumerate(MACAQUE.landmarks):
                 x, y = annotations.points[i, j]
                 if not np.isfinite(x):
@@ -169,8 +197,15 @@ def apply_corrections(
     if not isinstance(corrections, dict) or corrections.get("format") != CORRECTIONS_FORMAT:
         raise ValueError(f"{source}: format must be {CORRECTIONS_FORMAT!r}")
     points = annotations.points.copy()
-    drop = np.zeros(points.shape[:2], dtype=bool) if verification_flags is None else verification_flags.copy()
-    index = {(int(f), c): i for i, (f, c) in enumerate(zip(annotations.frames, annotations.cameras, strict=True))}
+    drop = (
+        np.zeros(points.shape[:2], dtype=bool)
+        if verification_flags is None
+        else verification_flags.copy()
+    )
+    index = {
+        (int(f), c): i
+        for i, (f, c) in enumerate(zip(annotations.frames, annotations.cameras, strict=True))
+    }
     for k, entry in enumerate(corrections.get("corrections", [])):
         where = f"{source}: corrections[{k}]"
         try:

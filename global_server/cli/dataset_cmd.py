@@ -1,0 +1,279 @@
+"""``oms dataset STEP``: training data from few annotations (docs/dataset.md).
+
+keyframes -> propose -> (annotators label the crops) -> import -> verify -> propagate ->
+export; then ``oms model train --data DIR``. Every step reads and writes files, so a
+step can be rerun (after corrections) without redoing the ones before it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+
+import numpy as np
+
+from global_server.cli.errors import CommandError, operator_input
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "dataset",
+        help="training data from few annotations: keyframes, proposals, import, verify, propagate, export",
+        description="Build a pose-model training set from a few annotated views (see docs/dataset.md).",
+    )
+    steps = parser.add_subparsers(dest="dataset_command", metavar="STEP")
+    steps.required = True
+    path = pathlib.Path
+
+    p = steps.add_parser("keyframes", help="pick keyframes where the animal's 3D centre moved most")
+    p.add_argument(
+        "--frames", required=True, type=path, metavar="DIR", help="FRAMES/<camera>/<index>.png"
+    )
+    p.add_argument(
+        "--calibration", required=True, type=path, metavar="TOML", help="the rig's calibration file"
+    )
+    p.add_argument(
+        "--background", type=path, metavar="DIR", help="frames of the empty enclosure, same layout"
+    )
+    p.add_argument("--count", help="number of keyframes")
+    p.add_argument("--ratio", help="keyframes as a share of the frames (0..1]")
+    p.add_argument("--animals", default="1", help="1 or 2")
+    p.add_argument("--fps", default="30", help="frame rate, for speeds in m/s")
+    p.add_argument("--out", required=True, type=path, metavar="JSON")
+    p.set_defaults(func=run_keyframes)
+
+    p = steps.add_parser(
+        "propose", help="write the annotation task: crops of 3-4 views per keyframe"
+    )
+    p.add_argument("--keyframes", required=True, type=path, metavar="JSON")
+    p.add_argument("--frames", required=True, type=path, metavar="DIR")
+    p.add_argument("--calibration", required=True, type=path, metavar="TOML")
+    p.add_argument("--views", default="4", help="views per keyframe (2..cameras)")
+    p.add_argument("--out", required=True, type=path, metavar="DIR")
+    p.set_defaults(func=run_propose)
+
+    p = steps.add_parser(
+        "import", help="COCO keypoints JSON or DeepLabCut CSV back to full-frame pixels"
+    )
+    p.add_argument("--task", required=True, type=path, metavar="DIR")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--coco", type=path, metavar="JSON")
+    source.add_argument("--dlc", type=path, metavar="CSV")
+    p.add_argument("--out", required=True, type=path, metavar="JSON")
+    p.set_defaults(func=run_import)
+
+    p = steps.add_parser(
+        "verify", help="leave-one-out reprojection check; report, overlays, corrections"
+    )
+    p.add_argument("--annotations", required=True, type=path, metavar="JSON")
+    p.add_argument("--calibration", required=True, type=path, metavar="TOML")
+    p.add_argument("--task", type=path, metavar="DIR", help="draw overlays of flagged crops")
+    p.add_argument(
+        "--threshold-mrad", default=None, help="flag threshold as an angle (default 12.5)"
+    )
+    p.add_argument("--out", required=True, type=path, metavar="DIR")
+    p.set_defaults(func=run_verify)
+
+    p = steps.add_parser(
+        "propagate", help="project verified 3D landmarks into every view that sees them"
+    )
+    p.add_argument("--annotations", required=True, type=path, metavar="JSON")
+    p.add_argument("--calibration", required=True, type=path, metavar="TOML")
+    p.add_argument(
+        "--verification", required=True, type=path, metavar="DIR", help="the verify step's folder"
+    )
+    p.add_argument("--out", required=True, type=path, metavar="NPZ")
+    p.set_defaults(func=run_propagate)
+
+    p = steps.add_parser("export", help="crops, labels and visibility in the training-set format")
+    p.add_argument("--labels", required=True, type=path, metavar="NPZ")
+    p.add_argument("--frames", required=True, type=path, metavar="DIR")
+    p.add_argument("--crop-size", default="128", help="crop side in pixels (multiple of 8)")
+    p.add_argument("--no-augment", action="store_true", help="leave out the nine augmentations")
+    p.add_argument("--out", required=True, type=path, metavar="DIR")
+    p.set_defaults(func=run_export)
+
+
+def _number(text: str, option: str, kind=int, minimum=None):
+    try:
+        value = kind(text)
+    except (TypeError, ValueError):
+        raise CommandError(f"{option} must be a number, got {text!r}") from None
+    if minimum is not None and value < minimum:
+        raise CommandError(f"{option} must be >= {minimum}, got {text!r}")
+    return value
+
+
+def _rig(path: pathlib.Path):
+    from inference.geometry.rig import Rig
+
+    if not path.is_file():
+        raise CommandError(f"calibration file {path} does not exist")
+    return Rig.load(path)
+
+
+def _frames(path: pathlib.Path):
+    from inference.dataset.frames import FrameFolder
+
+    with operator_input():
+        return FrameFolder(path)
+
+
+def run_keyframes(args: argparse.Namespace) -> int:
+    from inference.dataset.keyframes import centre_speed, centre_track, select_keyframes
+
+    if (args.count is None) == (args.ratio is None):
+        raise CommandError("give one of --count and --ratio")
+    animals = _number(args.animals, "--animals", int, 1)
+    fps = _number(args.fps, "--fps", float, 1e-3)
+    rig = _rig(args.calibration)
+    folder = _frames(args.frames)
+    background = _frames(args.background) if args.background else None
+    with operator_input():
+        indices = folder.indices(rig.names[0])
+        views = [np.stack([folder.frame(c, i) for i in indices]) for c in rig.names]
+        backs = None
+        if background is not None:
+            backs = [
+                np.stack([background.frame(c, i) for i in background.indices(c)]) for c in rig.names
+            ]
+        track = centre_track(views, rig, backs, n_animals=animals)
+        speed = centre_speed(track.centres, fps)
+        count = None if args.count is None else _number(args.count, "--count", int, 1)
+        ratio = None if args.ratio is None else _number(args.ratio, "--ratio", float)
+        chosen = select_keyframes(speed, count=count, ratio=ratio)
+    doc = {
+        "format": "oms-keyframes", "version": 1, "frames": [indices[k] for k in chosen],
+        "centres": [[None if not np.isfinite(v) else float(v) for v in track.centres[k].mean(axis=0)] for k in chosen],
+        "speed_m_s": [float(speed[k]) for k in chosen],
+        "seen": [[bool(np.isfinite(c).all()) for c in track.centroids[k, :, 0]] for k in chosen],
+        "cameras": rig.names, "sequence_frames": len(indices),
+    }  # fmt: skip
+    args.out.write_text(json.dumps(doc) + "\n")
+    print(f"{len(chosen)} keyframes of {len(indices)} frames -> {args.out}")
+    return 0
+
+
+def _keyframes(path: pathlib.Path) -> dict:
+    try:
+        doc = json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError) as exc:
+        raise CommandError(f"{path}: not a keyframes file ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != "oms-keyframes":
+        raise CommandError(f"{path}: format must be 'oms-keyframes'")
+    return doc
+
+
+def run_propose(args: argparse.Namespace) -> int:
+    from inference.dataset.proposals import write_annotation_task
+
+    doc = _keyframes(args.keyframes)
+    rig = _rig(args.calibration)
+    views = _number(args.views, "--views", int, 2)
+    if doc.get("cameras") != rig.names:
+        raise CommandError(f"{args.keyframes}: its cameras differ from those of {args.calibration}")
+    centres = np.array(
+        [[np.nan if v is None else v for v in c] for c in doc["centres"]], float
+    ).reshape(-1, 3)
+    with operator_input():
+        images = write_annotation_task(args.out, np.array(doc["frames"]), centres, rig, _frames(args.frames),
+                                       n_views=views, seen=np.array(doc["seen"], bool))  # fmt: skip
+    print(f"{len(images)} crops of {len(doc['frames'])} keyframes -> {args.out}")
+    return 0
+
+
+def run_import(args: argparse.Namespace) -> int:
+    from inference.dataset.annotations import import_coco, import_dlc
+    from inference.dataset.proposals import load_task
+
+    with operator_input():
+        task = load_task(args.task)
+        annotations = import_coco(args.coco, task) if args.coco else import_dlc(args.dlc, task)
+    annotations.save(args.out)
+    labelled = int(np.isfinite(annotations.points[..., 0]).sum())
+    print(f"{len(annotations.frames)} images, {labelled} landmarks -> {args.out}")
+    return 0
+
+
+def run_verify(args: argparse.Namespace) -> int:
+    from inference.dataset.annotations import Annotations
+    from inference.dataset.overlays import write_overlays
+    from inference.dataset.proposals import load_task
+    from inference.dataset.verification import (
+        DEFAULT_THRESHOLD_MRAD,
+        corrections_template,
+        verify_annotations,
+        write_report,
+    )
+
+    threshold = DEFAULT_THRESHOLD_MRAD if args.threshold_mrad is None else _number(
+        args.threshold_mrad, "--threshold-mrad", float, 1e-6)  # fmt: skip
+    rig = _rig(args.calibration)
+    with operator_input():
+        annotations = Annotations.load(args.annotations)
+        verification = verify_annotations(annotations, rig, threshold_mrad=threshold)
+        task = load_task(args.task) if args.task else None
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = write_report(args.out / "verification.csv", annotations, verification)
+    np.save(args.out / "flags.npy", verification.flagged)
+    corrections = args.out / "corrections.json"
+    if corrections.exists():
+        print(f"kept the existing {corrections} (delete it to start the corrections afresh)")
+    else:
+        corrections.write_text(
+            json.dumps(corrections_template(annotations, verification), indent=1) + "\n"
+        )
+    drawn = (
+        write_overlays(args.out / "overlays", args.task, task, annotations, verification)
+        if task
+        else 0
+    )
+    print(
+        f"{int(verification.flagged.sum())} of {rows} annotations flagged; report, {drawn} overlays -> {args.out}"
+    )
+    return 0
+
+
+def run_propagate(args: argparse.Namespace) -> int:
+    from inference.dataset.annotations import Annotations
+    from inference.dataset.propagation import amplification, propagate
+    from inference.dataset.verification import apply_corrections, load_corrections
+
+    rig = _rig(args.calibration)
+    flags_path = args.verification / "flags.npy"
+    if not flags_path.is_file():
+        raise CommandError(
+            f"{args.verification}: no flags.npy; run 'oms dataset verify --out {args.verification}' first"
+        )
+    with operator_input():
+        annotations = Annotations.load(args.annotations)
+        flags = np.load(flags_path)
+        if flags.shape != annotations.points.shape[:2]:
+            raise ValueError(
+                f"{flags_path} is of other annotations than {args.annotations}; verify again"
+            )
+        corrections = load_corrections(args.verification / "corrections.json")
+        kept = apply_corrections(
+            annotations, flags, corrections, str(args.verification / "corrections.json")
+        )
+        labels = propagate(kept, rig)
+    labels.save(args.out)
+    print(json.dumps(amplification(labels)))
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from inference.dataset.propagation import Labels
+    from inference.dataset.training_export import write_label_training_set
+
+    size = _number(args.crop_size, "--crop-size", int, 8)
+    with operator_input():
+        labels = Labels.load(args.labels)
+        manifest = write_label_training_set(args.out, labels, _frames(args.frames), crop_size=size,
+                                            augment_crops=not args.no_augment)  # fmt: skip
+    total = sum(s["count"] for s in manifest["shards"])
+    print(
+        f"{total} crops of {size} px -> {args.out} (train with: oms model train --data {args.out})"
+    )
+    return 0
