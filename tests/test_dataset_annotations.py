@@ -127,7 +127,8 @@ def test_coco_errors_name_the_file_and_row(task_dir, tmp_path):
     doc["annotations"][2]["keypoints"][0] = 500.0
     path.write_text(json.dumps(doc))
     with pytest.raises(
-        ValueError, match=f"^{path}: annotations\\[2\\]: nose at \\(500, .*\\) is outside the 96 x 96 crop"
+        ValueError,
+        match=f"^{path}: annotations\\[2\\]: nose at \\(500, .*\\) is outside the 96 x 96 crop",
     ):
         import_coco(path, task)
 
@@ -140,7 +141,9 @@ def test_coco_errors_name_the_file_and_row(task_dir, tmp_path):
     doc = _coco(task, points)
     doc["images"][0]["file_name"] = "other.png"
     path.write_text(json.dumps(doc))
-    with pytest.raises(ValueError, match=f"^{path}: images\\[0\\]: file 'other.png' is not an image of the task$"):
+    with pytest.raises(
+        ValueError, match=f"^{path}: images\\[0\\]: file 'other.png' is not an image of the task$"
+    ):
         import_coco(path, task)
 
 
@@ -151,9 +154,13 @@ def test_dlc_errors_name_the_file_and_line(task_dir, tmp_path):
     with pytest.raises(ValueError, match=f"^{path}: line 2, column 2: unknown landmark 'elbow'"):
         import_dlc(path, task)
     path.write_text("scorer,lab,lab\nbodyparts,nose,nose\ncoords,x,y\nmissing.png,1,2\n")
-    with pytest.raises(ValueError, match=f"^{path}: line 4: image 'missing.png' is not an image of the task$"):
+    with pytest.raises(
+        ValueError, match=f"^{path}: line 4: image 'missing.png' is not an image of the task$"
+    ):
         import_dlc(path, task)
     name = task[0].file.split("/")[-1]
     path.write_text(f"scorer,lab,lab\nbodyparts,nose,nose\ncoords,x,y\n{name},-3,2\n")
-    with pytest.raises(ValueError, match=f"^{path}: line 4: nose at \\(-3, 2\\) is outside the 96 x 96 crop"):
+    with pytest.raises(
+        ValueError, match=f"^{path}: line 4: nose at \\(-3, 2\\) is outside the 96 x 96 crop"
+    ):
         import_dlc(path, task)
