@@ -43,7 +43,7 @@ def test_proposals_spread_views_that_see_the_centre():
     angles = np.degrees(np.arccos(np.clip(directions @ directions.T, -1, 1)))
     assert angles[np.triu_indices(4, 1)].min() > 20
     assert propose_views(centre, rig, n_views=4, seen=np.zeros(8, bool)) == []
-    with pytest.raises(ValueError, match="^n_views must be within 2..8, got 9$"):
+    with pytest.raises(ValueError, match=r"^n_views must be within 2\.\.8, got 9$"):
         propose_views(centre, rig, n_views=9)
 
 
@@ -72,7 +72,6 @@ def _inside(points, size):
 
 
 def test_coco_round_trip_to_full_frame(task_dir, tmp_path):
-    scene, rig, _ = small_studio()
     task = load_task(task_dir)
     points = [_inside(p, 96) for p in _truth_in_crops(task)]
     points[0][3] = np.nan  # unlabelled: visibility flag 0 below

@@ -41,7 +41,7 @@ def test_labels_round_trip(propagated, tmp_path):
     assert again.cameras == labels.cameras
     np.testing.assert_array_equal(again.points, labels.points)
     (tmp_path / "bad.npz").write_bytes(b"nope")
-    with pytest.raises(ValueError, match="bad.npz: not a labels file of 'oms dataset propagate'"):
+    with pytest.raises(ValueError, match=r"bad\.npz: not a labels file of 'oms dataset propagate'"):
         Labels.load(tmp_path / "bad.npz")
 
 
@@ -90,7 +90,7 @@ def test_the_nine_transforms_and_the_flip_swaps_sides():
     _, moved, seen = augment(np.zeros((96, 96), np.uint8), points, np.ones(13, bool), "shift_left")
     assert not seen[moved[:, 0] < -0.5].any() and seen[moved[:, 0] >= 0].all()
     with pytest.raises(
-        ValueError, match="^unknown augmentation 'twist'; expected one of rotate\\+30, rotate-30, "
+        ValueError, match=r"^unknown augmentation 'twist'; expected one of rotate\+30, rotate-30, "
     ):
         augmentation_matrix("twist", 96)
 
@@ -108,5 +108,5 @@ def test_training_set_in_the_model_format(propagated, tmp_path):
     assert len(batch.images) == usable * 10  # each crop and its nine augmentations
     first = batch.visible[0]
     assert first.any() and np.all((batch.points[0][first] >= -0.5) & (batch.points[0][first] < 64))
-    with pytest.raises(ValueError, match="^crop_size must be a multiple of 8 and >= 8, got 60$"):
+    with pytest.raises(ValueError, match=r"^crop_size must be a multiple of 8 and >= 8, got 60$"):
         write_label_training_set(tmp_path / "x", labels, frames, crop_size=60)

@@ -106,7 +106,7 @@ def test_report_and_corrections_are_honoured(case, tmp_path):
     ],
 )
 def test_bad_corrections_are_refused(case, entry, message):
-    rig, annotations, _, _ = case
+    _, annotations, _, _ = case
     entry = {**entry, "camera": annotations.cameras[0]} if entry.get("camera") == "C" else entry
     doc = {"format": "oms-annotation-corrections", "version": 1, "corrections": [entry]}
     with pytest.raises(ValueError, match=message):
@@ -120,10 +120,10 @@ def test_bad_corrections_are_refused(case, entry, message):
 
 def test_bad_inputs_are_refused(case):
     rig, annotations, _, _ = case
-    with pytest.raises(ValueError, match="^threshold_mrad must be > 0, got 0$"):
+    with pytest.raises(ValueError, match=r"^threshold_mrad must be > 0, got 0$"):
         verify_annotations(annotations, rig, threshold_mrad=0)
     other = Annotations(annotations.frames[:1], ("cam_x",), annotations.points[:1])
     with pytest.raises(
-        ValueError, match="^annotations name camera 'cam_x', which the rig does not have$"
+        ValueError, match=r"^annotations name camera 'cam_x', which the rig does not have$"
     ):
         verify_annotations(other, rig)

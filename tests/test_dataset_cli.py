@@ -1,0 +1,125 @@
+"""``oms dataset``: the whole pipeline on rendered frames, through the command line."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from global_server.cli import main
+from inference.dataset.frames import write_frame
+from inference.geometry.skeleton import MACAQUE
+from inference.model.training_set import load_training_set
+from tests.dataset_helpers import small_studio
+
+N_FRAMES = 30
+
+
+@pytest.fixture(scope="module")
+def studio_files(tmp_path_factory):
+    scene, rig, frames = small_studio()
+    root = tmp_path_factory.mktemp("studio")
+    for camera in rig.names:
+        for f in range(N_FRAMES):
+            write_frame(root / "frames" / camera / f"{f:06d}.png", frames.frame(camera, f))
+        write_frame(root / "background" / camera / "000000.png", frames.background(camera))
+    rig.save(root / "calib.toml")
+    return scene, rig, root
+
+
+def _oms(*args) -> int:
+    return main(["dataset", *map(str, args)])
+
+
+def _coco_from_truth(task_dir, scene, rig, rng):
+    """What annotators would return: visible landmarks inside each crop, 2 px noise."""
+    task = json.loads((task_dir / "task.json").read_text())
+    images, annotations = [], []
+    for image in task["images"]:
+        crop, size = image["crop"], image["size"]
+        uv = rig[image["camera"]].project(scene.points3d[image["frame"], 0])
+        xy = (uv + 0.5 - [crop["x0"], crop["y0"]]) * size / crop["side"] - 0.5
+        xy += rng.normal(0, 1.0, xy.shape)
+        inside = np.all((xy >= 0) & (xy < size - 1), axis=1)
+        keypoints = [
+            v for p, ok in zip(xy, inside, strict=True) for v in (*(p if ok else (0, 0)), 2 * ok)
+        ]
+        images.append({"id": image["id"], "file_name": image["file"]})
+        annotations.append({"image_id": image["id"], "keypoints": [float(v) for v in keypoints]})
+    return {"images": images, "annotations": annotations,
+            "categories": [{"name": "macaque", "keypoints": list(MACAQUE.landmarks)}]}  # fmt: skip
+
+
+def test_pipeline_end_to_end(studio_files, tmp_path, capsys):
+    scene, rig, root = studio_files
+    calib, frames = root / "calib.toml", root / "frames"
+    keyframes = tmp_path / "keyframes.json"
+    assert _oms("keyframes", "--frames", frames, "--calibration", calib, "--background",
+                root / "background", "--count", 4, "--out", keyframes) == 0  # fmt: skip
+    doc = json.loads(keyframes.read_text())
+    assert len(doc["frames"]) == 4 and doc["sequence_frames"] == N_FRAMES
+    truth = scene.points3d[doc["frames"], 0].mean(axis=1)
+    assert np.linalg.norm(np.array(doc["centres"]) - truth, axis=1).max() < 0.3
+
+    task = tmp_path / "task"
+    assert _oms("propose", "--keyframes", keyframes, "--frames", frames, "--calibration", calib,
+                "--views", 4, "--out", task) == 0  # fmt: skip
+    coco = tmp_path / "coco.json"
+    coco.write_text(json.dumps(_coco_from_truth(task, scene, rig, np.random.default_rng(0))))
+    annotations = tmp_path / "annotations.json"
+    assert _oms("import", "--task", task, "--coco", coco, "--out", annotations) == 0
+
+    checked = tmp_path / "verify"
+    assert _oms("verify", "--annotations", annotations, "--calibration", calib, "--task", task,
+                "--out", checked) == 0  # fmt: skip
+    assert (checked / "verification.csv").is_file() and (checked / "corrections.json").is_file()
+    labels = tmp_path / "labels.npz"
+    assert _oms("propagate", "--annotations", annotations, "--calibration", calib,
+                "--verification", checked, "--out", labels) == 0  # fmt: skip
+    amplification = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert amplification["image_amplification"] > 1.5  # 4 annotated views of 8
+
+    out = tmp_path / "set"
+    assert (
+        _oms("export", "--labels", labels, "--frames", frames, "--crop-size", 32, "--out", out) == 0
+    )
+    manifest, batch = load_training_set(out)
+    assert manifest["crop_size"] == 32 and len(batch.images) % 10 == 0 and batch.visible.any()
+
+    # the model's training reads it (a two-step run of a tiny pose machine)
+    from inference.model.networks import demo_config
+    from inference.model.train import TrainingRecipe, train
+
+    tiny = dataclasses.replace(demo_config().scaled(0.25, n_stages=2), input_size=32)
+    recipe = TrainingRecipe(steps=2, batch_size=4, checkpoint_every=2, warmup_steps=1)
+    result = train(out, tmp_path / "m.onnx", recipe, config=tiny, progress=False)
+    assert result.steps == 2 and (tmp_path / "m.onnx").is_file()
+
+
+def test_operator_errors_exit_2(studio_files, tmp_path, capsys):
+    _, _, root = studio_files
+    calib, frames = root / "calib.toml", root / "frames"
+    assert (
+        _oms("keyframes", "--frames", frames, "--calibration", calib, "--out", tmp_path / "k.json")
+        == 2
+    )
+    assert "give one of --count and --ratio" in capsys.readouterr().err
+    assert _oms("keyframes", "--frames", tmp_path / "none", "--calibration", calib, "--count", 2,
+                "--out", tmp_path / "k.json") == 2  # fmt: skip
+    assert f"frames folder {tmp_path / 'none'} does not exist" in capsys.readouterr().err
+    assert _oms("keyframes", "--frames", frames, "--calibration", calib, "--count", 99,
+                "--out", tmp_path / "k.json") == 2  # fmt: skip
+    assert "asked for 99 keyframes of a 30-frame sequence" in capsys.readouterr().err
+    (tmp_path / "task").mkdir()
+    (tmp_path / "coco.json").write_text("{}")
+    assert _oms("import", "--task", tmp_path / "task", "--coco", tmp_path / "coco.json",
+                "--out", tmp_path / "a.json") == 2  # fmt: skip
+    assert "no annotation task" in capsys.readouterr().err
+    assert _oms("propagate", "--annotations", tmp_path / "a.json", "--calibration", calib,
+                "--verification", tmp_path, "--out", tmp_path / "l.npz") == 2  # fmt: skip
+    assert "no flags.npy" in capsys.readouterr().err
+    assert _oms("export", "--labels", tmp_path / "l.npz", "--frames", frames, "--crop-size", "x",
+                "--out", tmp_path / "s") == 2  # fmt: skip
+    assert "--crop-size must be a number, got 'x'" in capsys.readouterr().err
