@@ -1,0 +1,95 @@
+"""The training figure of issue 17: a propagated set against the annotated views alone.
+
+Both sets come from the same simulated annotations (4 views per keyframe, sigma 2.5 px at
+full resolution); the propagated one adds every other view of a 62-camera studio where
+the verified 3D landmarks are in frame and not occluded. Each set (with the nine
+augmentations) trains the demo pose machine for the same number of steps; held-out PCK
+comes from ``inference.model.evaluate`` (other seeds, other animal sizes).
+
+Run through ``benchmarks/dataset_bench.py --figure train --train-steps N``. The paper's
+claim needs thousands of steps (hours on a few CPU cores); small N only exercises it.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from pathlib import Path
+
+import numpy as np
+
+from acquisition.studio import StudioRenderer, scene_ground_truth, simulate_scene
+from acquisition.studio.render import scaled_rig
+from inference.dataset.annotations import Annotations
+from inference.dataset.propagation import Labels, propagate
+from inference.dataset.proposals import propose_views
+from inference.dataset.training_export import write_label_training_set
+from inference.dataset.verification import apply_corrections, verify_annotations
+from inference.geometry import studio_rig
+
+DOWNSCALE = 2
+
+
+class _Frames:
+    def __init__(self, scene, rig) -> None:
+        self.scene, self.rig = scene, rig
+        self.renderer = StudioRenderer(rig, noise_seed=3, cache_cameras=62)
+        self.frame = functools.lru_cache(maxsize=None)(self._frame)
+
+    def _frame(self, camera: str, index: int) -> np.ndarray:
+        return self.renderer.render(self.scene, self.rig.index_of(camera), int(index))
+
+
+def _annotated_only(labels: Labels) -> Labels:
+    rows = labels.annotated.any(axis=1)
+    return Labels(labels.frames[rows], tuple(np.array(labels.cameras)[rows]), labels.points[rows],
+                  labels.annotated[rows], labels.annotated[rows], labels.points3d, labels.frame_ids)  # fmt: skip
+
+
+def _mean_pck(report: dict) -> float:
+    values = [v for v in report["pck_strict"].values() if v is not None]
+    return float(np.mean(values))
+
+
+def figure_train(
+    directory: Path, steps: int, seed: int, n_frames: int = 300, every: int = 10
+) -> dict:
+    from inference.model.evaluate import HeldOutSpec, evaluate_model
+    from inference.model.runtime import PoseModel
+    from inference.model.train import TrainingRecipe, train
+
+    scene = simulate_scene(n_frames, seed=seed)
+    rig = scaled_rig(studio_rig(62), DOWNSCALE)
+    rng = np.random.default_rng(seed)
+    gt2d, visible = scene_ground_truth(scene, rig)
+    frames, cams, points = [], [], []
+    for f in range(0, n_frames, every):
+        for name in propose_views(scene.points3d[f, 0].mean(axis=0), rig, n_views=4):
+            v = rig.index_of(name)
+            frames.append(f)
+            cams.append(name)
+            noisy = gt2d[f, v, 0] + rng.normal(0, 2.5 / DOWNSCALE, (13, 2))
+            points.append(np.where(visible[f, v, 0][:, None], noisy, np.nan))
+    annotations = Annotations(np.array(frames), tuple(cams), np.array(points))
+    flags = verify_annotations(annotations, rig).flagged
+    kept = apply_corrections(annotations, flags, {"format": "oms-annotation-corrections"}, "none")
+    labels = propagate(kept, rig)
+    reader = _Frames(scene, rig)
+    out: dict = {"train_steps": steps, "annotated_images": len(frames), "runs": {}}
+    spec = HeldOutSpec(n_sequences=2, frames_per_sequence=6, downscale=DOWNSCALE)
+    for name, subset in (("annotated_only", _annotated_only(labels)), ("propagated", labels)):
+        t0 = time.perf_counter()
+        data = directory / name
+        manifest = write_label_training_set(data, subset, reader, crop_size=128)
+        recipe = TrainingRecipe(
+            steps=steps, seed=seed, checkpoint_every=max(steps, 1), warmup_steps=min(100, steps)
+        )
+        train(data, directory / f"{name}.onnx", recipe, progress=False)
+        report = evaluate_model(PoseModel.load(directory / f"{name}.onnx"), spec)
+        out["runs"][name] = {
+            "crops": sum(s["count"] for s in manifest["shards"]),
+            "held_out_mean_pck_strict": _mean_pck(report),
+            "held_out_median_error_m": report.get("median_error_m"),
+            "seconds": round(time.perf_counter() - t0, 1),
+        }  # fmt: skip
+    return out
