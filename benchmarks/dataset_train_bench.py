@@ -46,15 +46,29 @@ def _annotated_only(labels: Labels) -> Labels:
                   labels.annotated[rows], labels.annotated[rows], labels.points3d, labels.frame_ids)  # fmt: skip
 
 
-def _mean_pck(report: dict) -> float:
-    values = [v for v in report["pck_strict"].values() if v is not None]
-    return float(np.mean(values))
+def _held_out_pck(model, spec) -> tuple[float, float]:
+    """(strict, swap-agnostic) PCK over visible landmarks of the model's held-out views.
+
+    The 2D part of ``inference.model.evaluate`` (its 3D part is left out: 2D is the figure)."""
+    from inference.model.evaluate import detect_held_out, pixel_errors
+
+    rig = scaled_rig(studio_rig(spec.n_cameras), spec.downscale)
+    d = detect_held_out(model, spec, rig)
+    strict, agnostic = pixel_errors(d)
+    limit = spec.pck_fraction * d.diagonal_px[..., None]
+    scores = []
+    for errors in (strict, agnostic):
+        hit = (
+            errors[np.isfinite(errors)] <= np.broadcast_to(limit, errors.shape)[np.isfinite(errors)]
+        )
+        scores.append(float(hit.mean()))
+    return scores[0], scores[1]
 
 
 def figure_train(
     directory: Path, steps: int, seed: int, n_frames: int = 300, every: int = 10
 ) -> dict:
-    from inference.model.evaluate import HeldOutSpec, evaluate_model
+    from inference.model.evaluate import HeldOutSpec
     from inference.model.runtime import PoseModel
     from inference.model.train import TrainingRecipe, train
 
@@ -85,11 +99,11 @@ def figure_train(
             steps=steps, seed=seed, checkpoint_every=max(steps, 1), warmup_steps=min(100, steps)
         )
         train(data, directory / f"{name}.onnx", recipe, progress=False)
-        report = evaluate_model(PoseModel.load(directory / f"{name}.onnx"), spec)
+        strict, agnostic = _held_out_pck(PoseModel.load(directory / f"{name}.onnx"), spec)
         out["runs"][name] = {
             "crops": sum(s["count"] for s in manifest["shards"]),
-            "held_out_mean_pck_strict": _mean_pck(report),
-            "held_out_median_error_m": report.get("median_error_m"),
+            "held_out_pck_strict": strict,
+            "held_out_pck_swap_agnostic": agnostic,
             "seconds": round(time.perf_counter() - t0, 1),
         }  # fmt: skip
     return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 
@@ -52,6 +53,21 @@ def _coco_from_truth(task_dir, scene, rig, rng):
             "categories": [{"name": "macaque", "keypoints": list(MACAQUE.landmarks)}]}  # fmt: skip
 
 
+def _misplace_one(task_dir, doc):
+    """Move one landmark 25 crop pixels in an image whose frame has it in >= 3 others."""
+    task = json.loads((task_dir / "task.json").read_text())["images"]
+    labelled = np.array([a["keypoints"][2::3] for a in doc["annotations"]]) > 0
+    frames = np.array([im["frame"] for im in task])
+    for i, image in enumerate(task):
+        same = frames == image["frame"]
+        for j in np.flatnonzero(labelled[i] & (labelled[same].sum(axis=0) >= 4)):
+            x = doc["annotations"][i]["keypoints"][3 * j]
+            if x + 25 < image["size"] - 1:
+                doc["annotations"][i]["keypoints"][3 * j] = x + 25
+                return image["frame"], image["camera"], MACAQUE.landmarks[j]
+    raise AssertionError("no landmark seen in four views")
+
+
 def test_pipeline_end_to_end(studio_files, tmp_path, capsys):
     scene, rig, root = studio_files
     calib, frames = root / "calib.toml", root / "frames"
@@ -67,14 +83,25 @@ def test_pipeline_end_to_end(studio_files, tmp_path, capsys):
     assert _oms("propose", "--keyframes", keyframes, "--frames", frames, "--calibration", calib,
                 "--views", 4, "--out", task) == 0  # fmt: skip
     coco = tmp_path / "coco.json"
-    coco.write_text(json.dumps(_coco_from_truth(task, scene, rig, np.random.default_rng(0))))
+    doc = _coco_from_truth(task, scene, rig, np.random.default_rng(0))
+    wrong = _misplace_one(task, doc)
+    coco.write_text(json.dumps(doc))
     annotations = tmp_path / "annotations.json"
     assert _oms("import", "--task", task, "--coco", coco, "--out", annotations) == 0
 
     checked = tmp_path / "verify"
     assert _oms("verify", "--annotations", annotations, "--calibration", calib, "--task", task,
                 "--out", checked) == 0  # fmt: skip
-    assert (checked / "verification.csv").is_file() and (checked / "corrections.json").is_file()
+    with (checked / "verification.csv").open() as handle:
+        flagged = {
+            (int(r["frame"]), r["camera"], r["landmark"])
+            for r in csv.DictReader(handle)
+            if r["flagged"] == "1"
+        }
+    assert wrong in flagged
+    assert (checked / "overlays" / f"{wrong[0]:06d}_{wrong[1]}.png").is_file()
+    corrections = json.loads((checked / "corrections.json").read_text())["corrections"]
+    assert {(c["frame"], c["camera"], c["landmark"]) for c in corrections} == flagged
     labels = tmp_path / "labels.npz"
     assert _oms("propagate", "--annotations", annotations, "--calibration", calib,
                 "--verification", checked, "--out", labels) == 0  # fmt: skip
