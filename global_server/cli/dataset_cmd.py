@@ -130,14 +130,19 @@ def run_keyframes(args: argparse.Namespace) -> int:
     rig = _rig(args.calibration)
     folder = _frames(args.frames)
     background = _frames(args.background) if args.background else None
+    from inference.dataset.frames import FrameSequence
+
     with operator_input():
         indices = folder.indices(rig.names[0])
-        views = [np.stack([folder.frame(c, i) for i in indices]) for c in rig.names]
+        for camera in rig.names[1:]:
+            if folder.indices(camera) != indices:
+                raise CommandError(
+                    f"{args.frames}: camera {camera!r} has other frames than {rig.names[0]!r}"
+                )
+        views = [FrameSequence(folder, c, indices) for c in rig.names]
         backs = None
         if background is not None:
-            backs = [
-                np.stack([background.frame(c, i) for i in background.indices(c)]) for c in rig.names
-            ]
+            backs = [FrameSequence(background, c, background.indices(c)) for c in rig.names]
         track = centre_track(views, rig, backs, n_animals=animals)
         speed = centre_speed(track.centres, fps)
         count = None if args.count is None else _number(args.count, "--count", int, 1)

@@ -62,3 +62,16 @@ def write_frame(path: Path, image: np.ndarray) -> None:
     out = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
     if not cv2.imwrite(str(path), out):
         raise OSError(f"could not write {path}")
+
+
+class FrameSequence:
+    """One camera's frames at ``indices`` as a lazy sequence: read when indexed."""
+
+    def __init__(self, reader: FrameReader, camera: str, indices: list[int]) -> None:
+        self.reader, self.camera, self.indices = reader, camera, list(indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return self.reader.frame(self.camera, self.indices[i])

@@ -15,7 +15,7 @@ the triangulator as if the two were a left/right pair of landmarks.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -29,6 +29,7 @@ from inference.geometry.triangulation import triangulate
 # differs per view): the consensus threshold is an angle of a few body radii at 2-3 m.
 CENTRE_THRESHOLD_MRAD = 60.0
 MIN_FOREGROUND_PX = 150
+LEARN_FRAMES = 500  # frames MOG2 learns a background from when given none
 DEFAULT_UNIFORM_SHARE = 0.3
 _TWO_ANIMALS = Skeleton(
     landmarks=("animal_0", "animal_1"), edges=((0, 1),), symmetric_pairs=((0, 1),), root=0,
@@ -47,50 +48,71 @@ class CentreTrack:
     n_views: np.ndarray
 
 
-def _check_frames(frames: np.ndarray, minimum: int = 2) -> np.ndarray:
-    frames = np.asarray(frames)
-    if frames.ndim not in (3, 4) or frames.dtype != np.uint8:
+def _check_frame(frame: np.ndarray, shape: tuple[int, ...] | None, what: str) -> np.ndarray:
+    frame = np.asarray(frame)
+    if (
+        frame.ndim not in (2, 3)
+        or frame.dtype != np.uint8
+        or (frame.ndim == 3 and frame.shape[2] != 3)
+    ):
         raise ValueError(
-            f"frames must be (T, H, W) or (T, H, W, 3) uint8, got {frames.shape} {frames.dtype}"
+            f"{what} must be (H, W) or (H, W, 3) uint8, got {frame.shape} {frame.dtype}"
         )
-    if len(frames) < minimum:
-        raise ValueError(
-            f"background subtraction needs at least {minimum} frames, got {len(frames)}"
-        )
-    return frames
+    if shape is not None and frame.shape != shape:
+        raise ValueError(f"{what} is {frame.shape}, the frames before it {shape}")
+    return frame
 
 
-def foreground_masks(
-    frames: np.ndarray,
-    background: np.ndarray | None = None,
-    *,
-    var_threshold: float = 16.0,
-    seed: int = 0,
-) -> np.ndarray:
-    """(T, H, W) bool foreground of one view's frames (T, H, W[, 3]) uint8.
-
-    MOG2 first learns the background, then classifies every frame against it without
-    learning, so the first frames are judged like the last. It learns from
-    ``background`` (B, H, W[, 3]) frames of the empty enclosure where given (the reliable
-    way); otherwise from the sequence itself, its frames in a shuffled order so the
-    model's history spans the whole sequence: then an animal that stays in one place for
-    most of it becomes background. A 5 x 5 opening removes sensor-noise speckle.
-    """
-    frames = _check_frames(frames)
-    learn = frames if background is None else _check_frames(np.asarray(background), 1)
-    if learn.shape[1:] != frames.shape[1:]:
-        raise ValueError(f"background frames are {learn.shape[1:]}, the frames {frames.shape[1:]}")
+def _learned_subtractor(learn: Sequence[np.ndarray], var_threshold: float, seed: int, shape):
     subtractor = cv2.createBackgroundSubtractorMOG2(
         history=len(learn), varThreshold=float(var_threshold), detectShadows=False
     )
     for i in np.random.default_rng(seed).permutation(len(learn)):
-        subtractor.apply(learn[i])
+        subtractor.apply(_check_frame(learn[int(i)], shape, "a background frame"))
+    return subtractor
+
+
+def foreground(
+    frames: Sequence[np.ndarray],
+    background: Sequence[np.ndarray] | None = None,
+    *,
+    var_threshold: float = 16.0,
+    learn_frames: int = LEARN_FRAMES,
+    seed: int = 0,
+) -> Iterator[np.ndarray]:
+    """The (H, W) bool foreground of each of one view's frames, one at a time.
+
+    ``frames`` is any sequence of (H, W[, 3]) uint8 images (an array, or a lazy reader:
+    only the frames being classified are held). MOG2 first learns the background, then
+    classifies every frame against it without learning, so the first frames are judged
+    like the last. It learns from ``background`` frames of the empty enclosure where given
+    (the reliable way); otherwise from up to ``learn_frames`` frames spread evenly over
+    the sequence, in shuffled order so the model's history spans all of it: then an
+    animal that stays in one place for most of the sequence becomes background. A 5 x 5
+    opening removes sensor-noise speckle.
+    """
+    if len(frames) < 2:
+        raise ValueError(f"background subtraction needs at least 2 frames, got {len(frames)}")
+    shape = _check_frame(frames[0], None, "frame 0").shape
+    if background is None:
+        picks = np.unique(
+            np.linspace(0, len(frames) - 1, min(len(frames), learn_frames)).astype(int)
+        )
+        learn: Sequence[np.ndarray] = [frames[int(i)] for i in picks]
+    else:
+        if len(background) < 1:
+            raise ValueError("background needs at least 1 frame, got 0")
+        learn = background
+    subtractor = _learned_subtractor(learn, var_threshold, seed, shape)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
-    masks = np.empty(frames.shape[:3], dtype=bool)
-    for t, frame in enumerate(frames):
-        fg = subtractor.apply(frame, learningRate=0.0)
-        masks[t] = cv2.morphologyEx(fg, cv2.MORPH_OPEN, kernel) > 0
-    return masks
+    for t in range(len(frames)):
+        fg = subtractor.apply(_check_frame(frames[t], shape, f"frame {t}"), learningRate=0.0)
+        yield cv2.morphologyEx(fg, cv2.MORPH_OPEN, kernel) > 0
+
+
+def foreground_masks(frames: Sequence[np.ndarray], background=None, **kwargs) -> np.ndarray:
+    """(T, H, W) bool: :func:`foreground` of every frame, stacked (short sequences)."""
+    return np.stack(list(foreground(frames, background, **kwargs)))
 
 
 def mask_centroids(mask: np.ndarray, n_animals: int = 1, *, seed: int = 0) -> np.ndarray:
@@ -124,8 +146,8 @@ def centre_track(
 ) -> CentreTrack:
     """The 3D centre of each animal in every frame, from one frame stack per view.
 
-    ``views``: per camera of ``camera_names`` (default: the rig's order) a (T, H, W[, 3])
-    uint8 stack of the same T frames; ``backgrounds`` per camera frames of the empty
+    ``views``: per camera of ``camera_names`` (default: the rig's order) a sequence of the
+    same T frames, (H, W[, 3]) uint8 (arrays or lazy readers; one frame is held at a time); ``backgrounds`` per camera frames of the empty
     enclosure (None: learn the background from the sequence; see :func:`foreground_masks`).
     """
     if n_animals not in (1, 2):
@@ -139,7 +161,7 @@ def centre_track(
             f"{len(views)} frame stacks and {len(backgrounds)} backgrounds for {len(names)} cameras"
         )
     for name, frames, background in zip(names, views, backgrounds, strict=True):
-        masks = foreground_masks(frames, background)
+        masks = foreground(frames, background)
         per_view.append(np.stack([mask_centroids(m, n_animals) for m in masks]))
         if per_view[-1].shape[0] != per_view[0].shape[0]:
             raise ValueError(
