@@ -40,9 +40,18 @@ def main() -> None:
         save_calibration(rig.cameras, calibration)
         rows = [
             ("studio_rig(62)", _median_ms(lambda: studio_rig(62), args.repeats)),
-            ("save_calibration, 62 cameras", _median_ms(lambda: save_calibration(rig.cameras, calibration), args.repeats)),
-            ("load_calibration, 62 cameras", _median_ms(lambda: load_calibration(calibration), args.repeats)),
-            ("load_rig_file, 62 cameras / 6 hosts", _median_ms(lambda: load_rig_file(EXAMPLE_RIG), args.repeats)),
+            (
+                "save_calibration, 62 cameras",
+                _median_ms(lambda: save_calibration(rig.cameras, calibration), args.repeats),
+            ),
+            (
+                "load_calibration, 62 cameras",
+                _median_ms(lambda: load_calibration(calibration), args.repeats),
+            ),
+            (
+                "load_rig_file, 62 cameras / 6 hosts",
+                _median_ms(lambda: load_rig_file(EXAMPLE_RIG), args.repeats),
+            ),
         ]
     width = max(len(name) for name, _ in rows)
     print(f"{'operation':<{width}}  median ms ({args.repeats} repeats)")

@@ -60,8 +60,15 @@ def specs(n: int) -> list[FakeCameraSpec]:
 
 
 def free_run(rate_hz: float) -> CameraSettings:
-    return CameraSettings(width=WIDTH, height=HEIGHT, exposure_us=1000.0, trigger_mode=TriggerMode.OFF,
-                          frame_rate_hz=rate_hz, n_buffers=N_BUFFERS, packet_size=PACKET_SIZE)
+    return CameraSettings(
+        width=WIDTH,
+        height=HEIGHT,
+        exposure_us=1000.0,
+        trigger_mode=TriggerMode.OFF,
+        frame_rate_hz=rate_hz,
+        n_buffers=N_BUFFERS,
+        packet_size=PACKET_SIZE,
+    )
 
 
 @dataclass
@@ -87,7 +94,9 @@ def cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def measure(loops: list[Callable[[threading.Event, Tally], None]], seconds: float) -> tuple[list[Tally], float, float]:
+def measure(
+    loops: list[Callable[[threading.Event, Tally], None]], seconds: float
+) -> tuple[list[Tally], float, float]:
     """Run one grab thread per camera; count only the window after a 0.5 s warm-up."""
     stop = threading.Event()
     tallies = [Tally() for _ in loops]
@@ -122,7 +131,9 @@ class _Forward:
         self.current[self.index].add(frame_id, complete)
 
 
-def bare_loops(fakes: list[FakeCameraProcess], rate_hz: float) -> tuple[list[Callable], Callable[[], None]]:
+def bare_loops(
+    fakes: list[FakeCameraProcess], rate_hz: float
+) -> tuple[list[Callable], Callable[[], None]]:
     cameras, streams = [], []
     for fake in fakes:
         camera = Aravis.Camera.new(fake.spec.address)
@@ -151,6 +162,7 @@ def bare_loops(fakes: list[FakeCameraProcess], rate_hz: float) -> tuple[list[Cal
                 buffer.get_timestamp()
                 tally.add(buffer.get_frame_id(), buffer.get_status() == Aravis.BufferStatus.SUCCESS)
                 stream.push_buffer(buffer)
+
         return loop
 
     def close() -> None:
@@ -162,7 +174,9 @@ def bare_loops(fakes: list[FakeCameraProcess], rate_hz: float) -> tuple[list[Cal
     return [loop_for(s) for s in streams], close
 
 
-def grab_loops(fakes: list[FakeCameraProcess], rate_hz: float) -> tuple[list[Callable], Callable[[], None]]:
+def grab_loops(
+    fakes: list[FakeCameraProcess], rate_hz: float
+) -> tuple[list[Callable], Callable[[], None]]:
     backend = AravisBackend(packet_socket=PACKET_SOCKET["use"], interfaces=("GigEVision",))
     backend.discover()
     cameras: list[AravisCamera] = []
@@ -180,6 +194,7 @@ def grab_loops(fakes: list[FakeCameraProcess], rate_hz: float) -> tuple[list[Cal
                     continue
                 with frame:
                     tally.add(frame.frame_id, frame.status is FrameStatus.COMPLETE)
+
         return loop
 
     def close() -> None:
@@ -189,7 +204,9 @@ def grab_loops(fakes: list[FakeCameraProcess], rate_hz: float) -> tuple[list[Cal
     return [loop_for(c) for c in cameras], close
 
 
-def run_path(path: str, fakes: list[FakeCameraProcess], rate_hz: float, seconds: float) -> tuple[float, int, int, float]:
+def run_path(
+    path: str, fakes: list[FakeCameraProcess], rate_hz: float, seconds: float
+) -> tuple[float, int, int, float]:
     """(frames/s received in all, frames lost, frames incomplete, % of a core per camera)."""
     loops, close = (bare_loops if path == "bare" else grab_loops)(fakes, rate_hz)
     try:
@@ -197,20 +214,29 @@ def run_path(path: str, fakes: list[FakeCameraProcess], rate_hz: float, seconds:
     finally:
         close()
     frames = sum(t.frames for t in tallies)
-    return (frames / wall, sum(t.lost for t in tallies), sum(t.incomplete for t in tallies),
-            100.0 * cpu / wall / len(fakes))
+    return (
+        frames / wall,
+        sum(t.lost for t in tallies),
+        sum(t.incomplete for t in tallies),
+        100.0 * cpu / wall / len(fakes),
+    )
 
 
-def interleaved(fakes: list[FakeCameraProcess], rate_hz: float, seconds: float, repeats: int
-                ) -> dict[str, tuple[float, int, int, float]]:
+def interleaved(
+    fakes: list[FakeCameraProcess], rate_hz: float, seconds: float, repeats: int
+) -> dict[str, tuple[float, int, int, float]]:
     """bare, grab, bare, grab...: machine load drifts; alternating shares it out."""
     runs: dict[str, list[tuple[float, int, int, float]]] = {"bare": [], "grab": []}
     for _ in range(repeats):
         for path in runs:
             runs[path].append(run_path(path, fakes, rate_hz, seconds))
     return {
-        path: (statistics.mean(r[0] for r in rs), sum(r[1] for r in rs), sum(r[2] for r in rs),
-               statistics.mean(r[3] for r in rs))
+        path: (
+            statistics.mean(r[0] for r in rs),
+            sum(r[1] for r in rs),
+            sum(r[2] for r in rs),
+            statistics.mean(r[3] for r in rs),
+        )
         for path, rs in runs.items()
     }
 
@@ -261,7 +287,9 @@ def arm_all(cameras: list[AravisCamera], fakes: list[FakeCameraProcess], pulse_h
             frame.release()
 
 
-def trigger_skew_ms(n_cameras: int, pulse_hz: float, pulses: int) -> tuple[list[float], list[float], int, int]:
+def trigger_skew_ms(
+    n_cameras: int, pulse_hz: float, pulses: int
+) -> tuple[list[float], list[float], int, int]:
     """Frames matched to the pulse whose time is nearest their device timestamp.
 
     Returns per-pulse skew (max - min device timestamp among the cameras that exposed on
@@ -273,8 +301,9 @@ def trigger_skew_ms(n_cameras: int, pulse_hz: float, pulses: int) -> tuple[list[
     backend.discover()
     cameras = []
     try:
-        settings = CameraSettings(width=640, height=512, exposure_us=1000.0, n_buffers=N_BUFFERS,
-                                  packet_size=PACKET_SIZE)
+        settings = CameraSettings(
+            width=640, height=512, exposure_us=1000.0, n_buffers=N_BUFFERS, packet_size=PACKET_SIZE
+        )
         for fake in fakes:
             camera = backend.open(fake.spec.serial)
             camera.configure(settings)
@@ -320,17 +349,29 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=4.0, help="measuring window per run")
     parser.add_argument("--rate-hz", type=float, default=30.0)
     parser.add_argument("--counts", type=int, nargs="+", default=[1, 2, 4, 8])
-    parser.add_argument("--sweep", type=float, nargs="*", default=[60.0, 120.0], help="extra rates, grab path")
-    parser.add_argument("--repeats", type=int, default=2, help="bare/grab alternations at --rate-hz")
-    parser.add_argument("--no-packet-socket", action="store_true", help="receive through UDP sockets")
-    parser.add_argument("--skip-extras", action="store_true", help="no disconnect and trigger-skew runs")
+    parser.add_argument(
+        "--sweep", type=float, nargs="*", default=[60.0, 120.0], help="extra rates, grab path"
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=2, help="bare/grab alternations at --rate-hz"
+    )
+    parser.add_argument(
+        "--no-packet-socket", action="store_true", help="receive through UDP sockets"
+    )
+    parser.add_argument(
+        "--skip-extras", action="store_true", help="no disconnect and trigger-skew runs"
+    )
     args = parser.parse_args()
     PACKET_SOCKET["use"] = not args.no_packet_socket
 
     receive = "packet socket where permitted" if PACKET_SOCKET["use"] else "UDP sockets"
-    print(f"1280x1024 Mono8, {PACKET_SIZE}-byte packets, {N_BUFFERS} buffers, {receive}, {args.seconds:g} s windows, "
-          f"bare/grab alternated x{args.repeats} (lost and incomplete summed over them)")
-    print(f"{'cams':>4} {'rate':>6} {'path':>5} {'fps all':>8} {'lost':>5} {'incompl':>7} {'CPU/cam %':>9} {'grab/bare':>9}")
+    print(
+        f"1280x1024 Mono8, {PACKET_SIZE}-byte packets, {N_BUFFERS} buffers, {receive}, {args.seconds:g} s windows, "
+        f"bare/grab alternated x{args.repeats} (lost and incomplete summed over them)"
+    )
+    print(
+        f"{'cams':>4} {'rate':>6} {'path':>5} {'fps all':>8} {'lost':>5} {'incompl':>7} {'CPU/cam %':>9} {'grab/bare':>9}"
+    )
     for n in args.counts:
         fakes = start_fleet(specs(n))
         try:
@@ -343,13 +384,17 @@ def main() -> None:
         for key, (fps, lost, incomplete, cpu) in results.items():
             path, _, rate = key.partition("@")
             ratio = f"{cpu / bare_cpu:.2f}" if path == "grab" and not rate and bare_cpu > 0 else ""
-            print(f"{n:>4} {float(rate or args.rate_hz):>6g} {path:>5} {fps:>8.1f} {lost:>5} {incomplete:>7} "
-                  f"{cpu:>9.2f} {ratio:>9}")
+            print(
+                f"{n:>4} {float(rate or args.rate_hz):>6g} {path:>5} {fps:>8.1f} {lost:>5} {incomplete:>7} "
+                f"{cpu:>9.2f} {ratio:>9}"
+            )
 
     if args.skip_extras:
         return
     lost_after = disconnect_times(3)
-    print(f"disconnect raised as DeviceLost after: {', '.join(f'{t * 1000:.0f} ms' for t in lost_after)}")
+    print(
+        f"disconnect raised as DeviceLost after: {', '.join(f'{t * 1000:.0f} ms' for t in lost_after)}"
+    )
     skews, delays, missed, bad = trigger_skew_ms(4, 30.0, 90)
     print(
         f"4 cameras triggered on Line0 at 30 Hz, 90 pulses: {bad} lost/incomplete frames, "

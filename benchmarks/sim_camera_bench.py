@@ -116,7 +116,9 @@ def realtime_pull(n_cameras: int, rate_hz: float, seconds: float) -> tuple[float
                 frames += 1
     elapsed = time.perf_counter() - start
     bus.wait_until_stopped(5.0)
-    lost = sum(c.device_counters().lost_no_buffer + c.device_counters().missed_pulses for c in cameras)
+    lost = sum(
+        c.device_counters().lost_no_buffer + c.device_counters().missed_pulses for c in cameras
+    )
     _close(cameras, bus)
     return frames / elapsed, frames, lost
 

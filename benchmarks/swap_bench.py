@@ -21,7 +21,9 @@ SEED = 2020
 PAIRED = np.array(sorted({j for pair in MACAQUE.symmetric_pairs for j in pair}))
 
 
-def median_mm(points3d: np.ndarray, truth: np.ndarray, landmarks: np.ndarray | None = None) -> float:
+def median_mm(
+    points3d: np.ndarray, truth: np.ndarray, landmarks: np.ndarray | None = None
+) -> float:
     errors = np.linalg.norm(points3d - truth, axis=-1)
     if landmarks is not None:
         errors = errors[:, landmarks]
@@ -42,11 +44,16 @@ def main() -> None:
         "30 % swapped, resolution off": (swapped, False),
     }
     print(f"seed {SEED}, {args.frames} frames, {args.views} views, 2 px noise")
-    print(f"{'case':32s} {'all mm':>8s} {'paired mm':>10s} {'ratio all':>10s} {'ratio paired':>13s}")
+    print(
+        f"{'case':32s} {'all mm':>8s} {'paired mm':>10s} {'ratio all':>10s} {'ratio paired':>13s}"
+    )
     reference: tuple[float, float] | None = None
     for name, (data, resolve) in cases.items():
         result = triangulate(data.points2d, rig, skeleton=MACAQUE if resolve else None)
-        errors = (median_mm(result.points3d, data.points3d), median_mm(result.points3d, data.points3d, PAIRED))
+        errors = (
+            median_mm(result.points3d, data.points3d),
+            median_mm(result.points3d, data.points3d, PAIRED),
+        )
         reference = reference or errors
         print(
             f"{name:32s} {errors[0]:8.2f} {errors[1]:10.2f} "

@@ -37,7 +37,9 @@ NOISE_PX = 2.0
 OUTLIER_FRACTION = 0.2
 REPO = pathlib.Path(__file__).resolve().parents[1]
 # The benchmark environment (README): .venv-bench beside the repo, or OMS_BENCH_PYTHON.
-BENCH_PYTHON = pathlib.Path(os.environ.get("OMS_BENCH_PYTHON", REPO / ".venv-bench" / "bin" / "python"))
+BENCH_PYTHON = pathlib.Path(
+    os.environ.get("OMS_BENCH_PYTHON", REPO / ".venv-bench" / "bin" / "python")
+)
 
 # Runs inside .venv-bench: aniposelib on the npz the bench wrote; prints a JSON line.
 BASELINE_SCRIPT = textwrap.dedent(

@@ -40,58 +40,92 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ratio", help="keyframes as a share of the frames (0..1]")
     p.add_argument("--animals", default="1", help="1 or 2")
     p.add_argument("--fps", default="30", help="frame rate, for speeds in m/s")
-    p.add_argument("--out", required=True, type=path, metavar="JSON")
+    p.add_argument(
+        "--out", required=True, type=path, metavar="JSON", help="keyframes file to write"
+    )
     p.set_defaults(func=run_keyframes)
 
     p = steps.add_parser(
         "propose", help="write the annotation task: crops of 3-4 views per keyframe"
     )
-    p.add_argument("--keyframes", required=True, type=path, metavar="JSON")
-    p.add_argument("--frames", required=True, type=path, metavar="DIR")
-    p.add_argument("--calibration", required=True, type=path, metavar="TOML")
+    p.add_argument(
+        "--keyframes", required=True, type=path, metavar="JSON", help="from the keyframes step"
+    )
+    p.add_argument(
+        "--frames", required=True, type=path, metavar="DIR", help="FRAMES/<camera>/<index>.png"
+    )
+    p.add_argument(
+        "--calibration", required=True, type=path, metavar="TOML", help="the rig's calibration file"
+    )
     p.add_argument("--views", default="4", help="views per keyframe (2..cameras)")
-    p.add_argument("--out", required=True, type=path, metavar="DIR")
+    p.add_argument(
+        "--out", required=True, type=path, metavar="DIR", help="task folder: task.json, images/"
+    )
     p.set_defaults(func=run_propose)
 
     p = steps.add_parser(
         "import", help="COCO keypoints JSON or DeepLabCut CSV back to full-frame pixels"
     )
-    p.add_argument("--task", required=True, type=path, metavar="DIR")
+    p.add_argument(
+        "--task", required=True, type=path, metavar="DIR", help="the annotation task folder"
+    )
     source = p.add_mutually_exclusive_group(required=True)
-    source.add_argument("--coco", type=path, metavar="JSON")
-    source.add_argument("--dlc", type=path, metavar="CSV")
-    p.add_argument("--out", required=True, type=path, metavar="JSON")
+    source.add_argument("--coco", type=path, metavar="JSON", help="COCO keypoints file")
+    source.add_argument("--dlc", type=path, metavar="CSV", help="DeepLabCut CollectedData CSV")
+    p.add_argument(
+        "--out", required=True, type=path, metavar="JSON", help="annotations file to write"
+    )
     p.set_defaults(func=run_import)
 
     p = steps.add_parser(
         "verify", help="leave-one-out reprojection check; report, overlays, corrections"
     )
-    p.add_argument("--annotations", required=True, type=path, metavar="JSON")
-    p.add_argument("--calibration", required=True, type=path, metavar="TOML")
+    p.add_argument(
+        "--annotations", required=True, type=path, metavar="JSON", help="from the import step"
+    )
+    p.add_argument(
+        "--calibration", required=True, type=path, metavar="TOML", help="the rig's calibration file"
+    )
     p.add_argument("--task", type=path, metavar="DIR", help="draw overlays of flagged crops")
     p.add_argument(
-        "--threshold-mrad", default=None, help="flag threshold as an angle (default 12.5)"
+        "--threshold-mrad",
+        default=None,
+        help="flag threshold, milliradians (pixels at f = 1000 px; default 12.5)",
     )
-    p.add_argument("--out", required=True, type=path, metavar="DIR")
+    p.add_argument(
+        "--out",
+        required=True,
+        type=path,
+        metavar="DIR",
+        help="report folder (csv, overlays, corrections)",
+    )
     p.set_defaults(func=run_verify)
 
     p = steps.add_parser(
         "propagate", help="project verified 3D landmarks into every view that sees them"
     )
-    p.add_argument("--annotations", required=True, type=path, metavar="JSON")
-    p.add_argument("--calibration", required=True, type=path, metavar="TOML")
+    p.add_argument(
+        "--annotations", required=True, type=path, metavar="JSON", help="from the import step"
+    )
+    p.add_argument(
+        "--calibration", required=True, type=path, metavar="TOML", help="the rig's calibration file"
+    )
     p.add_argument(
         "--verification", required=True, type=path, metavar="DIR", help="the verify step's folder"
     )
-    p.add_argument("--out", required=True, type=path, metavar="NPZ")
+    p.add_argument("--out", required=True, type=path, metavar="NPZ", help="labels file to write")
     p.set_defaults(func=run_propagate)
 
     p = steps.add_parser("export", help="crops, labels and visibility in the training-set format")
-    p.add_argument("--labels", required=True, type=path, metavar="NPZ")
-    p.add_argument("--frames", required=True, type=path, metavar="DIR")
+    p.add_argument(
+        "--labels", required=True, type=path, metavar="NPZ", help="from the propagate step"
+    )
+    p.add_argument(
+        "--frames", required=True, type=path, metavar="DIR", help="FRAMES/<camera>/<index>.png"
+    )
     p.add_argument("--crop-size", default="128", help="crop side in pixels (multiple of 8)")
     p.add_argument("--no-augment", action="store_true", help="leave out the nine augmentations")
-    p.add_argument("--out", required=True, type=path, metavar="DIR")
+    p.add_argument("--out", required=True, type=path, metavar="DIR", help="training set folder")
     p.set_defaults(func=run_export)
 
 
