@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 
 import numpy as np
@@ -115,14 +114,16 @@ def test_pipeline_end_to_end(studio_files, tmp_path, capsys):
     manifest, batch = load_training_set(out)
     assert manifest["crop_size"] == 32 and len(batch.images) % 10 == 0 and batch.visible.any()
 
-    # the model's training reads it (a two-step run of a tiny pose machine)
-    from inference.model.networks import demo_config
-    from inference.model.train import TrainingRecipe, train
-
-    tiny = dataclasses.replace(demo_config().scaled(0.25, n_stages=2), input_size=32)
-    recipe = TrainingRecipe(steps=2, batch_size=4, checkpoint_every=2, warmup_steps=1)
-    result = train(out, tmp_path / "m.onnx", recipe, config=tiny, progress=False)
-    assert result.steps == 2 and (tmp_path / "m.onnx").is_file()
+    # the model's training reads it: one step of `oms model train --data`
+    model = tmp_path / "m.onnx"
+    assert (
+        main(["model", "train", "--data", str(out), "--out", str(model), "--steps", "1", "--quiet"])
+        == 0
+    )
+    assert (
+        model.is_file()
+        and json.loads((tmp_path / "m.onnx.training.json").read_text())["steps"] == 1
+    )
 
 
 def test_operator_errors_exit_2(studio_files, tmp_path, capsys):
