@@ -128,6 +128,8 @@ def figure_verify(n_frames: int, thresholds: list[float]) -> dict:
             "injected_flagged_of_all": float(ver.flagged[injected].mean()),
             "clean_flagged_of_all": float(ver.flagged[labelled & ~injected].mean()),
             "untestable_share": float((~tested[labelled]).mean()),
+            "untestable_injected_in_disagreeing_pair": float(ver.pair_disagrees[injected & ~tested].mean()),
+            "untestable_clean_in_disagreeing_pair": float(ver.pair_disagrees[labelled & ~injected & ~tested].mean()),
             "annotations": int(labelled.sum()), "injected": int(injected.sum()),
             "seconds": round(time.perf_counter() - t0, 2),
         })  # fmt: skip

@@ -430,10 +430,13 @@ class CameraContract:
         try:
             with produce_frames(), camera.fetch(FETCH_TIMEOUT_S) as frame:
                 assert frame.pixels.shape == expected_shape(settings)
-            with pytest.raises(FrameReleased, match=(
-                rf"^camera {frame.camera_id}: frame {frame.frame_id} was released \(its buffer "
-                r"went back to the driver\); copy pixels inside the with block to keep them$"
-            )):
+            with pytest.raises(
+                FrameReleased,
+                match=(
+                    rf"^camera {frame.camera_id}: frame {frame.frame_id} was released \(its buffer "
+                    r"went back to the driver\); copy pixels inside the with block to keep them$"
+                ),
+            ):
                 frame.pixels  # noqa: B018 - the read itself must fail
             assert frame.released and frame.frame_id >= 0  # metadata stays readable
         finally:

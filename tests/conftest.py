@@ -48,7 +48,9 @@ _environment_skips: list[str] = []
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
     if report.skipped and os.environ.get("OMS_REQUIRE_TRANSPORTS") == "1":
-        reason = str(report.longrepr[-1]) if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        reason = (
+            str(report.longrepr[-1]) if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        )
         if not any(marker in reason for marker in INTRINSIC_SKIPS):
             _environment_skips.append(f"{report.nodeid}: {reason}")
 

@@ -18,7 +18,8 @@ from camera_contract import CameraContract
 
 pytest.importorskip("gi", reason="PyGObject is not installed")
 aravis_backend = pytest.importorskip(
-    "acquisition.cameras.aravis_backend", reason="Aravis 0.8 typelib (gir1.2-aravis-0.8) is absent",
+    "acquisition.cameras.aravis_backend",
+    reason="Aravis 0.8 typelib (gir1.2-aravis-0.8) is absent",
     exc_type=ImportError,
 )
 psutil = pytest.importorskip("psutil")
@@ -49,8 +50,13 @@ PULSE_HZ = 50.0
 GIGE_ONLY = ("GigEVision",)
 # exposure 10 ms and gain 0: the fake camera's ramp is then exactly (x + y + id) mod 255
 TRIGGERED = CameraSettings(
-    width=320, height=240, pixel_format=PixelFormat.MONO8, exposure_us=10000.0,
-    trigger_mode=TriggerMode.ON, trigger_source=TriggerSource.LINE0, n_buffers=32,
+    width=320,
+    height=240,
+    pixel_format=PixelFormat.MONO8,
+    exposure_us=10000.0,
+    trigger_mode=TriggerMode.ON,
+    trigger_source=TriggerSource.LINE0,
+    n_buffers=32,
     packet_size=8192,
 )
 
@@ -71,8 +77,11 @@ if missing_loopback_addresses():
 @pytest.fixture(scope="module", autouse=True)
 def no_fake_camera_left() -> Iterator[None]:
     yield  # set up first, torn down last: after every fake camera fixture
-    children = [p for p in psutil.Process().children(recursive=True)
-                if "acquisition.cameras.aravis_fake" in " ".join(p.cmdline())]
+    children = [
+        p
+        for p in psutil.Process().children(recursive=True)
+        if "acquisition.cameras.aravis_fake" in " ".join(p.cmdline())
+    ]
     assert children == [], f"fake camera processes left behind: {[c.pid for c in children]}"
 
 
@@ -109,7 +118,9 @@ def one_fake(fake_host: list[FakeCameraProcess]) -> FakeCameraProcess:
 @pytest.fixture(scope="module")
 def shared_backend() -> aravis_backend.AravisBackend:
     # GigE only: USB3 Vision discovery would start libusb's event thread for the process
-    return aravis_backend.AravisBackend(interfaces=GIGE_ONLY)  # keeps its discovery: opening is fast
+    return aravis_backend.AravisBackend(
+        interfaces=GIGE_ONLY
+    )  # keeps its discovery: opening is fast
 
 
 class TestAravisContract(CameraContract):
@@ -190,13 +201,19 @@ def test_four_triggered_cameras_stream_together_without_loss(
         stop_fleet(fakes)
 
 
-def test_frame_ids_wrap_from_65535_to_1_without_loss(shared_backend: aravis_backend.AravisBackend) -> None:
+def test_frame_ids_wrap_from_65535_to_1_without_loss(
+    shared_backend: aravis_backend.AravisBackend,
+) -> None:
     fresh = FakeCameraProcess(spec(1))  # its ids start at 65401 (they persist across acquisitions)
     fresh.start()
     camera = shared_backend.open(fresh.spec.serial)
     try:
         fast = dataclasses.replace(
-            TRIGGERED, width=64, height=48, trigger_mode=TriggerMode.OFF, frame_rate_hz=300.0,
+            TRIGGERED,
+            width=64,
+            height=48,
+            trigger_mode=TriggerMode.OFF,
+            frame_rate_hz=300.0,
             n_buffers=128,
         )
         camera.configure(fast)
@@ -247,7 +264,10 @@ def test_a_replugged_camera_is_still_reported_lost_and_stop_close_still_work(
     camera.configure(TRIGGERED)
     camera.start()
     one_fake.kill()
-    with pytest.raises(DeviceLost, match=r"^camera OMS-FAKE-0 at 127\.0\.0\.2 is lost: no frame and no answer to 2 GVCP reads$"):
+    with pytest.raises(
+        DeviceLost,
+        match=r"^camera OMS-FAKE-0 at 127\.0\.0\.2 is lost: no frame and no answer to 2 GVCP reads$",
+    ):
         for _ in range(100):
             camera.try_fetch(0.1)
     # the camera comes back (power cycled): it answers, but the session's control is gone
@@ -270,10 +290,13 @@ def test_a_rebooted_camera_that_answers_again_is_lost(
         one_fake.kill()
         fake_host[0] = FakeCameraProcess(one_fake.spec)
         fake_host[0].start()  # back within a probe interval: only the control check sees it
-        with pytest.raises(DeviceLost, match=(
-            r"^camera OMS-FAKE-0 at 127\.0\.0\.2 is lost: the device answers but no longer "
-            r"has us in control \(rebooted\?\)$"
-        )):
+        with pytest.raises(
+            DeviceLost,
+            match=(
+                r"^camera OMS-FAKE-0 at 127\.0\.0\.2 is lost: the device answers but no longer "
+                r"has us in control \(rebooted\?\)$"
+            ),
+        ):
             for _ in range(100):
                 camera.try_fetch(0.1)
     finally:
@@ -285,14 +308,18 @@ def test_packet_size_off_the_device_increment_is_refused(
 ) -> None:
     camera = shared_backend.open(one_fake.spec.serial)
     try:
-        bad = dataclasses.replace(TRIGGERED, packet_size=9001, pixel_format=PixelFormat.MONO12P,
-                                  gain_db=11.0)
-        with pytest.raises(ConfigurationRefused, match=(
-            r"^camera OMS-FAKE-0 refused the configuration \(nothing written\): "
-            r"PixelFormat 'Mono12p' is not offered \(offered: BayerBG8, BayerGB8, BayerGR8, "
-            r"BayerRG8, Mono8, RGB8, Mono16\); Gain 11 dB is out of range 0\.\.10 dB; "
-            r"GevSCPSPacketSize 9001 is not 220 plus a multiple of 4$"
-        )):
+        bad = dataclasses.replace(
+            TRIGGERED, packet_size=9001, pixel_format=PixelFormat.MONO12P, gain_db=11.0
+        )
+        with pytest.raises(
+            ConfigurationRefused,
+            match=(
+                r"^camera OMS-FAKE-0 refused the configuration \(nothing written\): "
+                r"PixelFormat 'Mono12p' is not offered \(offered: BayerBG8, BayerGB8, BayerGR8, "
+                r"BayerRG8, Mono8, RGB8, Mono16\); Gain 11 dB is out of range 0\.\.10 dB; "
+                r"GevSCPSPacketSize 9001 is not 220 plus a multiple of 4$"
+            ),
+        ):
             camera.configure(bad)
     finally:
         camera.close()
@@ -315,18 +342,22 @@ def test_line1_is_accepted_but_never_pulsed(
 def test_a_fake_camera_that_cannot_start_is_detected_and_reaped() -> None:
     absent = "127.0.0.250"  # not on lo: the fake camera finds no interface to serve on
     camera = FakeCameraProcess(FakeCameraSpec(absent, "OMS-NOWHERE"))
-    with pytest.raises(RuntimeError, match=(
-        r"^fake camera OMS-NOWHERE on 127\.0\.0\.250 did not start \(exit status 1\): "
-        r"fake camera OMS-NOWHERE: failed to start on 127\.0\.0\.250$"
-    )):
+    with pytest.raises(
+        RuntimeError,
+        match=(
+            r"^fake camera OMS-NOWHERE on 127\.0\.0\.250 did not start \(exit status 1\): "
+            r"fake camera OMS-NOWHERE: failed to start on 127\.0\.0\.250$"
+        ),
+    ):
         camera.start(timeout_s=5.0)
     assert camera.pid is not None and not psutil.pid_exists(camera.pid)
 
 
 def test_unknown_interfaces_are_refused() -> None:
-    with pytest.raises(ValueError, match=(
-        r"^aravis interfaces must be among GigEVision, USB3Vision, got \['GigE'\]$"
-    )):
+    with pytest.raises(
+        ValueError,
+        match=(r"^aravis interfaces must be among GigEVision, USB3Vision, got \['GigE'\]$"),
+    ):
         aravis_backend.AravisBackend(interfaces=("GigE",))
 
 

@@ -69,7 +69,9 @@ def test_an_unwritable_folder_is_named_without_the_temporary_name(tmp_path: path
         folder = tmp_path / "ro"
         folder.mkdir(mode=0o500)
         target = folder / "out.npz"
-    with pytest.raises(OutputPathError, match=f"^cannot write {re.escape(repr(str(target)))}: [^.]+$") as info:
+    with pytest.raises(
+        OutputPathError, match=f"^cannot write {re.escape(repr(str(target)))}: [^.]+$"
+    ) as info:
         write_bytes_atomic(target, b"x")
     assert ".tmp" not in str(info.value)
 
@@ -77,7 +79,12 @@ def test_an_unwritable_folder_is_named_without_the_temporary_name(tmp_path: path
 @pytest.mark.parametrize("kind", ["fifo", "folder", "symlink", "socket"])
 def test_only_a_regular_file_is_replaced(tmp_path: pathlib.Path, kind: str) -> None:
     target = tmp_path / "out"
-    described = {"fifo": "a FIFO", "folder": "a folder", "symlink": "a symbolic link", "socket": "a socket"}
+    described = {
+        "fifo": "a FIFO",
+        "folder": "a folder",
+        "symlink": "a symbolic link",
+        "socket": "a socket",
+    }
     sock = None
     if kind == "fifo":
         os.mkfifo(target)

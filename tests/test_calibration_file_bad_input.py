@@ -34,15 +34,26 @@ def _fails(path: pathlib.Path, message: str) -> None:
         load_calibration(path)
 
 
-NOT_A_CAMERA_MATRIX = "key 'matrix' is not a camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]: got rows "
+NOT_A_CAMERA_MATRIX = (
+    "key 'matrix' is not a camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]: got rows "
+)
 
 
 @pytest.mark.parametrize(
     ("matrix", "rows"),
     [
-        ("[[787.0, 0.0, 640.0], [0.0, 787.0, 512.0], [0.0, 0.0, 2.0]]", "[0.0, 787.0, 512.0] and [0.0, 0.0, 2.0]"),
-        ("[[787.0, 0.0, 640.0], [3.0, 787.0, 512.0], [0.0, 0.0, 1.0]]", "[3.0, 787.0, 512.0] and [0.0, 0.0, 1.0]"),
-        ("[[787.0, 0.0, 640.0], [0.0, 787.0, 512.0], [0.1, 0.0, 1.0]]", "[0.0, 787.0, 512.0] and [0.1, 0.0, 1.0]"),
+        (
+            "[[787.0, 0.0, 640.0], [0.0, 787.0, 512.0], [0.0, 0.0, 2.0]]",
+            "[0.0, 787.0, 512.0] and [0.0, 0.0, 2.0]",
+        ),
+        (
+            "[[787.0, 0.0, 640.0], [3.0, 787.0, 512.0], [0.0, 0.0, 1.0]]",
+            "[3.0, 787.0, 512.0] and [0.0, 0.0, 1.0]",
+        ),
+        (
+            "[[787.0, 0.0, 640.0], [0.0, 787.0, 512.0], [0.1, 0.0, 1.0]]",
+            "[0.0, 787.0, 512.0] and [0.1, 0.0, 1.0]",
+        ),
         (
             "[[787.0, 0.0, 0.0], [0.0, 787.0, 0.0], [640.0, 512.0, 1.0]]",
             "[0.0, 787.0, 0.0] and [640.0, 512.0, 1.0] (it looks transposed)",
@@ -58,26 +69,60 @@ def test_a_matrix_that_is_not_a_camera_matrix_names_camera_and_key(
 
 
 def test_camera_model_refuses_a_non_camera_matrix_too() -> None:
-    with pytest.raises(ValueError, match=r"^camera 'c': matrix must be \[\[fx, s, cx\], \[0, fy, cy\], \[0, 0, 1\]\], got rows \[0\.0, 5\.0, 4\.0\] and \[3\.0, 4\.0, 1\.0\]$"):
-        Camera("c", (640, 480), [[5.0, 0, 0], [0, 5.0, 4.0], [3.0, 4.0, 1.0]], [0.0] * 4, [0.0] * 3, [0.0] * 3)
+    with pytest.raises(
+        ValueError,
+        match=r"^camera 'c': matrix must be \[\[fx, s, cx\], \[0, fy, cy\], \[0, 0, 1\]\], got rows \[0\.0, 5\.0, 4\.0\] and \[3\.0, 4\.0, 1\.0\]$",
+    ):
+        Camera(
+            "c",
+            (640, 480),
+            [[5.0, 0, 0], [0, 5.0, 4.0], [3.0, 4.0, 1.0]],
+            [0.0] * 4,
+            [0.0] * 3,
+            [0.0] * 3,
+        )
 
 
 def test_a_camera_named_metadata_is_refused(tmp_path: pathlib.Path) -> None:
     path = _write(tmp_path / "c.toml", name='"metadata"')
-    _fails(path, "camera 'metadata': a camera may not be named 'metadata': that table holds metadata")
+    _fails(
+        path, "camera 'metadata': a camera may not be named 'metadata': that table holds metadata"
+    )
 
 
 @pytest.mark.parametrize(
     ("key", "value", "message"),
     [
-        ("rotation", "[1e300, 0.0, 0.0]", "key 'rotation' holds 1e+300 at [0], beyond any real calibration (at most 1e+09 in magnitude)"),
-        ("rotation", "[1e300, 1e300, 1e300]", "key 'rotation' holds 1e+300 at [0], beyond any real calibration (at most 1e+09 in magnitude)"),
-        ("translation", "[0.0, 0.0, " + "9" * 4000 + "]", "key 'translation' holds an integer of 4000 digits at [2], beyond any real calibration (at most 1e+09 in magnitude)"),
-        ("size", "[1280, " + "1" * 400 + "]", "key 'size' holds an integer of 400 digits at [1], beyond any real calibration (at most 1e+09 in magnitude)"),
-        ("matrix", "[[1e12, 0.0, 640.0], [0.0, 787.0, 512.0], [0.0, 0.0, 1.0]]", "key 'matrix' holds 1e+12 at [0][0], beyond any real calibration (at most 1e+09 in magnitude)"),
+        (
+            "rotation",
+            "[1e300, 0.0, 0.0]",
+            "key 'rotation' holds 1e+300 at [0], beyond any real calibration (at most 1e+09 in magnitude)",
+        ),
+        (
+            "rotation",
+            "[1e300, 1e300, 1e300]",
+            "key 'rotation' holds 1e+300 at [0], beyond any real calibration (at most 1e+09 in magnitude)",
+        ),
+        (
+            "translation",
+            "[0.0, 0.0, " + "9" * 4000 + "]",
+            "key 'translation' holds an integer of 4000 digits at [2], beyond any real calibration (at most 1e+09 in magnitude)",
+        ),
+        (
+            "size",
+            "[1280, " + "1" * 400 + "]",
+            "key 'size' holds an integer of 400 digits at [1], beyond any real calibration (at most 1e+09 in magnitude)",
+        ),
+        (
+            "matrix",
+            "[[1e12, 0.0, 640.0], [0.0, 787.0, 512.0], [0.0, 0.0, 1.0]]",
+            "key 'matrix' holds 1e+12 at [0][0], beyond any real calibration (at most 1e+09 in magnitude)",
+        ),
     ],
 )
-def test_absurd_numbers_name_file_camera_and_key(tmp_path: pathlib.Path, key: str, value: str, message: str) -> None:
+def test_absurd_numbers_name_file_camera_and_key(
+    tmp_path: pathlib.Path, key: str, value: str, message: str
+) -> None:
     path = _write(tmp_path / "c.toml", **{key: value})
     _fails(path, f"camera 'cam_3': {message}")
 
@@ -95,14 +140,19 @@ def test_deeply_nested_toml_is_one_error(tmp_path: pathlib.Path) -> None:
 
 def test_a_character_device_is_refused_without_reading_it() -> None:
     # /dev/zero would otherwise be read until memory runs out.
-    _fails(pathlib.Path("/dev/zero"), "not a regular file (a calibration file is read from a file, not a device or pipe)")
+    _fails(
+        pathlib.Path("/dev/zero"),
+        "not a regular file (a calibration file is read from a file, not a device or pipe)",
+    )
 
 
 @pytest.mark.timeout(10)
 def test_a_fifo_is_refused_without_waiting_for_a_writer(tmp_path: pathlib.Path) -> None:
     fifo = tmp_path / "calibration.toml"
     os.mkfifo(fifo)
-    _fails(fifo, "not a regular file (a calibration file is read from a file, not a device or pipe)")
+    _fails(
+        fifo, "not a regular file (a calibration file is read from a file, not a device or pipe)"
+    )
 
 
 def test_an_oversized_file_is_refused(tmp_path: pathlib.Path) -> None:
@@ -116,7 +166,14 @@ def test_an_oversized_file_is_refused(tmp_path: pathlib.Path) -> None:
 
 
 def _camera() -> Camera:
-    return Camera("c", (640, 480), [[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]], [0.0] * 4, [0.0] * 3, [0.0, 0.0, 2.0])
+    return Camera(
+        "c",
+        (640, 480),
+        [[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]],
+        [0.0] * 4,
+        [0.0] * 3,
+        [0.0, 0.0, 2.0],
+    )
 
 
 def test_save_never_follows_a_planted_symlink(tmp_path: pathlib.Path) -> None:

@@ -32,7 +32,9 @@ def test_one_import_opens_a_camera_and_grabs_a_frame() -> None:
 
     backend = cameras.create_backend("sim", n_cameras=1, model=SMALL_MODEL)
     camera = backend.open("SIM-0001")
-    camera.configure(dataclasses.replace(SETTINGS, trigger_mode=cameras.TriggerMode.OFF, frame_rate_hz=50.0))
+    camera.configure(
+        dataclasses.replace(SETTINGS, trigger_mode=cameras.TriggerMode.OFF, frame_rate_hz=50.0)
+    )
     camera.start()
     with camera.fetch(timeout_s=5.0) as frame:
         assert frame.pixels.shape == (SETTINGS.height, SETTINGS.width)
@@ -40,7 +42,14 @@ def test_one_import_opens_a_camera_and_grabs_a_frame() -> None:
     backend.close()  # closes the camera too
     with pytest.raises(cameras.CameraError):
         camera.fetch(0.0)
-    for name in ("Camera", "CameraBackend", "CameraSettings", "Frame", "FrameReleased", "backend_names"):
+    for name in (
+        "Camera",
+        "CameraBackend",
+        "CameraSettings",
+        "Frame",
+        "FrameReleased",
+        "backend_names",
+    ):
         assert name in cameras.__all__
 
 
@@ -48,12 +57,15 @@ def test_starting_a_triggered_camera_with_an_unwired_line0_says_how_to_wire_it()
     camera = SimBackend(1, model=SMALL_MODEL).open("cam_1")
     try:
         camera.configure(SETTINGS)
-        with pytest.raises(CameraError, match=(
-            r"^sim camera SIM-0001 \(cam_1\): cannot start: TriggerSource Line0 is not wired to a "
-            r"trigger: open the camera through SimBackend\(bus=\.\.\.\) with a pulse source \(a "
-            r"SimulatedTriggerBus, or anything with subscribe\(listener\)\), or configure "
-            r"trigger_mode=TriggerMode\.OFF to free-run$"
-        )):
+        with pytest.raises(
+            CameraError,
+            match=(
+                r"^sim camera SIM-0001 \(cam_1\): cannot start: TriggerSource Line0 is not wired to a "
+                r"trigger: open the camera through SimBackend\(bus=\.\.\.\) with a pulse source \(a "
+                r"SimulatedTriggerBus, or anything with subscribe\(listener\)\), or configure "
+                r"trigger_mode=TriggerMode\.OFF to free-run$"
+            ),
+        ):
             camera.start()
         camera.configure(dataclasses.replace(SETTINGS, trigger_mode=TriggerMode.OFF))
         camera.start()  # free-run needs no wire
@@ -65,9 +77,12 @@ def test_starting_a_triggered_camera_with_an_unwired_line0_says_how_to_wire_it()
 def test_a_fetch_timeout_must_be_a_finite_number(timeout_s: float) -> None:
     with manual_studio() as (_bus, backend):
         camera = started(backend, "cam_1")
-        with pytest.raises(ValueError, match=(
-            rf"^sim camera SIM-0001 \(cam_1\): fetch timeout_s must be a finite number >= 0, got {timeout_s!r}$"
-        )):
+        with pytest.raises(
+            ValueError,
+            match=(
+                rf"^sim camera SIM-0001 \(cam_1\): fetch timeout_s must be a finite number >= 0, got {timeout_s!r}$"
+            ),
+        ):
             camera.try_fetch(timeout_s)
         camera.close()
 
@@ -79,7 +94,10 @@ def test_a_lost_camera_is_found_and_reopened_while_the_others_stream() -> None:
         bus.start()
         bus.advance(1)
         backend.unplug("cam_2")
-        with pytest.raises(DeviceLost, match=r"^sim camera SIM-0002 \(cam_2\) is disconnected: cannot fetch; close and reopen it$"):
+        with pytest.raises(
+            DeviceLost,
+            match=r"^sim camera SIM-0002 \(cam_2\) is disconnected: cannot fetch; close and reopen it$",
+        ):
             cameras["cam_2"].try_fetch(0.0)
         cameras["cam_2"].close()
         assert "SIM-0002" not in [info.serial for info in backend.discover()]
@@ -121,10 +139,13 @@ def test_a_user_id_two_devices_carry_names_both_serials() -> None:
         DeviceInfo("x", "B2", "m", user_id="ring-3"),
         DeviceInfo("x", "C3", "m", user_id="ring-4"),
     ]
-    with pytest.raises(CameraError, match=(
-        r"^x backend: user id 'ring-3' is carried by 2 devices \(serials A1, B2\); give each "
-        r"camera its own DeviceUserID or open it by serial$"
-    )):
+    with pytest.raises(
+        CameraError,
+        match=(
+            r"^x backend: user id 'ring-3' is carried by 2 devices \(serials A1, B2\); give each "
+            r"camera its own DeviceUserID or open it by serial$"
+        ),
+    ):
         match_device(found, "ring-3", "x")
     assert match_device(found, "ring-4", "x") is found[2]
     serial_named_like = [*found, DeviceInfo("x", "ring-3", "m")]

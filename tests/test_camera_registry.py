@@ -71,7 +71,9 @@ def test_the_three_backends_are_named() -> None:
 
 
 def test_an_unknown_backend_name_lists_the_known_ones() -> None:
-    with pytest.raises(ValueError, match=r"^camera backend must be one of harvesters, aravis, sim, got 'gige'$"):
+    with pytest.raises(
+        ValueError, match=r"^camera backend must be one of harvesters, aravis, sim, got 'gige'$"
+    ):
         load_backend_class("gige")
 
 
@@ -84,45 +86,63 @@ def test_a_conforming_backend_registers_and_loads(scratch_registry: dict[str, st
 
 def test_a_backend_whose_name_differs_is_refused(scratch_registry: dict[str, str]) -> None:
     register_backend("misnamed", "oms_test_backends:Misnamed")
-    with pytest.raises(TypeError, match=(
-        r"^camera backend 'misnamed' \(test_camera_registry\.scratch_registry\.<locals>\.Misnamed\) must have name = 'misnamed', has 'other'$"
-    )):
+    with pytest.raises(
+        TypeError,
+        match=(
+            r"^camera backend 'misnamed' \(test_camera_registry\.scratch_registry\.<locals>\.Misnamed\) must have name = 'misnamed', has 'other'$"
+        ),
+    ):
         load_backend_class("misnamed")
 
 
 def test_a_backend_without_open_is_refused(scratch_registry: dict[str, str]) -> None:
     register_backend("noopen", "oms_test_backends:NoOpen")
-    with pytest.raises(TypeError, match=r"^camera backend 'noopen' \(test_camera_registry\.scratch_registry\.<locals>\.NoOpen\) lacks open$"):
+    with pytest.raises(
+        TypeError,
+        match=r"^camera backend 'noopen' \(test_camera_registry\.scratch_registry\.<locals>\.NoOpen\) lacks open$",
+    ):
         load_backend_class("noopen")
 
 
 def test_a_backend_without_close_is_refused(scratch_registry: dict[str, str]) -> None:
     register_backend("noclose", "oms_test_backends:NoClose")
-    with pytest.raises(TypeError, match=r"^camera backend 'noclose' \(test_camera_registry\.scratch_registry\.<locals>\.NoClose\) lacks close$"):
+    with pytest.raises(
+        TypeError,
+        match=r"^camera backend 'noclose' \(test_camera_registry\.scratch_registry\.<locals>\.NoClose\) lacks close$",
+    ):
         load_backend_class("noclose")
 
 
 def test_a_missing_stack_is_unavailable_with_the_reason(scratch_registry: dict[str, str]) -> None:
     register_backend("absent", "oms_no_such_module_xyz:Backend")
-    with pytest.raises(BackendUnavailable, match=(
-        r"^camera backend 'absent' is unavailable on this host: No module named 'oms_no_such_module_xyz'$"
-    )):
+    with pytest.raises(
+        BackendUnavailable,
+        match=(
+            r"^camera backend 'absent' is unavailable on this host: No module named 'oms_no_such_module_xyz'$"
+        ),
+    ):
         load_backend_class("absent")
     assert unavailable_reason("absent") is not None
 
 
 def test_a_malformed_target_is_refused() -> None:
-    with pytest.raises(ValueError, match=(
-        r"^camera backend target must look like 'package\.module:Class', got 'acquisition/x\.py'$"
-    )):
+    with pytest.raises(
+        ValueError,
+        match=(
+            r"^camera backend target must look like 'package\.module:Class', got 'acquisition/x\.py'$"
+        ),
+    ):
         register_backend("x", "acquisition/x.py")
 
 
 def test_a_name_cannot_be_registered_twice_differently(scratch_registry: dict[str, str]) -> None:
-    with pytest.raises(ValueError, match=(
-        r"^camera backend 'aravis' is already registered as "
-        r"'acquisition\.cameras\.aravis_backend:AravisBackend'$"
-    )):
+    with pytest.raises(
+        ValueError,
+        match=(
+            r"^camera backend 'aravis' is already registered as "
+            r"'acquisition\.cameras\.aravis_backend:AravisBackend'$"
+        ),
+    ):
         register_backend("aravis", "oms_test_backends:GoodBackend")
 
 

@@ -25,7 +25,13 @@ def run_oms(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, s
 
 def test_the_table_aligns_columns() -> None:
     devices = [
-        DeviceInfo("aravis", "19061234", "Blackfly S BFS-PGE-16S2M", address="10.0.1.21", user_id="ring-a-01"),
+        DeviceInfo(
+            "aravis",
+            "19061234",
+            "Blackfly S BFS-PGE-16S2M",
+            address="10.0.1.21",
+            user_id="ring-a-01",
+        ),
         DeviceInfo("harvesters", "0", "Viky", address="VikyTL_DEV_red"),
     ]
     assert format_table(devices) == (
@@ -37,7 +43,9 @@ def test_the_table_aligns_columns() -> None:
 
 @pytest.mark.skipif(not VIKY.is_file(), reason="viky.cti is absent")
 def test_list_harvesters_cameras(capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run_oms(["cameras", "list", "--backend", "harvesters", "--cti", str(VIKY)], capsys)
+    code, out, _ = run_oms(
+        ["cameras", "list", "--backend", "harvesters", "--cti", str(VIKY)], capsys
+    )
     assert code == 0
     assert out.splitlines() == [
         "BACKEND     SERIAL  MODEL  ADDRESS           USER ID",
@@ -49,23 +57,45 @@ def test_list_harvesters_cameras(capsys: pytest.CaptureFixture[str]) -> None:
 
 @pytest.mark.skipif(not VIKY.is_file(), reason="viky.cti is absent")
 def test_check_reports_rate_losses_and_jitter(capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run_oms([
-        "cameras", "check", "2", "--backend", "harvesters", "--cti", str(VIKY),
-        "--frames", "10", "--width", "200", "--height", "100", "--rate-hz", "50",
-    ], capsys)
+    code, out, _ = run_oms(
+        [
+            "cameras",
+            "check",
+            "2",
+            "--backend",
+            "harvesters",
+            "--cti",
+            str(VIKY),
+            "--frames",
+            "10",
+            "--width",
+            "200",
+            "--height",
+            "100",
+            "--rate-hz",
+            "50",
+        ],
+        capsys,
+    )
     assert code == 0, out
     lines = out.splitlines()
-    assert "camera 2: note: exposure: the camera offers no ExposureTime or ExposureTimeAbs; exposure_us not applied" in lines
+    assert (
+        "camera 2: note: exposure: the camera offers no ExposureTime or ExposureTimeAbs; exposure_us not applied"
+        in lines
+    )
     assert re.fullmatch(r"camera 2: 10 frames at \d+\.\d\d fps", lines[-4])
     assert lines[-3:-1] == ["  lost frames (frame-id gaps): 0", "  incomplete frames: 0"]
     assert re.fullmatch(
-        r"  timestamp jitter: device n/a \(the device has no timestamps\), host \d+\.\d µs", lines[-1]
+        r"  timestamp jitter: device n/a \(the device has no timestamps\), host \d+\.\d µs",
+        lines[-1],
     )
 
 
 @pytest.mark.skipif(not VIKY.is_file(), reason="viky.cti is absent")
 def test_check_of_an_absent_camera_lists_what_was_found(capsys: pytest.CaptureFixture[str]) -> None:
-    code, _, err = run_oms(["cameras", "check", "9", "--backend", "harvesters", "--cti", str(VIKY)], capsys)
+    code, _, err = run_oms(
+        ["cameras", "check", "9", "--backend", "harvesters", "--cti", str(VIKY)], capsys
+    )
     assert code == 2
     assert err == (
         "oms cameras: error: harvesters backend: no camera with serial or user id '9'; "
@@ -75,10 +105,24 @@ def test_check_of_an_absent_camera_lists_what_was_found(capsys: pytest.CaptureFi
 
 @pytest.mark.skipif(not VIKY.is_file(), reason="viky.cti is absent")
 def test_check_refuses_settings_the_camera_cannot_take(capsys: pytest.CaptureFixture[str]) -> None:
-    code, _, err = run_oms([
-        "cameras", "check", "0", "--backend", "harvesters", "--cti", str(VIKY), "--trigger", "line0",
-        "--width", "200", "--height", "100",
-    ], capsys)
+    code, _, err = run_oms(
+        [
+            "cameras",
+            "check",
+            "0",
+            "--backend",
+            "harvesters",
+            "--cti",
+            str(VIKY),
+            "--trigger",
+            "line0",
+            "--width",
+            "200",
+            "--height",
+            "100",
+        ],
+        capsys,
+    )
     assert code == 2
     assert err.startswith(
         "oms cameras: error: camera 0 refused the configuration (nothing written): "
@@ -114,7 +158,9 @@ def fake_gige_camera() -> Iterator[str]:
         pytest.skip(f"{FAKE_ADDRESS} is not on lo: run deploy/loopback-cameras.sh add (as root)")
     aravis_fake = pytest.importorskip("acquisition.cameras.aravis_fake")
     pytest.importorskip("acquisition.cameras.aravis_backend", exc_type=ImportError)
-    camera = aravis_fake.FakeCameraProcess(aravis_fake.FakeCameraSpec(FAKE_ADDRESS, "OMS-CLI-1", "cli-cam"))
+    camera = aravis_fake.FakeCameraProcess(
+        aravis_fake.FakeCameraSpec(FAKE_ADDRESS, "OMS-CLI-1", "cli-cam")
+    )
     camera.start()
     try:
         yield camera.spec.serial
@@ -123,15 +169,38 @@ def fake_gige_camera() -> Iterator[str]:
 
 
 @pytest.mark.system
-def test_list_and_check_a_gige_camera(fake_gige_camera: str, capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = run_oms(["cameras", "list", "--backend", "aravis", "--aravis-interface", "GigEVision"], capsys)
+def test_list_and_check_a_gige_camera(
+    fake_gige_camera: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, _ = run_oms(
+        ["cameras", "list", "--backend", "aravis", "--aravis-interface", "GigEVision"], capsys
+    )
     assert code == 0
     assert "aravis   OMS-CLI-1  Fake   127.0.0.7  cli-cam" in out.splitlines()
-    code, out, _ = run_oms([
-        "cameras", "check", "cli-cam", "--backend", "aravis", "--aravis-interface", "GigEVision",
-        "--frames", "10", "--width", "320",
-        "--height", "240", "--rate-hz", "50", "--exposure-us", "10000", "--packet-size", "8192",
-    ], capsys)
+    code, out, _ = run_oms(
+        [
+            "cameras",
+            "check",
+            "cli-cam",
+            "--backend",
+            "aravis",
+            "--aravis-interface",
+            "GigEVision",
+            "--frames",
+            "10",
+            "--width",
+            "320",
+            "--height",
+            "240",
+            "--rate-hz",
+            "50",
+            "--exposure-us",
+            "10000",
+            "--packet-size",
+            "8192",
+        ],
+        capsys,
+    )
     assert code == 0, out
     lines = out.splitlines()
     assert re.fullmatch(r"camera OMS-CLI-1: 10 frames at \d+\.\d\d fps", lines[-4])
@@ -144,20 +213,51 @@ def test_list_and_check_a_gige_camera(fake_gige_camera: str, capsys: pytest.Capt
 
 def test_check_of_a_free_running_sim_camera_passes(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _ = run_oms(
-        ["cameras", "check", "SIM-0001", "--backend", "sim", "--trigger", "off", "--frames", "4",
-         "--rate-hz", "50", "--exposure-us", "2000"],
+        [
+            "cameras",
+            "check",
+            "SIM-0001",
+            "--backend",
+            "sim",
+            "--trigger",
+            "off",
+            "--frames",
+            "4",
+            "--rate-hz",
+            "50",
+            "--exposure-us",
+            "2000",
+        ],
         capsys,
     )
     assert code == 0, out
     assert "PROBLEM" not in out
-    assert "camera SIM-0001: note: TriggerMode Off: the camera free-runs at 50 Hz, not synchronised to the trigger" in out
+    assert (
+        "camera SIM-0001: note: TriggerMode Off: the camera free-runs at 50 Hz, not synchronised to the trigger"
+        in out
+    )
     assert out.splitlines()[-3:-1] == ["  lost frames (frame-id gaps): 0", "  incomplete frames: 0"]
 
 
-def test_check_of_a_line0_triggered_sim_camera_drives_its_own_bus(capsys: pytest.CaptureFixture[str]) -> None:
+def test_check_of_a_line0_triggered_sim_camera_drives_its_own_bus(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     code, out, _ = run_oms(
-        ["cameras", "check", "cam_2", "--backend", "sim", "--trigger", "line0", "--frames", "4",
-         "--rate-hz", "50", "--exposure-us", "2000"],
+        [
+            "cameras",
+            "check",
+            "cam_2",
+            "--backend",
+            "sim",
+            "--trigger",
+            "line0",
+            "--frames",
+            "4",
+            "--rate-hz",
+            "50",
+            "--exposure-us",
+            "2000",
+        ],
         capsys,
     )
     assert code == 0, out
@@ -165,15 +265,25 @@ def test_check_of_a_line0_triggered_sim_camera_drives_its_own_bus(capsys: pytest
     assert re.fullmatch(r"camera SIM-0002: 4 frames at \d+\.\d\d fps", out.splitlines()[-4])
 
 
-@pytest.mark.parametrize(("option", "value", "unit"), [
-    ("--timeout-s", "inf", "seconds"), ("--timeout-s", "nan", "seconds"), ("--rate-hz", "-3", "Hz"),
-])
+@pytest.mark.parametrize(
+    ("option", "value", "unit"),
+    [
+        ("--timeout-s", "inf", "seconds"),
+        ("--timeout-s", "nan", "seconds"),
+        ("--rate-hz", "-3", "Hz"),
+    ],
+)
 def test_check_refuses_non_finite_or_negative_numbers(
     option: str, value: str, unit: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    code, _, err = run_oms(["cameras", "check", "SIM-0001", "--backend", "sim", option, value], capsys)
+    code, _, err = run_oms(
+        ["cameras", "check", "SIM-0001", "--backend", "sim", option, value], capsys
+    )
     assert code == 2
-    assert err == f"oms cameras: error: {option} must be a finite number of {unit} > 0, got {float(value)!r}\n"
+    assert (
+        err
+        == f"oms cameras: error: {option} must be a finite number of {unit} > 0, got {float(value)!r}\n"
+    )
 
 
 def test_an_empty_listing_points_at_the_simulated_studio(
@@ -194,4 +304,7 @@ def test_an_empty_listing_points_at_the_simulated_studio(
     monkeypatch.setattr(cameras_cmd, "create_backend", lambda name, **options: Empty())
     code, out, _ = run_oms(["cameras", "list"], capsys)
     assert code == 0
-    assert out == "no cameras found (searched: harvesters); the simulated studio is listed with --backend sim\n"
+    assert (
+        out
+        == "no cameras found (searched: harvesters); the simulated studio is listed with --backend sim\n"
+    )

@@ -106,7 +106,10 @@ def test_os_error_on_an_internal_path_is_internal(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     monkeypatch.delenv("OMS_DEBUG", raising=False)
-    _with_command(monkeypatch, _raise(FileNotFoundError(2, "No such file or directory", "/usr/share/oms/model.onnx")))
+    _with_command(
+        monkeypatch,
+        _raise(FileNotFoundError(2, "No such file or directory", "/usr/share/oms/model.onnx")),
+    )
     assert cli.main(["demo"]) == 1
     assert "internal error" in capsys.readouterr().err
 
@@ -117,9 +120,14 @@ def test_os_error_on_a_path_the_operator_named_is_theirs(
     missing = tmp_path / "absent.npz"
     calibration = tmp_path / "c.toml"
     studio_rig(2).save(calibration)
-    assert cli.main(["triangulate", str(calibration), str(missing), "-o", str(tmp_path / "o.npz")]) == 2
+    assert (
+        cli.main(["triangulate", str(calibration), str(missing), "-o", str(tmp_path / "o.npz")])
+        == 2
+    )
     err = capsys.readouterr().err
-    assert err.startswith("oms triangulate: error: ") and str(missing) in err and err.count("\n") == 1
+    assert (
+        err.startswith("oms triangulate: error: ") and str(missing) in err and err.count("\n") == 1
+    )
 
 
 @pytest.mark.parametrize(
@@ -175,7 +183,9 @@ def _all_parsers() -> list[tuple[str, argparse.ArgumentParser]]:
     return found
 
 
-@pytest.mark.parametrize(("prog", "parser"), _all_parsers(), ids=lambda p: p if isinstance(p, str) else "")
+@pytest.mark.parametrize(
+    ("prog", "parser"), _all_parsers(), ids=lambda p: p if isinstance(p, str) else ""
+)
 def test_help_shows_every_default_and_verbose(prog: str, parser: argparse.ArgumentParser) -> None:
     text = " ".join(parser.format_help().split())
     assert "-v, --verbose" in text
@@ -183,12 +193,16 @@ def test_help_shows_every_default_and_verbose(prog: str, parser: argparse.Argume
         default = action.default
         if not action.option_strings or default in (None, False, argparse.SUPPRESS):
             continue
-        if isinstance(action, argparse._CountAction | argparse._VersionAction | argparse._HelpAction):
+        if isinstance(
+            action, argparse._CountAction | argparse._VersionAction | argparse._HelpAction
+        ):
             continue
         option = action.option_strings[-1]
         help_text = " ".join(parser._get_formatter()._expand_help(action).split())
         shown = {str(default), f"{default:g}" if isinstance(default, float) else str(default)}
-        assert "default" in help_text and any(v in help_text for v in shown), f"{prog} {option}: {help_text!r}"
+        assert "default" in help_text and any(v in help_text for v in shown), (
+            f"{prog} {option}: {help_text!r}"
+        )
 
 
 def test_sim_render_help_shows_its_defaults(capsys: pytest.CaptureFixture[str]) -> None:

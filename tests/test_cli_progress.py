@@ -21,7 +21,10 @@ CHECK = ["cameras", "check", "SIM-0001", "--backend", "sim", "--frames", "3"]
 
 @pytest.mark.parametrize(("extra", "drawn"), [([], True), (["--quiet"], False)])
 def test_cameras_check_shows_a_grab_bar_on_a_terminal(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], extra: list[str], drawn: bool
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    extra: list[str],
+    drawn: bool,
 ) -> None:
     terminal = _Terminal()
     monkeypatch.setattr(sys, "stderr", terminal)

@@ -27,7 +27,9 @@ SCHEMA = {
 
 
 def test_parses_types_defaults_and_inherited_values() -> None:
-    values = parse_table({"ratio": 1, "on": True}, SCHEMA, "f.toml: [t]", inherited={"colour": Colour.GREEN})
+    values = parse_table(
+        {"ratio": 1, "on": True}, SCHEMA, "f.toml: [t]", inherited={"colour": Colour.GREEN}
+    )
     assert values == {"count": 1, "ratio": 1.0, "colour": Colour.GREEN, "on": True, "where": None}
     assert isinstance(values["ratio"], float)
     assert parse_table({"ratio": 0.5, "where": "/a"}, SCHEMA, "w")["where"] == pathlib.Path("/a")
@@ -44,11 +46,23 @@ def test_parses_types_defaults_and_inherited_values() -> None:
         ({"ratio": float("nan")}, "key 'ratio' must be a number, got the number nan"),
         ({"ratio": 0.5, "on": 1}, "key 'on' must be true or false, got the number 1"),
         ({"ratio": 0.5, "count": True}, "key 'count' must be an integer, got the boolean true"),
-        ({"ratio": 0.5, "colour": "Red"}, "key 'colour' must be one of 'red', 'green', got the string 'Red' (did you mean 'red'?)"),
-        ({"ratio": 0.5, "where": ""}, "key 'where' must be a path (a non-empty string), got the string ''"),
-        ({"ratio": 0.5, "where": ["a"]}, "key 'where' must be a path (a non-empty string), got an array"),
+        (
+            {"ratio": 0.5, "colour": "Red"},
+            "key 'colour' must be one of 'red', 'green', got the string 'Red' (did you mean 'red'?)",
+        ),
+        (
+            {"ratio": 0.5, "where": ""},
+            "key 'where' must be a path (a non-empty string), got the string ''",
+        ),
+        (
+            {"ratio": 0.5, "where": ["a"]},
+            "key 'where' must be a path (a non-empty string), got an array",
+        ),
         ({"ratio": 0.5, "ration": 1}, "unknown key 'ration' (did you mean 'ratio'?)"),
-        ({"ratio": 0.5, "zzz": 1}, "unknown key 'zzz' (expected one of count, ratio, colour, on, where)"),
+        (
+            {"ratio": 0.5, "zzz": 1},
+            "unknown key 'zzz' (expected one of count, ratio, colour, on, where)",
+        ),
     ],
 )
 def test_errors_name_where_and_the_key(table: dict[str, object], message: str) -> None:
@@ -61,7 +75,9 @@ def test_check_phrase_says_what_the_value_must_be() -> None:
         if value % 2:
             raise ValueError("an even integer")
 
-    with pytest.raises(ConfigError, match=r"^w: key 'n' must be an even integer, got the number 3$"):
+    with pytest.raises(
+        ConfigError, match=r"^w: key 'n' must be an even integer, got the number 3$"
+    ):
         parse_table({"n": 3}, {"n": Field(int, check=even)}, "w")
 
 

@@ -100,7 +100,10 @@ def test_pipeline_end_to_end(studio_files, tmp_path, capsys):
     assert wrong in flagged
     assert (checked / "overlays" / f"{wrong[0]:06d}_{wrong[1]}.png").is_file()
     corrections = json.loads((checked / "corrections.json").read_text())["corrections"]
-    assert {(c["frame"], c["camera"], c["landmark"]) for c in corrections} == flagged
+    dropped = {
+        (c["frame"], c["camera"], c["landmark"]) for c in corrections if c["action"] == "drop"
+    }
+    assert dropped == flagged
     labels = tmp_path / "labels.npz"
     assert _oms("propagate", "--annotations", annotations, "--calibration", calib,
                 "--verification", checked, "--out", labels) == 0  # fmt: skip

@@ -86,5 +86,7 @@ def test_keyframe_count_refuses(kwargs, message):
 def test_bad_frames_are_refused():
     with pytest.raises(ValueError, match=r"^frame 0 must be \(H, W\) or \(H, W, 3\) uint8"):
         foreground_masks(np.zeros((3, 4, 4), dtype=np.float32))
-    with pytest.raises(ValueError, match=r"^background subtraction needs at least 2 frames, got 1$"):
+    with pytest.raises(
+        ValueError, match=r"^background subtraction needs at least 2 frames, got 1$"
+    ):
         foreground_masks(np.zeros((1, 4, 4), dtype=np.uint8))

@@ -12,6 +12,7 @@ from inference.dataset.verification import (
     write_report,
 )
 from inference.geometry import studio_rig, triangulate
+from inference.geometry.skeleton import MACAQUE
 from tests.dataset_helpers import simulated_annotations, small_studio
 
 
@@ -69,18 +70,46 @@ def test_report_and_corrections_are_honoured(case, tmp_path):
     assert rows == len(table) == labelled.sum()
     assert sum(int(r["flagged"]) for r in table) == ver.flagged.sum()
     template = corrections_template(annotations, ver)
-    assert len(template["corrections"]) == ver.flagged.sum()
+    entries = template["corrections"]
+    assert len(entries) == (ver.flagged | ver.pair_disagrees).sum()
+    dropped = [e for e in entries if e["action"] == "drop"]
+    assert len(dropped) == ver.flagged.sum()
+    assert all(e["reason"] == "two views disagree" for e in entries if e["action"] == "keep")
     kept = apply_corrections(annotations, ver.flagged, template, "c.json")
     assert np.isnan(kept.points[ver.flagged]).all()
-    first = template["corrections"][0]
-    first["action"] = "move"
-    first["xy"] = [10.0, 20.0]
-    template["corrections"][1]["action"] = "keep"
+    index = {
+        (f, c): i
+        for i, (f, c) in enumerate(zip(annotations.frames, annotations.cameras, strict=True))
+    }
+    moved, restored = dropped[0], dropped[1]
+    moved.update(action="move", xy=[10.0, 20.0])
+    restored["action"] = "keep"
     kept = apply_corrections(annotations, ver.flagged, template, "c.json")
-    i, j = np.argwhere(ver.flagged)[0]
+    i, j = index[(moved["frame"], moved["camera"])], MACAQUE.index(moved["landmark"])
     np.testing.assert_array_equal(kept.points[i, j], [10.0, 20.0])
-    i, j = np.argwhere(ver.flagged)[1]
+    i, j = index[(restored["frame"], restored["camera"])], MACAQUE.index(restored["landmark"])
     np.testing.assert_array_equal(kept.points[i, j], annotations.points[i, j])
+
+
+def test_two_views_that_disagree_are_reported_not_dropped():
+    scene, _, _ = small_studio()
+    rig = studio_rig(62)
+    truth = scene.points3d[0, 0]
+    names = propose_views(truth.mean(axis=0), rig, n_views=2)
+    points = np.stack([rig[n].project(truth) for n in names])
+    # the epipolar direction in view 0 of landmark 0: the other view's ray, projected
+    ray = truth[0] + np.linspace(-0.05, 0.05, 2)[:, None] * (truth[0] - rig[names[1]].center)
+    along = np.diff(rig[names[0]].project(ray), axis=0)[0]
+    along /= np.linalg.norm(along)
+    across = np.array([-along[1], along[0]])
+    shifted = points.copy()
+    shifted[0, 0] += 20.0 * across
+    shifted[0, 1] += 20.0 * along
+    ver = verify_annotations(Annotations(np.zeros(2, int), tuple(names), shifted), rig)
+    assert not ver.flagged.any() and np.isnan(ver.error_px).all()
+    assert ver.pair_error_px[0, 0] > 12.0 and ver.pair_disagrees[:, 0].all()
+    assert ver.pair_error_px[0, 1] < 1.0 and not ver.pair_disagrees[:, 1].any()
+    assert ver.pair_error_px[0, 2] < 1e-3
 
 
 @pytest.mark.parametrize(

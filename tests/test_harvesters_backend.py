@@ -40,8 +40,12 @@ if not VIKY.is_file():
 pytestmark = pytest.mark.system
 
 VIKY_SETTINGS = CameraSettings(
-    width=320, height=240, pixel_format=PixelFormat.MONO8,
-    trigger_mode=TriggerMode.OFF, frame_rate_hz=30.0, n_buffers=16,  # slack for a loaded machine
+    width=320,
+    height=240,
+    pixel_format=PixelFormat.MONO8,
+    trigger_mode=TriggerMode.OFF,
+    frame_rate_hz=30.0,
+    n_buffers=16,  # slack for a loaded machine
 )
 
 
@@ -104,12 +108,15 @@ def test_three_devices_stream_concurrently_then_reopen(viky_backend: HarvestersB
 def test_trigger_on_is_refused_naming_camera_and_features(viky_backend: HarvestersBackend) -> None:
     camera = viky_backend.open("0")
     try:
-        with pytest.raises(ConfigurationRefused, match=(
-            r"^camera 0 refused the configuration \(nothing written\): "
-            r"TriggerSource is not offered \(needed for trigger_source\); "
-            r"TriggerActivation is not offered \(needed for trigger_activation\); "
-            r"TriggerMode is not offered \(needed for trigger_mode\)$"
-        )):
+        with pytest.raises(
+            ConfigurationRefused,
+            match=(
+                r"^camera 0 refused the configuration \(nothing written\): "
+                r"TriggerSource is not offered \(needed for trigger_source\); "
+                r"TriggerActivation is not offered \(needed for trigger_activation\); "
+                r"TriggerMode is not offered \(needed for trigger_mode\)$"
+            ),
+        ):
             camera.configure(dataclasses.replace(VIKY_SETTINGS, trigger_mode=TriggerMode.ON))
     finally:
         camera.close()
@@ -119,26 +126,36 @@ def test_unoffered_pixel_format_and_sizes_are_listed(viky_backend: HarvestersBac
     camera = viky_backend.open("0")
     try:
         bad = dataclasses.replace(
-            VIKY_SETTINGS, pixel_format=PixelFormat.BAYER_RG8, width=50, height=900,
-            frame_rate_hz=500.0, packet_size=9000,
+            VIKY_SETTINGS,
+            pixel_format=PixelFormat.BAYER_RG8,
+            width=50,
+            height=900,
+            frame_rate_hz=500.0,
+            packet_size=9000,
         )
-        with pytest.raises(ConfigurationRefused, match=(
-            r"^camera 0 refused the configuration \(nothing written\): "
-            r"PixelFormat 'BayerRG8' is not offered \(offered: RGBa8, Mono8\); "
-            r"Width 50 is out of range 100\.\.800; Height 900 is out of range 100\.\.800; "
-            r"AcquisitionFrameRate 500 Hz is out of range 1\.\.200 Hz; "
-            r"packet_size applies to GigE Vision cameras only \(got 9000\)$"
-        )):
+        with pytest.raises(
+            ConfigurationRefused,
+            match=(
+                r"^camera 0 refused the configuration \(nothing written\): "
+                r"PixelFormat 'BayerRG8' is not offered \(offered: RGBa8, Mono8\); "
+                r"Width 50 is out of range 100\.\.800; Height 900 is out of range 100\.\.800; "
+                r"AcquisitionFrameRate 500 Hz is out of range 1\.\.200 Hz; "
+                r"packet_size applies to GigE Vision cameras only \(got 9000\)$"
+            ),
+        ):
             camera.configure(bad)
     finally:
         camera.close()
 
 
 def test_absent_camera_error_lists_every_device(viky_backend: HarvestersBackend) -> None:
-    with pytest.raises(CameraError, match=(
-        r"^harvesters backend: no camera with serial or user id 'red'; "
-        r"found: 0 \(Viky\), 1 \(Viky\), 2 \(Viky\)$"
-    )):
+    with pytest.raises(
+        CameraError,
+        match=(
+            r"^harvesters backend: no camera with serial or user id 'red'; "
+            r"found: 0 \(Viky\), 1 \(Viky\), 2 \(Viky\)$"
+        ),
+    ):
         viky_backend.open("red")
 
 
@@ -148,20 +165,27 @@ def test_producer_path_from_environment(
     monkeypatch.setenv(GENTL_PATH_VARIABLE, f"{tmp_path}{':'}{VIKY.parent}")
     assert producers_from_environment() == [VIKY]
     monkeypatch.setenv(GENTL_PATH_VARIABLE, str(tmp_path))
-    with pytest.raises(CameraError, match=(
-        r"^harvesters backend: no GenTL producer: none given \(\.cti files\), and none in "
-        r"the folders of GENICAM_GENTL64_PATH$"
-    )):
+    with pytest.raises(
+        CameraError,
+        match=(
+            r"^harvesters backend: no GenTL producer: none given \(\.cti files\), and none in "
+            r"the folders of GENICAM_GENTL64_PATH$"
+        ),
+    ):
         HarvestersBackend()
 
 
 def test_missing_producer_file_is_named(tmp_path: pathlib.Path) -> None:
     missing = tmp_path / "absent.cti"
-    with pytest.raises(CameraError, match=f"^harvesters backend: GenTL producer not found: {missing}$"):
+    with pytest.raises(
+        CameraError, match=f"^harvesters backend: GenTL producer not found: {missing}$"
+    ):
         HarvestersBackend([missing])
 
 
-def test_the_device_list_is_refreshed_while_a_camera_streams(viky_backend: HarvestersBackend) -> None:
+def test_the_device_list_is_refreshed_while_a_camera_streams(
+    viky_backend: HarvestersBackend,
+) -> None:
     # the path a lost camera is found again by: discovery with another camera open
     first = viky_backend.open("0")
     second = None

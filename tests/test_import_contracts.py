@@ -22,7 +22,10 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 PACKAGES = ("acquisition", "trigger", "inference", "global_server")
 LINT_IMPORTS = pathlib.Path(sys.executable).with_name("lint-imports")
 CONTRACTS = {
-    c["name"]: c for c in tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+    c["name"]: c
+    for c in tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["importlinter"][
+        "contracts"
+    ]
 }
 
 
@@ -70,13 +73,20 @@ def _add(root: pathlib.Path, module: str, statement: str = "") -> None:
     path = root.joinpath(*parts[:-1], parts[-1] + ".py")
     package = root.joinpath(*parts, "__init__.py")
     target = package if package.exists() else path
-    target.write_text(target.read_text() + statement + "\n" if target.exists() else statement + "\n")
+    target.write_text(
+        target.read_text() + statement + "\n" if target.exists() else statement + "\n"
+    )
 
 
 def _lint(root: pathlib.Path) -> tuple[int, str]:
     env = {**os.environ, "PYTHONPATH": str(root), "COLUMNS": "250"}
     done = subprocess.run(
-        [str(LINT_IMPORTS), "--no-cache"], cwd=root, env=env, capture_output=True, text=True, timeout=60
+        [str(LINT_IMPORTS), "--no-cache"],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     return done.returncode, " ".join((done.stdout + done.stderr).split())
 
@@ -92,16 +102,36 @@ def test_the_mirror_passes_as_the_tree_does(mirror: pathlib.Path) -> None:
 VIOLATIONS = [
     ("inference.geometry.camera", "import acquisition.rigfile", [], [LAYER1]),
     ("inference.geometry.camera", "import inference.model", ["inference.model"], [LAYER1]),
-    ("inference.geometry.camera", "import global_server.session", ["global_server.session"], [LAYER1, LAYERS]),
+    (
+        "inference.geometry.camera",
+        "import global_server.session",
+        ["global_server.session"],
+        [LAYER1, LAYERS],
+    ),
     ("inference.geometry.camera", "import global_server.cli", [], [LAYER1, LAYERS]),
-    ("inference.geometry.camera", "import global_server.protocol", ["global_server.protocol"], [LAYER1]),
+    (
+        "inference.geometry.camera",
+        "import global_server.protocol",
+        ["global_server.protocol"],
+        [LAYER1],
+    ),
     ("inference.geometry.camera", "import trigger.protocol", [], [LAYER1, INDEPENDENT]),
     ("trigger.protocol", "import inference.geometry.camera", [], [LAYER1, INDEPENDENT, LAYERS]),
     # The example: a trigger module importing a new global_server.session.
-    ("trigger.protocol", "import global_server.session", ["global_server.session"], [LAYER1, LAYERS]),
+    (
+        "trigger.protocol",
+        "import global_server.session",
+        ["global_server.session"],
+        [LAYER1, LAYERS],
+    ),
     ("trigger.protocol", "import acquisition.rigfile", [], [LAYER1, LAYERS]),
     ("global_server.protocol", "import global_server.cli", [], [PROTOCOL]),
-    ("global_server.protocol", "import global_server.session", ["global_server.session"], [PROTOCOL]),
+    (
+        "global_server.protocol",
+        "import global_server.session",
+        ["global_server.session"],
+        [PROTOCOL],
+    ),
     ("global_server.protocol", "import acquisition.rigfile", [], [PROTOCOL]),
     ("global_server.protocol", "import inference.geometry", [], [PROTOCOL]),
     ("global_server.protocol", "import trigger.protocol", [], [PROTOCOL]),
@@ -113,7 +143,9 @@ VIOLATIONS = [
 
 
 @pytest.mark.parametrize(
-    ("module", "statement", "new", "broken"), VIOLATIONS, ids=[f"{m}: {s}" for m, s, _, _ in VIOLATIONS]
+    ("module", "statement", "new", "broken"),
+    VIOLATIONS,
+    ids=[f"{m}: {s}" for m, s, _, _ in VIOLATIONS],
 )
 def test_each_violation_fails_lint_imports(
     mirror: pathlib.Path, module: str, statement: str, new: list[str], broken: list[str]

@@ -13,25 +13,40 @@ from tests.storage_helpers import pattern
 
 
 def _publish(writer: LiveTapWriter, k: int) -> None:
-    writer.publish(k, pattern(k), pixel_format="Mono8", width=32, height=16, stride=32,
-                   device_frame_id=k + 1, device_timestamp_ns=None, host_receive_ns=k)
+    writer.publish(
+        k,
+        pattern(k),
+        pixel_format="Mono8",
+        width=32,
+        height=16,
+        stride=32,
+        device_frame_id=k + 1,
+        device_timestamp_ns=None,
+        host_receive_ns=k,
+    )
 
 
 def test_gather_returns_zero_copy_frames_of_one_trigger_index(tmp_path):
-    with LiveTapWriter("host", "a", slot_bytes=512, n_slots=4, directory=tmp_path) as a, \
-         LiveTapWriter("host", "b", slot_bytes=512, n_slots=4, directory=tmp_path) as b, \
-         LiveTapReader("host", ["a", "b"], directory=tmp_path) as reader:
+    with (
+        LiveTapWriter("host", "a", slot_bytes=512, n_slots=4, directory=tmp_path) as a,
+        LiveTapWriter("host", "b", slot_bytes=512, n_slots=4, directory=tmp_path) as b,
+        LiveTapReader("host", ["a", "b"], directory=tmp_path) as reader,
+    ):
         for k in range(3):
             _publish(a, k)
         _publish(b, 2)
         frames = reader.gather(2, timeout_s=0.05)
         assert sorted(frames) == ["a", "b"]
         frame = frames["a"]
-        assert frame.number == 3 and frame.device_frame_id == 3 and frame.device_timestamp_ns is None
+        assert (
+            frame.number == 3 and frame.device_frame_id == 3 and frame.device_timestamp_ns is None
+        )
         assert np.array_equal(frame.pixels, pattern(2)) and not frame.pixels.flags.writeable
         assert frame.valid()
         started = time.monotonic()
-        assert list(reader.gather(3, timeout_s=0.05)) == []  # nothing arrived: empty after the timeout
+        assert (
+            list(reader.gather(3, timeout_s=0.05)) == []
+        )  # nothing arrived: empty after the timeout
         assert time.monotonic() - started >= 0.05
         for k in range(3, 7):  # slot of trigger index 2 is reused by 6
             _publish(a, k)
@@ -42,8 +57,10 @@ def test_gather_returns_zero_copy_frames_of_one_trigger_index(tmp_path):
 
 
 def test_a_half_written_frame_is_never_returned(tmp_path):
-    with LiveTapWriter("host", "a", slot_bytes=512, n_slots=4, directory=tmp_path) as writer, \
-         LiveTapReader("host", ["a"], directory=tmp_path) as reader:
+    with (
+        LiveTapWriter("host", "a", slot_bytes=512, n_slots=4, directory=tmp_path) as writer,
+        LiveTapReader("host", ["a"], directory=tmp_path) as reader,
+    ):
         _publish(writer, 1)
         slot = writer._slots[1]
         slot["seq"] = int(slot["seq"][0]) + 1  # as if the writer were copying right now
@@ -55,13 +72,20 @@ def test_a_half_written_frame_is_never_returned(tmp_path):
 
 
 def test_bad_taps_and_frames_are_named(tmp_path):
-    with pytest.raises(FileNotFoundError, match=r"oms-tap-host-x: no live tap of camera 'x' \(is its local server running\?\)$"):
+    with pytest.raises(
+        FileNotFoundError,
+        match=r"oms-tap-host-x: no live tap of camera 'x' \(is its local server running\?\)$",
+    ):
         LiveTapReader("host", ["x"], directory=tmp_path)
     with LiveTapWriter("host", "a", slot_bytes=100, directory=tmp_path) as writer:
-        with pytest.raises(ValueError, match=r"frame of 512 uint8 values does not fit a 100-byte uint8 slot$"):
+        with pytest.raises(
+            ValueError, match=r"frame of 512 uint8 values does not fit a 100-byte uint8 slot$"
+        ):
             _publish(writer, 0)
-        with LiveTapReader("host", ["a"], directory=tmp_path) as reader, \
-             pytest.raises(ValueError, match=r"^live tap reader has no camera 'b' \(it reads a\)$"):
+        with (
+            LiveTapReader("host", ["a"], directory=tmp_path) as reader,
+            pytest.raises(ValueError, match=r"^live tap reader has no camera 'b' \(it reads a\)$"),
+        ):
             reader.gather(0, ["b"], timeout_s=0)
     with pytest.raises(ValueError, match=r"^live tap n_slots must be an integer >= 2, got 1$"):
         LiveTapWriter("host", "a", slot_bytes=100, n_slots=1, directory=tmp_path)

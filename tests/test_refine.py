@@ -90,7 +90,9 @@ def scene():
     truth = macaque_motion(rng, 40)
     points2d, outliers = observe_motion(rig, truth, rng, noise_px=3.0, outlier_fraction=0.1)
     initial = ransac_like(rig, points2d)
-    return SimpleNamespace(rig=rig, truth=truth, points2d=points2d, outliers=outliers, initial=initial)
+    return SimpleNamespace(
+        rig=rig, truth=truth, points2d=points2d, outliers=outliers, initial=initial
+    )
 
 
 def error_m(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -126,7 +128,9 @@ def test_running_limb_lengths_keep_a_bounded_history() -> None:
         pose[:, 2] = scale * np.arange(J)  # every limb |child - parent| * scale along z
         running.update(pose)
     parents, children = np.array(MACAQUE.edges).T
-    np.testing.assert_allclose(running.lengths, 4.0 * np.abs(children - parents))  # median of 3, 4, 5
+    np.testing.assert_allclose(
+        running.lengths, 4.0 * np.abs(children - parents)
+    )  # median of 3, 4, 5
     running.update(np.full((J, 3), np.nan))  # a frame with nothing whole is not history
     assert running.n_frames == 3
 
@@ -137,7 +141,9 @@ def test_running_limb_lengths_keep_a_bounded_history() -> None:
 def test_sequence_jacobian_matches_finite_differences(scene) -> None:
     points2d = scene.points2d[:5]
     initial = dlt(scene.rig, points2d)
-    evidence = frame_evidence(pack_camera_array(scene.rig), points2d, observation_weights(points2d, None, None, 0.0))
+    evidence = frame_evidence(
+        pack_camera_array(scene.rig), points2d, observation_weights(points2d, None, None, 0.0)
+    )
     prefix = scene.truth[5:7] + 0.01  # any fixed frames joined to the smoothness term
     problem = SequenceProblem(
         scene.rig, evidence, MACAQUE, BONE_LENGTHS, initial, RefinementWeights(), prefix=prefix
@@ -146,7 +152,10 @@ def test_sequence_jacobian_matches_finite_differences(scene) -> None:
     analytic = problem.jacobian(x).toarray()
     step = 1e-7
     numeric = np.stack(
-        [(problem.residuals(x + step * e) - problem.residuals(x - step * e)) / (2 * step) for e in np.eye(x.size)],
+        [
+            (problem.residuals(x + step * e) - problem.residuals(x - step * e)) / (2 * step)
+            for e in np.eye(x.size)
+        ],
         axis=1,
     )
     np.testing.assert_allclose(analytic, numeric, atol=1e-4 * np.abs(numeric).max())
@@ -161,8 +170,12 @@ def test_refinement_cuts_error_and_limb_length_spread(scene) -> None:
     before, after = error_m(initial.points3d, scene.truth), error_m(refined.points3d, scene.truth)
     assert np.median(after) < 0.8 * np.median(before)
     assert np.max(limb_length_spread(refined.points3d)) < 0.02
-    assert np.max(limb_length_spread(refined.points3d)) < 0.5 * np.max(limb_length_spread(initial.points3d))
-    np.testing.assert_allclose(refined.limb_lengths, BONE_LENGTHS, atol=0.006)  # ~3 sigma at 40 frames
+    assert np.max(limb_length_spread(refined.points3d)) < 0.5 * np.max(
+        limb_length_spread(initial.points3d)
+    )
+    np.testing.assert_allclose(
+        refined.limb_lengths, BONE_LENGTHS, atol=0.006
+    )  # ~3 sigma at 40 frames
     assert refined.points3d.shape == (40, J, 3)
     assert refined.reprojection_error.shape == (40, J)
     assert refined.limb_lengths.shape == (len(MACAQUE.edges),)
@@ -179,13 +192,17 @@ def test_solving_in_chunks_agrees_with_the_whole_sequence(scene) -> None:
     whole = refine_sequence(scene.points2d, scene.rig, scene.initial)
     chunked = refine_sequence(scene.points2d, scene.rig, scene.initial, chunk_frames=12)
     assert np.median(error_m(chunked.points3d, whole.points3d)) < 0.0005
-    assert np.median(error_m(chunked.points3d, scene.truth)) < 1.05 * np.median(error_m(whole.points3d, scene.truth))
+    assert np.median(error_m(chunked.points3d, scene.truth)) < 1.05 * np.median(
+        error_m(whole.points3d, scene.truth)
+    )
 
 
 def test_reprojection_error_is_the_mean_over_used_views(scene) -> None:
     initial = scene.initial
     refined = refine_sequence(scene.points2d, scene.rig, initial)
-    distance = np.linalg.norm(np.moveaxis(scene.rig.project(refined.points3d), 0, 1) - scene.points2d, axis=-1)
+    distance = np.linalg.norm(
+        np.moveaxis(scene.rig.project(refined.points3d), 0, 1) - scene.points2d, axis=-1
+    )
     expected = np.nanmean(np.where(initial.inliers, distance, np.nan), axis=1)
     np.testing.assert_allclose(refined.reprojection_error, expected, rtol=1e-9)
     np.testing.assert_array_equal(refined.n_views, initial.inliers.sum(axis=1))
@@ -196,7 +213,9 @@ def test_robust_loss_rejects_outliers_without_an_inlier_mask(scene) -> None:
     initial = SimpleNamespace(points3d=dlt(scene.rig, scene.points2d))  # outliers and all
     refined = refine_sequence(scene.points2d, scene.rig, initial)
     clean = ransac_like(scene.rig, scene.points2d)
-    assert np.median(error_m(refined.points3d, scene.truth)) < 0.8 * np.median(error_m(clean.points3d, scene.truth))
+    assert np.median(error_m(refined.points3d, scene.truth)) < 0.8 * np.median(
+        error_m(clean.points3d, scene.truth)
+    )
 
 
 def test_zero_confidence_equals_a_missing_observation(scene) -> None:
@@ -225,14 +244,18 @@ def test_a_gap_is_filled_and_what_was_never_seen_stays_nan(scene) -> None:
     start[5:, foot] = np.nan
     points2d[10:13] = np.nan  # three whole frames lost
     start[10:13] = np.nan
-    refined = refine_sequence(points2d, scene.rig, SimpleNamespace(points3d=start, inliers=initial.inliers))
+    refined = refine_sequence(
+        points2d, scene.rig, SimpleNamespace(points3d=start, inliers=initial.inliers)
+    )
     assert np.all(np.isfinite(refined.points3d[15:20, hand]))
     assert np.max(error_m(refined.points3d[15:20, hand], scene.truth[15:20, hand])) < 0.03
     seen = [j for j in range(J) if j not in (foot, tail)]
     assert np.all(np.isfinite(refined.points3d[10:13, seen]))
     assert np.max(error_m(refined.points3d[10:13, seen], scene.truth[10:13, seen])) < 0.03
     assert np.all(np.isnan(refined.points3d[:, tail]))
-    assert np.all(np.isnan(refined.points3d[5:, foot])) and np.all(np.isfinite(refined.points3d[:5, foot]))
+    assert np.all(np.isnan(refined.points3d[5:, foot])) and np.all(
+        np.isfinite(refined.points3d[:5, foot])
+    )
     assert np.isnan(refined.limb_lengths[11])  # hip -> tail
     assert np.all(np.isnan(refined.reprojection_error[10:13]))
 
@@ -244,8 +267,14 @@ def test_a_gap_longer_than_max_gap_frames_is_left_nan(scene) -> None:
     points2d[10:20, :, 0] = np.nan
     start[10:20, 0] = np.nan
     data = SimpleNamespace(points3d=start, inliers=initial.inliers)
-    assert np.all(np.isnan(refine_sequence(points2d, scene.rig, data, max_gap_frames=9).points3d[10:20, 0]))
-    assert np.all(np.isfinite(refine_sequence(points2d, scene.rig, data, max_gap_frames=10).points3d[10:20, 0]))
+    assert np.all(
+        np.isnan(refine_sequence(points2d, scene.rig, data, max_gap_frames=9).points3d[10:20, 0])
+    )
+    assert np.all(
+        np.isfinite(
+            refine_sequence(points2d, scene.rig, data, max_gap_frames=10).points3d[10:20, 0]
+        )
+    )
 
 
 def test_nothing_triangulated_gives_nan_not_an_error(scene) -> None:
@@ -267,12 +296,16 @@ def swapped_scene(scene):
     assert initial.swapped[:20, 0, right_hand].mean() > 0.5  # triangulation undid most swaps
     per_frame = [triangulate(frame, scene.rig, skeleton=MACAQUE) for frame in swapped]
     confidence = np.random.default_rng(SEED + 2).uniform(0.3, 1.0, swapped.shape[:3])
-    return SimpleNamespace(points2d=swapped, initial=initial, per_frame=per_frame, confidence=confidence)
+    return SimpleNamespace(
+        points2d=swapped, initial=initial, per_frame=per_frame, confidence=confidence
+    )
 
 
 def without_swaps(result) -> SimpleNamespace:
     """A triangulation result that does not say which labels it exchanged."""
-    return SimpleNamespace(points3d=result.points3d, inliers=result.inliers, camera_names=result.camera_names)
+    return SimpleNamespace(
+        points3d=result.points3d, inliers=result.inliers, camera_names=result.camera_names
+    )
 
 
 def test_refines_the_real_triangulation_from_raw_detections(scene, swapped_scene) -> None:
@@ -280,7 +313,9 @@ def test_refines_the_real_triangulation_from_raw_detections(scene, swapped_scene
 
     initial, swapped = swapped_scene.initial, swapped_scene.points2d
     refined = refine_sequence(swapped, scene.rig, initial)
-    assert np.median(error_m(refined.points3d, scene.truth)) < 0.8 * np.median(error_m(initial.points3d, scene.truth))
+    assert np.median(error_m(refined.points3d, scene.truth)) < 0.8 * np.median(
+        error_m(initial.points3d, scene.truth)
+    )
     assert np.max(limb_length_spread(refined.points3d)) < 0.02
     # Scored against the detections as triangulation fitted them, the hands reproject well.
     assert np.median(refined.reprojection_error[:20, [4, 6]]) < 6.0
@@ -289,14 +324,25 @@ def test_refines_the_real_triangulation_from_raw_detections(scene, swapped_scene
     )
     message = "initial was triangulated from cameras c0, c1, c2, c3, c4; the rig has c0, c1, c2, c3, c4, c5"
     with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
-        refine_sequence(swapped, scene.rig, SimpleNamespace(points3d=subset.points3d, camera_names=subset.camera_names))
+        refine_sequence(
+            swapped,
+            scene.rig,
+            SimpleNamespace(points3d=subset.points3d, camera_names=subset.camera_names),
+        )
 
 
 def test_raw_detections_refine_as_the_relabelled_call_did(scene, swapped_scene) -> None:
-    initial, raw, confidence = swapped_scene.initial, swapped_scene.points2d, swapped_scene.confidence
+    initial, raw, confidence = (
+        swapped_scene.initial,
+        swapped_scene.points2d,
+        swapped_scene.confidence,
+    )
     natural = refine_sequence(raw, scene.rig, initial, confidence=confidence)
     relabelled = refine_sequence(
-        initial.relabel(raw), scene.rig, without_swaps(initial), confidence=initial.relabel(confidence)
+        initial.relabel(raw),
+        scene.rig,
+        without_swaps(initial),
+        confidence=initial.relabel(confidence),
     )
     for field in ("points3d", "reprojection_error", "limb_lengths", "n_views"):
         np.testing.assert_array_equal(getattr(natural, field), getattr(relabelled, field))
@@ -306,26 +352,39 @@ def test_raw_detections_refine_as_the_relabelled_call_did(scene, swapped_scene) 
 
 
 def test_causal_refiner_relabels_raw_detections_of_a_result(scene, swapped_scene) -> None:
-    raw, confidence, per_frame = swapped_scene.points2d, swapped_scene.confidence, swapped_scene.per_frame
+    raw, confidence, per_frame = (
+        swapped_scene.points2d,
+        swapped_scene.confidence,
+        swapped_scene.per_frame,
+    )
     assert any(result.swapped.any() for result in per_frame)
-    natural, relabelled = (CausalRefiner(scene.rig, lag_frames=2, window_frames=6) for _ in range(2))
+    natural, relabelled = (
+        CausalRefiner(scene.rig, lag_frames=2, window_frames=6) for _ in range(2)
+    )
     for f, result in enumerate(per_frame):
         a = natural.push(raw[f], result, confidence[f])
         b = relabelled.push(
-            result.relabel(raw[f]), result.points3d, result.relabel(confidence[f]), inliers=result.inliers
+            result.relabel(raw[f]),
+            result.points3d,
+            result.relabel(confidence[f]),
+            inliers=result.inliers,
         )
         assert (a is None) == (b is None)
         if a is not None:
             np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(natural.flush(), relabelled.flush())
-    with pytest.raises(ValueError, match=r"^inliers given twice: as an argument and in initial; pass one$"):
+    with pytest.raises(
+        ValueError, match=r"^inliers given twice: as an argument and in initial; pass one$"
+    ):
         natural.push(raw[0], per_frame[0], inliers=per_frame[0].inliers)
 
 
 # -- causal refinement ---------------------------------------------------------------------
 
 
-def run_causal(scene, refiner: CausalRefiner, initial) -> tuple[list[np.ndarray | None], np.ndarray]:
+def run_causal(
+    scene, refiner: CausalRefiner, initial
+) -> tuple[list[np.ndarray | None], np.ndarray]:
     returned = [
         refiner.push(scene.points2d[f], initial.points3d[f], inliers=initial.inliers[f])
         for f in range(len(scene.truth))
@@ -336,7 +395,9 @@ def run_causal(scene, refiner: CausalRefiner, initial) -> tuple[list[np.ndarray 
 @pytest.mark.parametrize(("lag", "window"), [(0, 6), (4, 10)])
 def test_causal_refiner_returns_each_frame_lag_frames_late(scene, lag: int, window: int) -> None:
     initial = scene.initial
-    returned, rest = run_causal(scene, CausalRefiner(scene.rig, lag_frames=lag, window_frames=window), initial)
+    returned, rest = run_causal(
+        scene, CausalRefiner(scene.rig, lag_frames=lag, window_frames=window), initial
+    )
     assert all(r is None for r in returned[:lag])
     assert all(r is not None and r.shape == (J, 3) for r in returned[lag:])
     assert rest.shape == (lag, J, 3)
@@ -351,7 +412,9 @@ def test_causal_refiner_improves_on_its_input(scene) -> None:
     refiner = CausalRefiner(scene.rig, lag_frames=3, window_frames=10)
     returned, rest = run_causal(scene, refiner, initial)
     refined = np.concatenate([np.stack(returned[3:]), rest])
-    assert np.median(error_m(refined, scene.truth)) < 0.85 * np.median(error_m(initial.points3d, scene.truth))
+    assert np.median(error_m(refined, scene.truth)) < 0.85 * np.median(
+        error_m(initial.points3d, scene.truth)
+    )
     assert np.max(limb_length_spread(refined)) < 0.5 * np.max(limb_length_spread(initial.points3d))
     np.testing.assert_allclose(refiner.limb_lengths, BONE_LENGTHS, atol=0.006)
 
@@ -396,11 +459,18 @@ def test_refine_sequence_rejects_bad_input_with_exact_messages(scene) -> None:
     for bad_points, bad_initial, message in cases:
         with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
             refine_sequence(bad_points, rig, bad_initial)
-    with pytest.raises(TypeError, match=r"^initial must have a points3d attribute \(a TriangulationResult\), got ndarray$"):
+    with pytest.raises(
+        TypeError,
+        match=r"^initial must have a points3d attribute \(a TriangulationResult\), got ndarray$",
+    ):
         refine_sequence(points2d, rig, initial.points3d)
-    with pytest.raises(ValueError, match=r"^confidence must have shape \(40, 6, 13\), got \(40, 6\)$"):
+    with pytest.raises(
+        ValueError, match=r"^confidence must have shape \(40, 6, 13\), got \(40, 6\)$"
+    ):
         refine_sequence(points2d, rig, initial, confidence=np.ones((40, 6)))
-    with pytest.raises(ValueError, match=r"^confidence must be >= 0 \(NaN = missing\), got a minimum of -0\.5$"):
+    with pytest.raises(
+        ValueError, match=r"^confidence must be >= 0 \(NaN = missing\), got a minimum of -0\.5$"
+    ):
         refine_sequence(points2d, rig, initial, confidence=np.full((40, 6, 13), -0.5))
     with pytest.raises(ValueError, match=r"^max_gap_frames must be an integer >= 0, got -1$"):
         refine_sequence(points2d, rig, initial, max_gap_frames=-1)
@@ -414,7 +484,8 @@ def test_causal_refiner_rejects_bad_input_with_exact_messages(scene) -> None:
     with pytest.raises(ValueError, match=r"^lag_frames must be an integer >= 0, got -1$"):
         CausalRefiner(scene.rig, lag_frames=-1)
     with pytest.raises(
-        ValueError, match=r"^window_frames must be an integer >= max\(3, lag_frames \+ 1\) = 6, got 5$"
+        ValueError,
+        match=r"^window_frames must be an integer >= max\(3, lag_frames \+ 1\) = 6, got 5$",
     ):
         CausalRefiner(scene.rig, lag_frames=5, window_frames=5)
     refiner = CausalRefiner(scene.rig, lag_frames=1, window_frames=4)
@@ -428,6 +499,8 @@ def test_causal_refiner_rejects_bad_input_with_exact_messages(scene) -> None:
     for args, message in cases:
         with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
             refiner.push(*args)
-    with pytest.raises(ValueError, match=r"^inliers must be a bool array of shape \(6, 13\), got int64 \(6, 13\)$"):
+    with pytest.raises(
+        ValueError, match=r"^inliers must be a bool array of shape \(6, 13\), got int64 \(6, 13\)$"
+    ):
         refiner.push(frame, start, inliers=np.ones((6, 13), dtype=np.int64))
     assert refiner.flush().shape == (0, J, 3)  # rejected frames left no trace

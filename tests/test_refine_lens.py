@@ -19,16 +19,26 @@ SEED = 5
 def mixed_rig(rng: np.random.Generator) -> Rig:
     """Pinhole with 4 and 5 coefficients (one with skew and tangential terms) and fisheye."""
     cameras = []
-    for i, (fisheye, n_coefficients) in enumerate([(False, 4), (False, 5), (True, 4), (False, 5), (True, 4)]):
+    for i, (fisheye, n_coefficients) in enumerate(
+        [(False, 4), (False, 5), (True, 4), (False, 5), (True, 4)]
+    ):
         f = rng.uniform(600, 1200)
         matrix = np.array([[f, rng.uniform(-2, 2), 640.0], [0.0, f * 1.01, 512.0], [0.0, 0.0, 1.0]])
         if fisheye:
             distortion = rng.uniform(-0.05, 0.05, 4)
         else:
             distortion = np.concatenate(
-                [rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.002, 0.002, 2), rng.uniform(-0.05, 0.05, n_coefficients - 4)]
+                [
+                    rng.uniform(-0.3, 0.3, 2),
+                    rng.uniform(-0.002, 0.002, 2),
+                    rng.uniform(-0.05, 0.05, n_coefficients - 4),
+                ]
             )
-        cameras.append(Camera(f"v{i}", (1280, 1024), matrix, distortion, rng.normal(size=3), [0, 0, 3], fisheye))
+        cameras.append(
+            Camera(
+                f"v{i}", (1280, 1024), matrix, distortion, rng.normal(size=3), [0, 0, 3], fisheye
+            )
+        )
     return Rig(cameras)
 
 

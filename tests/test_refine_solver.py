@@ -10,7 +10,9 @@ from inference.geometry.banded_cholesky import solve_banded_spd
 from inference.geometry.gauss_newton import solve_robust_least_squares
 
 
-def random_banded_spd(rng: np.random.Generator, n: int, bandwidth: int) -> tuple[np.ndarray, np.ndarray]:
+def random_banded_spd(
+    rng: np.random.Generator, n: int, bandwidth: int
+) -> tuple[np.ndarray, np.ndarray]:
     """(dense (n, n), upper banded storage (bandwidth + 1, n)) of an SPD band matrix."""
     a = rng.normal(size=(n, n))
     a = np.triu(np.tril(a, bandwidth), -bandwidth)
@@ -40,13 +42,17 @@ def test_an_indefinite_matrix_gives_none(compiled: bool) -> None:
 
 def test_solver_matches_linear_least_squares() -> None:
     rng = np.random.default_rng(3)
-    a = sparse.random(60, 8, density=0.4, random_state=3, format="csr") + sparse.eye(60, 8, format="csr")
+    a = sparse.random(60, 8, density=0.4, random_state=3, format="csr") + sparse.eye(
+        60, 8, format="csr"
+    )
     b = rng.normal(size=60)
 
     def squares(z: np.ndarray) -> np.ndarray:
         return np.stack([z, np.ones_like(z), np.zeros_like(z)])
 
-    report = solve_robust_least_squares(lambda x: a @ x - b, lambda x: a, squares, np.zeros(8), max_iterations=10)
+    report = solve_robust_least_squares(
+        lambda x: a @ x - b, lambda x: a, squares, np.zeros(8), max_iterations=10
+    )
     expected, *_ = np.linalg.lstsq(a.toarray(), b, rcond=None)
     np.testing.assert_allclose(report.x, expected, atol=1e-6)
     assert report.cost <= report.initial_cost

@@ -72,7 +72,9 @@ def test_example_rig_checks_out(capsys: pytest.CaptureFixture[str]) -> None:
     assert lines[-1] == f"calibration: {EXAMPLE_CALIBRATION}: 62 cameras, names match"
 
 
-def test_small_rig_summary_without_calibration(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_small_rig_summary_without_calibration(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = _small_rig(tmp_path)
     assert cli.main(["rig", "check", str(path)]) == 0
     assert capsys.readouterr().out.splitlines() == [
@@ -86,14 +88,21 @@ def test_small_rig_summary_without_calibration(tmp_path: pathlib.Path, capsys: p
     ]
 
 
-def test_calibration_option_overrides_the_rig_files_key(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_calibration_option_overrides_the_rig_files_key(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     studio_rig(2).save(tmp_path / "two.toml")
     path = _small_rig(tmp_path, calibration='calibration = "absent.toml"')
     assert cli.main(["rig", "check", str(path), "--calibration", str(tmp_path / "two.toml")]) == 0
-    assert capsys.readouterr().out.splitlines()[-1] == f"calibration: {tmp_path / 'two.toml'}: 2 cameras, names match"
+    assert (
+        capsys.readouterr().out.splitlines()[-1]
+        == f"calibration: {tmp_path / 'two.toml'}: 2 cameras, names match"
+    )
 
 
-def test_name_mismatch_exits_2_with_one_line(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_name_mismatch_exits_2_with_one_line(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     studio_rig(3).save(tmp_path / "three.toml")
     path = _small_rig(tmp_path, calibration='calibration = "three.toml"')
     assert cli.main(["rig", "check", str(path)]) == 2
@@ -105,26 +114,44 @@ def test_name_mismatch_exits_2_with_one_line(tmp_path: pathlib.Path, capsys: pyt
     )
 
 
-def test_bad_rig_exits_2_with_one_line(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_rig_exits_2_with_one_line(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = tmp_path / "rig.toml"
-    path.write_text(SMALL_RIG.format(calibration="").replace('serial = "SIM-2"', 'serial = "SIM-2"\nexposure = 10'))
+    path.write_text(
+        SMALL_RIG.format(calibration="").replace(
+            'serial = "SIM-2"', 'serial = "SIM-2"\nexposure = 10'
+        )
+    )
     assert cli.main(["rig", "check", str(path)]) == 2
     err = capsys.readouterr().err
     assert re.fullmatch(
-        re.escape(f"oms rig: error: {path}: camera[1] 'cam_2': unknown key 'exposure' (did you mean 'exposure_us'?)") + "\n",
+        re.escape(
+            f"oms rig: error: {path}: camera[1] 'cam_2': unknown key 'exposure' (did you mean 'exposure_us'?)"
+        )
+        + "\n",
         err,
     )
 
 
-def test_bad_calibration_file_exits_2(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_calibration_file_exits_2(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     path = _small_rig(tmp_path, calibration='calibration = "missing.toml"')
     assert cli.main(["rig", "check", str(path)]) == 2
-    assert capsys.readouterr().err == f"oms rig: error: {tmp_path / 'missing.toml'}: no such calibration file\n"
+    assert (
+        capsys.readouterr().err
+        == f"oms rig: error: {tmp_path / 'missing.toml'}: no such calibration file\n"
+    )
 
 
-def test_missing_rig_file_exits_2(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_missing_rig_file_exits_2(
+    tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert cli.main(["rig", "check", str(tmp_path / "nope.toml")]) == 2
-    assert capsys.readouterr().err == f"oms rig: error: {tmp_path / 'nope.toml'}: no such rig file\n"
+    assert (
+        capsys.readouterr().err == f"oms rig: error: {tmp_path / 'nope.toml'}: no such rig file\n"
+    )
 
 
 def test_rig_needs_an_action(capsys: pytest.CaptureFixture[str]) -> None:

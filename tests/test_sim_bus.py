@@ -123,14 +123,16 @@ def test_start_while_running_and_configure_while_running_are_refused(
     configured(bus)
     bus.start()
     with pytest.raises(
-        TriggerError, match=r"^simulated trigger bus: cannot start in state 'running'; start is legal in: armed, configured$"
+        TriggerError,
+        match=r"^simulated trigger bus: cannot start in state 'running'; start is legal in: armed, configured$",
     ):
         bus.start()
     with pytest.raises(
-        TriggerError, match=(
+        TriggerError,
+        match=(
             r"^simulated trigger bus: cannot configure in state 'running'; "
             r"configure is legal in: armed, configured, fault, idle$"
-        )
+        ),
     ):
         bus.configure(TriggerConfig(rate_hz=10.0))
 
@@ -185,17 +187,19 @@ def test_closed_bus_refuses_work(bus: SimulatedTriggerBus) -> None:
     bus.close()
     assert bus.status().state is TriggerState.CLOSED
     with pytest.raises(
-        TriggerError, match=(
+        TriggerError,
+        match=(
             r"^simulated trigger bus: cannot identify in state 'closed'; "
             r"identify is legal in: armed, configured, fault, idle, running$"
-        )
+        ),
     ):
         bus.identify()
     with pytest.raises(
-        TriggerError, match=(
+        TriggerError,
+        match=(
             r"^simulated trigger bus: cannot configure in state 'closed'; "
             r"configure is legal in: armed, configured, fault, idle$"
-        )
+        ),
     ):
         bus.configure(TriggerConfig())
     bus.close()

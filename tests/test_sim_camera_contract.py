@@ -84,7 +84,10 @@ class TestSimContract(CameraContract):
 
     @pytest.fixture
     def shared_user_id(self, bus: SimulatedTriggerBus) -> tuple[SimBackend, str, tuple[str, ...]]:
-        twins = [SimCameraSpec("SIM-A", "twin", 0, model=MODEL), SimCameraSpec("SIM-B", "twin", 1, model=MODEL)]
+        twins = [
+            SimCameraSpec("SIM-A", "twin", 0, model=MODEL),
+            SimCameraSpec("SIM-B", "twin", 1, model=MODEL),
+        ]
         return SimBackend(cameras=twins, bus=bus), "twin", ("SIM-A", "SIM-B")
 
 

@@ -15,7 +15,13 @@ def test_rendered_ground_truth_triangulates_back_to_the_3d_pose(tmp_path: pathli
     assert cli.main([*args, "--out", str(out)]) == 0
     result = tmp_path / "points3d.npz"
     status = cli.main(
-        ["triangulate", str(out / "calibration.toml"), str(out / "ground_truth.npz"), "-o", str(result)]
+        [
+            "triangulate",
+            str(out / "calibration.toml"),
+            str(out / "ground_truth.npz"),
+            "-o",
+            str(result),
+        ]
     )
     assert status == 0
     with np.load(out / "ground_truth.npz") as truth, np.load(result) as tri:

@@ -18,7 +18,9 @@ from tests.storage_helpers import meta, pattern, small_config
 
 
 def _session(path, frames=12, cameras=("left", "right")):
-    with SessionWriter.create(path, list(cameras), small_config(ring_bytes=256 * 3 * 400, index_entries=1024)) as session:
+    with SessionWriter.create(
+        path, list(cameras), small_config(ring_bytes=256 * 3 * 400, index_entries=1024)
+    ) as session:
         for camera in cameras:
             for k in range(frames):
                 if k == 4:
@@ -39,16 +41,38 @@ def test_verify_prints_per_camera_counts_and_flags_corruption(tmp_path, capsys):
         handle.write(b"\x00\xff\x00")
     assert main(["session", "verify", str(session)]) == 1
     out = capsys.readouterr().out
-    assert "right: CORRUPT: 10 frames, gaps: missed_pulse 1; torn entries 0, corrupt records 1" in out
+    assert (
+        "right: CORRUPT: 10 frames, gaps: missed_pulse 1; torn entries 0, corrupt records 1" in out
+    )
     assert out.endswith("2 cameras, 1 with corrupt or torn records: right\n")
 
 
 def test_verify_and_export_refuse_bad_folders_with_one_line(tmp_path, capsys):
     assert main(["session", "verify", str(tmp_path)]) == 2
-    assert capsys.readouterr().err == f"oms session: error: {tmp_path}/manifest.json: missing (expected the session manifest of a session folder)\n"
+    assert (
+        capsys.readouterr().err
+        == f"oms session: error: {tmp_path}/manifest.json: missing (expected the session manifest of a session folder)\n"
+    )
     session = _session(tmp_path / "s")
-    assert main(["export", str(session), "--format", "images", "--out", str(tmp_path / "o"), "--cameras", "left,nope"]) == 2
-    assert capsys.readouterr().err == f"oms export: error: {session}: no camera named 'nope' (the session has left, right)\n"
+    assert (
+        main(
+            [
+                "export",
+                str(session),
+                "--format",
+                "images",
+                "--out",
+                str(tmp_path / "o"),
+                "--cameras",
+                "left,nope",
+            ]
+        )
+        == 2
+    )
+    assert (
+        capsys.readouterr().err
+        == f"oms export: error: {session}: no camera named 'nope' (the session has left, right)\n"
+    )
     (session / "cameras" / "left" / "index.omsi").unlink()
     assert main(["session", "verify", str(session)]) == 1
     assert "left: CORRUPT: " in capsys.readouterr().out
@@ -96,26 +120,57 @@ def test_archive_killed_midway_resumes_without_loss(tmp_path):
     with SessionReader(tmp_path / "a" / "s") as archived:
         kinds = [archived.read("cam", k).kind for k in range(300)]
         assert kinds.count(RecordKind.FRAME) == 299 and kinds[4] is RecordKind.MISSED_PULSE
-        assert all(np.array_equal(archived.read("cam", k).image(), pattern(k)) for k in range(0, 300, 7) if k != 4)
+        assert all(
+            np.array_equal(archived.read("cam", k).image(), pattern(k))
+            for k in range(0, 300, 7)
+            if k != 4
+        )
 
 
 def test_export_images_writes_pngs_and_a_frame_table(tmp_path, capsys):
     session = _session(tmp_path / "s")
-    assert main(["export", str(session), "--format", "images", "--out", str(tmp_path / "o"), "--cameras", "left", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "export",
+                str(session),
+                "--format",
+                "images",
+                "--out",
+                str(tmp_path / "o"),
+                "--cameras",
+                "left",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     folder = tmp_path / "o" / "left"
     assert sorted(p.name for p in folder.iterdir())[:2] == ["00000000.png", "00000001.png"]
-    assert np.array_equal(cv2.imread(str(folder / "00000007.png"), cv2.IMREAD_UNCHANGED), pattern(7))
+    assert np.array_equal(
+        cv2.imread(str(folder / "00000007.png"), cv2.IMREAD_UNCHANGED), pattern(7)
+    )
     rows = list(csv.DictReader((folder / "frames.csv").read_text(encoding="utf-8").splitlines()))
     assert len(rows) == 12 and rows[4]["kind"] == "missed_pulse" and rows[4]["file"] == ""
-    assert rows[5] == {"trigger_index": "5", "kind": "frame", "device_frame_id": "6", "device_timestamp_ns": str(1_000_000 + 5 * 33_333_333),
-                       "host_receive_ns": rows[5]["host_receive_ns"], "status": "complete", "file": "00000005.png"}
+    assert rows[5] == {
+        "trigger_index": "5",
+        "kind": "frame",
+        "device_frame_id": "6",
+        "device_timestamp_ns": str(1_000_000 + 5 * 33_333_333),
+        "host_receive_ns": rows[5]["host_receive_ns"],
+        "status": "complete",
+        "file": "00000005.png",
+    }
     assert not (tmp_path / "o" / "right").exists()
 
 
 @pytest.mark.system
 def test_export_video_through_ffmpeg_keeps_one_frame_per_trigger_index(tmp_path):
     session = _session(tmp_path / "s")
-    assert main(["export", str(session), "--format", "video", "--out", str(tmp_path / "v"), "--quiet"]) == 0
+    assert (
+        main(["export", str(session), "--format", "video", "--out", str(tmp_path / "v"), "--quiet"])
+        == 0
+    )
     capture = cv2.VideoCapture(str(tmp_path / "v" / "left.mp4"))
     count = 0
     while True:
@@ -127,7 +182,11 @@ def test_export_video_through_ffmpeg_keeps_one_frame_per_trigger_index(tmp_path)
         count += 1
     capture.release()
     assert count == 12
-    rows = list(csv.DictReader((tmp_path / "v" / "right.frames.csv").read_text(encoding="utf-8").splitlines()))
+    rows = list(
+        csv.DictReader(
+            (tmp_path / "v" / "right.frames.csv").read_text(encoding="utf-8").splitlines()
+        )
+    )
     assert [r["video_frame"] for r in rows] == [str(n) for n in range(12)]
 
 
@@ -135,5 +194,7 @@ def test_export_video_without_ffmpeg_says_what_to_install(tmp_path, monkeypatch,
     session = _session(tmp_path / "s")
     monkeypatch.setenv("PATH", str(tmp_path / "empty"))
     assert main(["export", str(session), "--format", "video", "--out", str(tmp_path / "v")]) == 2
-    assert capsys.readouterr().err == ("oms export: error: video export needs ffmpeg, which is not installed "
-                                       "(Debian: apt-get install ffmpeg); --format images needs nothing else\n")
+    assert capsys.readouterr().err == (
+        "oms export: error: video export needs ffmpeg, which is not installed "
+        "(Debian: apt-get install ffmpeg); --format images needs nothing else\n"
+    )

@@ -50,8 +50,9 @@ def _child(session: pathlib.Path, write_fd: int, sync_after: int | None, config=
         os._exit(3)
 
 
-def _run_and_kill(session: pathlib.Path, delay_s: float, sync_after: int | None = None,
-                  config=CONFIG) -> list[tuple[int, int]]:
+def _run_and_kill(
+    session: pathlib.Path, delay_s: float, sync_after: int | None = None, config=CONFIG
+) -> list[tuple[int, int]]:
     read_fd, write_fd = os.pipe()
     pid = os.fork()
     if pid == 0:
@@ -74,19 +75,26 @@ def _run_and_kill(session: pathlib.Path, delay_s: float, sync_after: int | None 
     return [struct.unpack_from("<qq", raw, i) for i in range(0, len(raw) - len(raw) % 16, 16)]
 
 
-def _check_everything_reads_intact(session: pathlib.Path, acknowledged: dict[int, int], *,
-                                   everything: bool = True) -> None:
+def _check_everything_reads_intact(
+    session: pathlib.Path, acknowledged: dict[int, int], *, everything: bool = True
+) -> None:
     with CameraReader(camera_folder(session, "cam")) as reader:
         for k in acknowledged:
             record = reader.read(k)
-            assert record.kind in (RecordKind.FRAME, RecordKind.OVERWRITTEN), (k, record.kind, record.detail)
+            assert record.kind in (RecordKind.FRAME, RecordKind.OVERWRITTEN), (
+                k,
+                record.kind,
+                record.detail,
+            )
             if record.kind is RecordKind.FRAME:
                 assert np.array_equal(record.image(), pattern(k))
         for record in reader.records() if everything else ():  # nothing torn is ever served
             if record.kind not in (RecordKind.FRAME, RecordKind.OVERWRITTEN):
                 slot = record.trigger_index % reader.index_entries
                 entry = reader.files.entries[slot]
-                raise AssertionError(f"{record} entry {entry} live {reader.files.live} header {reader.files.read_record(int(entry['offset']), 768, payload=False).header}")
+                raise AssertionError(
+                    f"{record} entry {entry} live {reader.files.live} header {reader.files.read_record(int(entry['offset']), 768, payload=False).header}"
+                )
             if record.kind is RecordKind.FRAME:
                 assert np.array_equal(record.image(), pattern(record.trigger_index))
 
@@ -109,13 +117,18 @@ def test_kill_minus_nine_at_random_points_loses_no_acknowledged_record(tmp_path)
         # The newest acknowledged records (the ring holds 400 of 3 blocks), and every
         # 20th kill all that the index holds.
         newest = max(acknowledged, default=0)
-        _check_everything_reads_intact(session, {k: s for k, s in acknowledged.items() if k > newest - 50},
-                                       everything=kill % 20 == 0)
+        _check_everything_reads_intact(
+            session,
+            {k: s for k, s in acknowledged.items() if k > newest - 50},
+            everything=kill % 20 == 0,
+        )
     assert len(acknowledged) > KILLS  # the children did write between kills
     _check_everything_reads_intact(session, {})
     with CameraWriter.open(session, "cam", CONFIG) as writer:
         assert writer.recovery.torn_records == 0
-    print(f"{KILLS} kills, {len(acknowledged)} acknowledged records, {torn_or_tail} torn or uncommitted tails dropped")
+    print(
+        f"{KILLS} kills, {len(acknowledged)} acknowledged records, {torn_or_tail} torn or uncommitted tails dropped"
+    )
 
 
 def _garble(path: pathlib.Path, start: int, end: int, rng: random.Random) -> None:
@@ -137,7 +150,9 @@ def test_power_loss_loses_at_most_what_followed_the_last_sync(tmp_path, trial):
     config = small_config(ring_bytes=256 * 3 * 400, index_entries=4096, sync_interval_s=3600.0)
     SessionWriter.create(session, ["cam"], config).close()
     rng = random.Random(trial)
-    reports = _run_and_kill(session, 0.002 + 0.01 * rng.random(), sync_after=20 + trial, config=config)
+    reports = _run_and_kill(
+        session, 0.002 + 0.01 * rng.random(), sync_after=20 + trial, config=config
+    )
     marks = {k: v for k, v in reports if k < 0}
     assert -1 in marks, "the child was killed before its sync point"
     synced_seq, synced_end = marks[-1], marks[-2]

@@ -48,7 +48,11 @@ def test_round_trip_every_encoding_and_numpy_reader_agrees(tmp_path, encoding):
         for k, image in images.items():
             record = reader.read("left", k)
             if k == 3:
-                assert record.kind is RecordKind.TRANSPORT_LOSS and record.is_gap and record.host_receive_ns == 123
+                assert (
+                    record.kind is RecordKind.TRANSPORT_LOSS
+                    and record.is_gap
+                    and record.host_receive_ns == 123
+                )
                 continue
             assert record.kind is RecordKind.FRAME and record.device_frame_id == k + 1
             assert record.encoding == encoding.value and record.pixel_format == "Mono8"
@@ -81,7 +85,12 @@ def test_numpy_reader_dtypes_match_the_package():
 
 @pytest.mark.parametrize(
     ("pixel_format", "shape", "rows"),
-    [("Mono8", (16, 32), 1), ("BayerRG8", (16, 32), 2), ("RGB8", (16, 32, 3), 1), ("Mono12p", (768,), 0)],
+    [
+        ("Mono8", (16, 32), 1),
+        ("BayerRG8", (16, 32), 2),
+        ("RGB8", (16, 32, 3), 1),
+        ("Mono12p", (768,), 0),
+    ],
 )
 def test_lossless_codec_is_exact(pixel_format, shape, rows):
     image = np.random.default_rng(1).integers(0, 256, shape, dtype=np.uint8)
@@ -106,7 +115,9 @@ def test_ring_mode_keeps_the_newest_and_reports_overwritten(tmp_path):
 
 
 def test_index_slot_reuse_reports_overwritten(tmp_path):
-    with SessionWriter.create(tmp_path / "s", ["cam"], small_config(ring_bytes=1 << 20, index_entries=4)) as session:
+    with SessionWriter.create(
+        tmp_path / "s", ["cam"], small_config(ring_bytes=1 << 20, index_entries=4)
+    ) as session:
         for k in range(6):
             session.write_frame(meta("cam", k), pattern(k))
     with CameraReader(camera_folder(tmp_path / "s", "cam")) as reader:
@@ -116,14 +127,19 @@ def test_index_slot_reuse_reports_overwritten(tmp_path):
 
 
 def test_record_mode_warns_stops_full_and_archive_frees_space(tmp_path, caplog):
-    config = small_config(mode=StorageMode.RECORD, ring_bytes=256 * 3 * 10, index_entries=64, warn_fill=0.8)
+    config = small_config(
+        mode=StorageMode.RECORD, ring_bytes=256 * 3 * 10, index_entries=64, warn_fill=0.8
+    )
     session = SessionWriter.create(tmp_path / "s", ["cam"], config)
     writer = session.camera("cam")
     with caplog.at_level(logging.WARNING, logger="acquisition.storage.writer"):
         for k in range(10):
             writer.write_frame(meta("cam", k), pattern(k))
     assert any("80 % full of unarchived frames" in r.getMessage() for r in caplog.records)
-    with pytest.raises(RecordingFull, match=r"^\[Errno 28\] camera cam: ring .*frames\.omsr on volume .* is full in record mode .* free on the volume\); recording of this camera stopped"):
+    with pytest.raises(
+        RecordingFull,
+        match=r"^\[Errno 28\] camera cam: ring .*frames\.omsr on volume .* is full in record mode .* free on the volume\); recording of this camera stopped",
+    ):
         writer.write_frame(meta("cam", 10), pattern(10))
     with pytest.raises(WriterClosed, match="recording of this camera stopped"):
         writer.write_frame(meta("cam", 11), pattern(11))
@@ -142,18 +158,31 @@ def test_record_mode_warns_stops_full_and_archive_frees_space(tmp_path, caplog):
 def test_bad_frames_are_refused_by_name(tmp_path):
     with SessionWriter.create(tmp_path / "s", ["cam"], small_config()) as session:
         writer = session.camera("cam")
-        with pytest.raises(ValueError, match=r"^camera cam: a 32x16 Mono8 frame must be a \(16, 32\) uint8 array, got \(16, 31\) uint8$"):
+        with pytest.raises(
+            ValueError,
+            match=r"^camera cam: a 32x16 Mono8 frame must be a \(16, 32\) uint8 array, got \(16, 31\) uint8$",
+        ):
             writer.write_frame(meta("cam", 0), pattern(0)[:, :31])
-        with pytest.raises(ValueError, match=r"^camera cam: unknown pixel format 'Mono16', expected one of"):
+        with pytest.raises(
+            ValueError, match=r"^camera cam: unknown pixel format 'Mono16', expected one of"
+        ):
             writer.write_frame(meta("cam", 0, pixel_format="Mono16"), pattern(0))
-        with pytest.raises(ValueError, match=r"^frame of camera 'other' given to the writer of camera 'cam'$"):
+        with pytest.raises(
+            ValueError, match=r"^frame of camera 'other' given to the writer of camera 'cam'$"
+        ):
             writer.write_frame(meta("other", 0), pattern(0))
-        with pytest.raises(ValueError, match=r"^camera cam: trigger index must be an integer >= 0, got -1$"):
+        with pytest.raises(
+            ValueError, match=r"^camera cam: trigger index must be an integer >= 0, got -1$"
+        ):
             writer.write_gap(-1, GapKind.MISSED_PULSE, 0)
         writer.write_frame(meta("cam", 0), pattern(0))
-        with pytest.raises(ValueError, match=r"^camera cam: trigger index 0 is already written \(seq 1\)$"):
+        with pytest.raises(
+            ValueError, match=r"^camera cam: trigger index 0 is already written \(seq 1\)$"
+        ):
             writer.write_gap(0, GapKind.MISSED_PULSE, 0)
-        with pytest.raises(ValueError, match=r"^session .* has no camera 'nope' \(it has \['cam'\]\)$"):
+        with pytest.raises(
+            ValueError, match=r"^session .* has no camera 'nope' \(it has \['cam'\]\)$"
+        ):
             session.write_gap("nope", 1, GapKind.MISSED_PULSE, 0)
     with pytest.raises(FileExistsError, match=r"not empty \(a new session needs a new folder\)$"):
         SessionWriter.create(tmp_path / "s", ["cam"], small_config())
@@ -170,22 +199,36 @@ def test_truncated_foreign_future_and_missing_files_are_named(tmp_path):
     data = folder / "frames.omsr"
     original = data.read_bytes()
     data.write_bytes(original[:5000])
-    with pytest.raises(StorageFormatError, match=rf"^{data}: truncated \(5000 bytes; the header says {4096 + 256 * 64}\)$"):
+    with pytest.raises(
+        StorageFormatError,
+        match=rf"^{data}: truncated \(5000 bytes; the header says {4096 + 256 * 64}\)$",
+    ):
         CameraReader(folder)
     data.write_bytes(b"PK\x03\x04" + original[4:])
-    with pytest.raises(StorageFormatError, match=rf"^{data}: not an OMS file \(expected magic b'OMSRING\\x00'\)$"):
+    with pytest.raises(
+        StorageFormatError, match=rf"^{data}: not an OMS file \(expected magic b'OMSRING\\x00'\)$"
+    ):
         CameraReader(folder)
     future = bytearray(original)
     future[8:12] = (2).to_bytes(4, "little")
     data.write_bytes(bytes(future))
-    with pytest.raises(StorageFormatError, match=rf"^{data}: format version 2 is newer than this reader \(it reads 1..1\)$"):
+    with pytest.raises(
+        StorageFormatError,
+        match=rf"^{data}: format version 2 is newer than this reader \(it reads 1..1\)$",
+    ):
         CameraReader(folder)
     data.write_bytes(original)
     (folder / "index.omsi").unlink()
-    with pytest.raises(StorageFormatError, match=rf"^{folder / 'index.omsi'}: missing \(expected the camera's ring and index files\)$"):
+    with pytest.raises(
+        StorageFormatError,
+        match=rf"^{folder / 'index.omsi'}: missing \(expected the camera's ring and index files\)$",
+    ):
         SessionReader(tmp_path / "s")
     (tmp_path / "s" / "manifest.json").unlink()
-    with pytest.raises(StorageFormatError, match=r"manifest.json: missing \(expected the session manifest of a session folder\)$"):
+    with pytest.raises(
+        StorageFormatError,
+        match=r"manifest.json: missing \(expected the session manifest of a session folder\)$",
+    ):
         SessionReader(tmp_path / "s")
 
 
@@ -208,10 +251,14 @@ def test_a_file_system_without_o_direct_falls_back_and_says_so(tmp_path, monkeyp
         return real_open(path, flags, *args)
 
     monkeypatch.setattr(os, "open", no_direct)
-    with SessionWriter.create(tmp_path / "s", ["cam"], small_config(block=BLOCK, ring_bytes=1 << 20, direct_io=True)) as session:
+    with SessionWriter.create(
+        tmp_path / "s", ["cam"], small_config(block=BLOCK, ring_bytes=1 << 20, direct_io=True)
+    ) as session:
         assert session.camera("cam").status().direct_io is False
         session.write_frame(meta("cam", 0), pattern(0))
-    assert any(r.getMessage().startswith("O_DIRECT is not supported on volume") for r in caplog.records)
+    assert any(
+        r.getMessage().startswith("O_DIRECT is not supported on volume") for r in caplog.records
+    )
     with SessionReader(tmp_path / "s") as reader:
         assert np.array_equal(reader.read("cam", 0).image(), pattern(0))
 

@@ -51,7 +51,9 @@ def test_render_writes_frames_calibration_and_ground_truth(
     assert re.fullmatch(
         re.escape(f"wrote 4 frames x 3 cameras (160x128 {pixel_format}) to {out} in ")
         + r"\d+\.\d s \(\d+\.\d frames/s\): "
-        + re.escape("calibration.toml, ground_truth.npz, cam_1/ .. cam_3/ (PNG frames), overlay/\n"),
+        + re.escape(
+            "calibration.toml, ground_truth.npz, cam_1/ .. cam_3/ (PNG frames), overlay/\n"
+        ),
         line,
     ), line
     rig = Rig.load(out / "calibration.toml")
@@ -108,8 +110,14 @@ def test_refuses_a_non_empty_folder_unless_forced(tmp_path: pathlib.Path, capsys
     ("args", "message"),
     [
         (["--cameras", "1"], "--cameras must be an integer within 2..256, got 1"),
-        (["--cameras", str(10**18)], "--cameras must be an integer within 2..256, got 1000000000000000000"),
-        (["--cameras", "9" * 5000], "--cameras must be an integer within 2..256, got '99999999999999999999...(5000 characters)'"),
+        (
+            ["--cameras", str(10**18)],
+            "--cameras must be an integer within 2..256, got 1000000000000000000",
+        ),
+        (
+            ["--cameras", "9" * 5000],
+            "--cameras must be an integer within 2..256, got '99999999999999999999...(5000 characters)'",
+        ),
         (["--frames", "0"], "--frames must be an integer within 1..18000, got 0"),
         (["--frames", "18001"], "--frames must be an integer within 1..18000, got 18001"),
         (["--frames", "ten"], "--frames must be an integer within 1..18000, got 'ten'"),
@@ -117,8 +125,14 @@ def test_refuses_a_non_empty_folder_unless_forced(tmp_path: pathlib.Path, capsys
             ["--frames", "18000", "--cameras", "62"],
             "--frames x --cameras must be at most 500000 images, got 18000 x 62 = 1116000; render shorter runs",
         ),
-        (["--seed", str(2**63)], "--seed must be an integer within 0..9223372036854775807, got 9223372036854775808"),
-        (["--seed", "1" + "0" * 60], "--seed must be an integer within 0..9223372036854775807, got a number of 61 digits"),
+        (
+            ["--seed", str(2**63)],
+            "--seed must be an integer within 0..9223372036854775807, got 9223372036854775808",
+        ),
+        (
+            ["--seed", "1" + "0" * 60],
+            "--seed must be an integer within 0..9223372036854775807, got a number of 61 digits",
+        ),
         (["--animals", "3"], "--animals must be 1 or 2, got 3"),
         (["--seed", "-2"], "--seed must be an integer within 0..9223372036854775807, got -2"),
         (["--downscale", "3"], "--downscale must be one of 1, 2, 4, 8, got 3"),
@@ -196,7 +210,9 @@ def test_an_output_folder_that_cannot_be_created(tmp_path: pathlib.Path, capsys)
 def test_rendered_files_have_the_usual_mode(tmp_path: pathlib.Path) -> None:
     previous = os.umask(0o022)
     try:
-        assert run_cli([*TINY, "--cameras", "2", "--frames", "1", "--out", str(tmp_path / "r")]) == 0
+        assert (
+            run_cli([*TINY, "--cameras", "2", "--frames", "1", "--out", str(tmp_path / "r")]) == 0
+        )
     finally:
         os.umask(previous)
     for path in (tmp_path / "r").rglob("*"):

@@ -26,14 +26,22 @@ MIN_VOLUME_FRACTION = 0.5
 
 def _interior_grid(points_per_axis: int = 9) -> np.ndarray:
     lo, hi = interior_bounds()
-    axes = [np.linspace(a + GRID_INSET_M, b - GRID_INSET_M, points_per_axis) for a, b in zip(lo, hi, strict=True)]
+    axes = [
+        np.linspace(a + GRID_INSET_M, b - GRID_INSET_M, points_per_axis)
+        for a, b in zip(lo, hi, strict=True)
+    ]
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
 def _inside_image(uv: np.ndarray) -> np.ndarray:
     width, height = IMAGE_SIZE
     with np.errstate(invalid="ignore"):
-        return (uv[..., 0] >= 0) & (uv[..., 0] <= width - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= height - 1)
+        return (
+            (uv[..., 0] >= 0)
+            & (uv[..., 0] <= width - 1)
+            & (uv[..., 1] >= 0)
+            & (uv[..., 1] <= height - 1)
+        )
 
 
 def test_world_frame_constants() -> None:
@@ -50,7 +58,12 @@ def test_paper_rig_has_62_cameras_16_per_wall_and_14_on_the_gate_wall() -> None:
     assert per_wall == {Wall.GATE: 14, Wall.EAST: 16, Wall.NORTH: 16, Wall.WEST: 16}
     assert collections.Counter(m.ring for m in mounts) == {Ring.LOWER: 31, Ring.UPPER: 31}
     # every camera hangs on its own wall's plane, inside the enclosure's extent
-    axis_and_value = {Wall.GATE: (1, -1.225), Wall.EAST: (0, 1.225), Wall.NORTH: (1, 1.225), Wall.WEST: (0, -1.225)}
+    axis_and_value = {
+        Wall.GATE: (1, -1.225),
+        Wall.EAST: (0, 1.225),
+        Wall.NORTH: (1, 1.225),
+        Wall.WEST: (0, -1.225),
+    }
     for m in mounts:
         axis, value = axis_and_value[m.wall]
         assert m.position[axis] == pytest.approx(value), m
@@ -108,7 +121,9 @@ def test_every_camera_sees_the_centre_and_much_of_the_volume(n_cameras: int, fis
     assert np.all(_inside_image(centre_uv)), centre_uv
     inside = _inside_image(rig.project(_interior_grid()))
     fraction_seen = inside.mean(axis=1)
-    assert np.all(fraction_seen >= MIN_VOLUME_FRACTION), dict(zip(rig.names, fraction_seen.round(2), strict=True))
+    assert np.all(fraction_seen >= MIN_VOLUME_FRACTION), dict(
+        zip(rig.names, fraction_seen.round(2), strict=True)
+    )
 
 
 @pytest.mark.parametrize("n_cameras", [8, 16, 32, 62])
@@ -121,7 +136,10 @@ def test_every_interior_point_is_seen_by_at_least_two_cameras(n_cameras: int) ->
 def test_small_rigs_spread_uniformly_over_both_rings(n_cameras: int) -> None:
     mounts = studio_mounts(n_cameras)
     assert [m.name for m in mounts] == [f"cam_{i}" for i in range(1, n_cameras + 1)]
-    assert collections.Counter(m.ring for m in mounts) == {Ring.LOWER: n_cameras // 2, Ring.UPPER: n_cameras // 2}
+    assert collections.Counter(m.ring for m in mounts) == {
+        Ring.LOWER: n_cameras // 2,
+        Ring.UPPER: n_cameras // 2,
+    }
     per_wall = collections.Counter(m.wall for m in mounts)
     assert set(per_wall.values()) == {n_cameras // 4}
     rig = studio_rig(n_cameras)
@@ -145,7 +163,8 @@ def test_deterministic() -> None:
 
 
 @pytest.mark.parametrize(
-    ("bad", "shown"), [(1, "1"), (0, "0"), (-5, "-5"), (8.0, "8.0"), ("8", "'8'"), (True, "True"), (None, "None")]
+    ("bad", "shown"),
+    [(1, "1"), (0, "0"), (-5, "-5"), (8.0, "8.0"), ("8", "'8'"), (True, "True"), (None, "None")],
 )
 def test_bad_camera_count_raises(bad: object, shown: str) -> None:
     with pytest.raises(ValueError, match=f"^n_cameras must be an integer >= 2, got {shown}$"):

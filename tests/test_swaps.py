@@ -103,7 +103,10 @@ def test_a_seventeen_landmark_skeleton_is_resolved(rig8: Rig, backend: str) -> N
     errors = np.linalg.norm(result.points3d - truth, axis=-1)
     assert np.nanmax(errors) < 0.01
     relabelled = result.relabel(points2d)
-    np.testing.assert_array_equal(relabelled[:, 1][seen[:, 1]], points2d[:, 1, OPENMONKEYCHALLENGE.swap_permutation][seen[:, 1]])
+    np.testing.assert_array_equal(
+        relabelled[:, 1][seen[:, 1]],
+        points2d[:, 1, OPENMONKEYCHALLENGE.swap_permutation][seen[:, 1]],
+    )
 
 
 def test_no_skeleton_never_swaps(rig8: Rig) -> None:
@@ -128,5 +131,8 @@ def test_apply_swaps_exchanges_partners() -> None:
         match=r"^values of shape \(3, 13\) must start with the swap mask's shape \(2, 3, 13\)$",
     ):
         apply_swaps(np.zeros((3, 13)), swapped, MACAQUE)
-    with pytest.raises(ValueError, match=r"^swapped marks exchanged labels, so the skeleton whose pairs were resolved is needed$"):
+    with pytest.raises(
+        ValueError,
+        match=r"^swapped marks exchanged labels, so the skeleton whose pairs were resolved is needed$",
+    ):
         apply_swaps(values, swapped, None)

@@ -49,7 +49,12 @@ def test_triangulates_files(
     assert summary.endswith(f"-> {out}")
     with np.load(out) as written:
         assert written["points3d"].shape == (N_FRAMES, 13, 3)
-        for key in ("n_inliers", "n_present", "reprojection_error_inliers", "reprojection_error_present"):
+        for key in (
+            "n_inliers",
+            "n_present",
+            "reprojection_error_inliers",
+            "reprojection_error_present",
+        ):
             assert written[key].shape == (N_FRAMES, 13), key
         errors = np.linalg.norm(written["points3d"] - data.points3d, axis=-1)
         assert np.nanmedian(errors) < 0.005
@@ -199,7 +204,9 @@ def test_bad_threshold_and_missing_files(
 
 def _ground_truth_like(data, n_animals: int) -> dict[str, np.ndarray]:
     """The arrays of oms sim render's ground_truth.npz (export.py) for ``n_animals``."""
-    points2d = np.stack([data.points2d + 40.0 * a for a in range(n_animals)], axis=2)  # (F, V, A, J, 2)
+    points2d = np.stack(
+        [data.points2d + 40.0 * a for a in range(n_animals)], axis=2
+    )  # (F, V, A, J, 2)
     visible = np.isfinite(points2d[..., 0])
     arrays = {
         "points2d": points2d[:, :, 0],
@@ -231,7 +238,11 @@ def test_ground_truth_visible_is_honoured(
 
 
 def test_every_animal_of_a_two_animal_scene(
-    tmp_path: pathlib.Path, calibration: pathlib.Path, rig: Rig, data, capsys: pytest.CaptureFixture[str]
+    tmp_path: pathlib.Path,
+    calibration: pathlib.Path,
+    rig: Rig,
+    data,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     # Before: only the first animal (points2d) was triangulated, silently.
     arrays = _ground_truth_like(data, 2)
@@ -244,7 +255,9 @@ def test_every_animal_of_a_two_animal_scene(
         f"read {detections}: used points2d_all, visible_all, camera_names; "
         "ignored points2d, visible, fps, points3d"
     )
-    assert summary.startswith(f"triangulated {N_FRAMES} frames x 2 animals x 13 landmarks from 8 views")
+    assert summary.startswith(
+        f"triangulated {N_FRAMES} frames x 2 animals x 13 landmarks from 8 views"
+    )
     with np.load(out) as written:
         assert written["points3d"].shape == (N_FRAMES, 2, 13, 3)
         assert written["valid"].shape == (N_FRAMES, 2, 13)
@@ -297,8 +310,12 @@ EXPECTED = r"expected a NumPy \.npz archive \(numpy\.savez\) holding points2d"
             lambda p: p.write_text('[cam_1]\nname = "cam_1"\n'),
             r"not a \.npz archive \(File is not a zip file\); " + EXPECTED,
         ),
-        (lambda p: np.save(p.with_suffix(".npy"), np.zeros(3)) or p.with_suffix(".npy").rename(p),
-         r"a single \.npy array; " + EXPECTED),
+        (
+            lambda p: (
+                np.save(p.with_suffix(".npy"), np.zeros(3)) or p.with_suffix(".npy").rename(p)
+            ),
+            r"a single \.npy array; " + EXPECTED,
+        ),
         (_bad_crc, r"corrupt \.npz archive: Bad CRC-32 for file 'points2d\.npy'"),
         (_not_npy_member, r"corrupt \.npz archive: member 'points2d\.npy' is not a \.npy array"),
         (
@@ -309,7 +326,11 @@ EXPECTED = r"expected a NumPy \.npz archive \(numpy\.savez\) holding points2d"
     ],
 )
 def test_corrupt_detection_files_are_one_line_errors(
-    tmp_path: pathlib.Path, calibration: pathlib.Path, capsys: pytest.CaptureFixture[str], make, message: str
+    tmp_path: pathlib.Path,
+    calibration: pathlib.Path,
+    capsys: pytest.CaptureFixture[str],
+    make,
+    message: str,
 ) -> None:
     # Before: BadZipFile, EOFError, AttributeError and MemoryError tracebacks, and NumPy's
     # allow_pickle advice for a TOML file.
@@ -317,14 +338,22 @@ def test_corrupt_detection_files_are_one_line_errors(
     make(detections)
     assert _run(calibration, detections, "-o", tmp_path / "out.npz") == 2
     line = _error_line(capsys)
-    assert re.fullmatch(r"oms triangulate: error: " + re.escape(str(detections)) + ": " + message, line), line
+    assert re.fullmatch(
+        r"oms triangulate: error: " + re.escape(str(detections)) + ": " + message, line
+    ), line
 
 
 @pytest.mark.parametrize(
     ("confidence", "message"),
     [
-        (np.ones((2, 8, 13), dtype=complex), r"confidence must be real numbers, got dtype complex128"),
-        (np.ones((2, 8, 13), dtype="m8[s]"), r"confidence must be real numbers, got dtype timedelta64\[s\]"),
+        (
+            np.ones((2, 8, 13), dtype=complex),
+            r"confidence must be real numbers, got dtype complex128",
+        ),
+        (
+            np.ones((2, 8, 13), dtype="m8[s]"),
+            r"confidence must be real numbers, got dtype timedelta64\[s\]",
+        ),
         (
             np.where(np.arange(13) == 4, np.inf, 1.0) * np.ones((2, 8, 13)),
             r"confidence must be finite or NaN \(missing\), got inf at index \(0, 0, 4\)",
@@ -332,13 +361,19 @@ def test_corrupt_detection_files_are_one_line_errors(
     ],
 )
 def test_confidence_that_is_not_a_real_finite_number_is_refused(
-    tmp_path: pathlib.Path, calibration: pathlib.Path, capsys: pytest.CaptureFixture[str], confidence, message: str
+    tmp_path: pathlib.Path,
+    calibration: pathlib.Path,
+    capsys: pytest.CaptureFixture[str],
+    confidence,
+    message: str,
 ) -> None:
     detections = tmp_path / "detections.npz"
     np.savez(detections, points2d=np.zeros((2, 8, 13, 2)), confidence=confidence)
     assert _run(calibration, detections, "-o", tmp_path / "out.npz") == 2
     line = _error_line(capsys)
-    assert re.fullmatch(r"oms triangulate: error: " + re.escape(str(detections)) + ": " + message, line), line
+    assert re.fullmatch(
+        r"oms triangulate: error: " + re.escape(str(detections)) + ": " + message, line
+    ), line
 
 
 def test_unknown_arrays_are_an_error_and_the_skeleton_must_match(
@@ -358,7 +393,10 @@ def test_unknown_arrays_are_an_error_and_the_skeleton_must_match(
     )
     assert _run(calibration, detections, "-o", tmp_path / "out.npz", "--skeleton", "none") == 0
     capsys.readouterr()
-    assert _run(calibration, detections, "-o", tmp_path / "out.npz", "--skeleton", "none", "--refine") == 2
+    assert (
+        _run(calibration, detections, "-o", tmp_path / "out.npz", "--skeleton", "none", "--refine")
+        == 2
+    )
     assert _error_line(capsys) == (
         "oms triangulate: error: --refine needs the skeleton's limbs; pass --skeleton "
         "(macaque, openmonkeychallenge, coco, body_25b) instead of none"

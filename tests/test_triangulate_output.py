@@ -31,7 +31,9 @@ def _run(inputs, output, capsys) -> tuple[int, str]:
     return status, capsys.readouterr().err
 
 
-def test_a_device_node_is_not_replaced(inputs, null_device: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_device_node_is_not_replaced(
+    inputs, null_device: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     # `-o /dev/null` as root used to replace the device node with a regular file; the test
     # aims at a null device of its own when root, so a regression cannot break /dev/null.
     node = null_device
@@ -47,7 +49,9 @@ def test_a_device_node_is_not_replaced(inputs, null_device: pathlib.Path, capsys
 
 
 @pytest.mark.timeout(20)
-def test_a_fifo_is_not_replaced(inputs, tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_fifo_is_not_replaced(
+    inputs, tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     fifo = tmp_path / "poses.npz"
     os.mkfifo(fifo)
     status, err = _run(inputs, fifo, capsys)
@@ -55,7 +59,9 @@ def test_a_fifo_is_not_replaced(inputs, tmp_path: pathlib.Path, capsys: pytest.C
     assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
 
 
-def test_a_missing_folder_names_no_temporary_file(inputs, tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_missing_folder_names_no_temporary_file(
+    inputs, tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "absent" / "poses.npz"
     status, err = _run(inputs, out, capsys)
     assert status == 2
@@ -64,7 +70,9 @@ def test_a_missing_folder_names_no_temporary_file(inputs, tmp_path: pathlib.Path
     )
 
 
-def test_the_output_has_the_usual_mode(inputs, tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_output_has_the_usual_mode(
+    inputs, tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "poses.npz"
     previous = os.umask(0o022)
     try:

@@ -84,7 +84,12 @@ def test_single_frame_input_drops_the_frame_axis(rig8: Rig, backend: str) -> Non
     batch = triangulate(data.points2d, rig8, backend=backend)
     single = triangulate(data.points2d[1], rig8, backend=backend)
     assert single.points3d.shape == (13, 3)
-    assert single.n_inliers.shape == single.reprojection_error_inliers.shape == single.valid.shape == (13,)
+    assert (
+        single.n_inliers.shape
+        == single.reprojection_error_inliers.shape
+        == single.valid.shape
+        == (13,)
+    )
     assert single.inliers.shape == single.swapped.shape == (8, 13)
     np.testing.assert_allclose(single.points3d, batch.points3d[1], atol=1e-12)
     np.testing.assert_array_equal(single.inliers, batch.inliers[1])
@@ -102,7 +107,9 @@ def test_missing_views_give_nan_and_a_flag(rig8: Rig, backend: str) -> None:
     for j in (0, 1):
         assert not result.valid[0, j]
         assert result.n_inliers[0, j] == 0
-        assert np.all(np.isnan(result.points3d[0, j])) and np.isnan(result.reprojection_error_inliers[0, j])
+        assert np.all(np.isnan(result.points3d[0, j])) and np.isnan(
+            result.reprojection_error_inliers[0, j]
+        )
         assert not result.inliers[0, :, j].any()
     assert result.valid[0, 2] and result.n_inliers[0, 2] == 2
     assert _errors_mm(result, data.points3d)[0, 2] < 1e-6
@@ -138,7 +145,9 @@ def test_collinear_cameras(backend: str) -> None:
 def test_zero_confidence_views_are_ignored(rig8: Rig, backend: str) -> None:
     data = synthetic_detections(rig8, 10, seed=6, noise_px=1.0)
     corrupted = data.points2d.copy()
-    corrupted[:, 0] += 15.0  # view 0 is 15 px off: inside 50 mrad (39 px at f = 787), so it would count
+    corrupted[:, 0] += (
+        15.0  # view 0 is 15 px off: inside 50 mrad (39 px at f = 787), so it would count
+    )
     confidence = np.ones(corrupted.shape[:-1])
     confidence[:, 0] = 0.0
     ignored = triangulate(corrupted, rig8, confidence, threshold_mrad=50.0, backend=backend)
@@ -199,7 +208,9 @@ def test_backends_agree() -> None:
         for name in ("reprojection_error_inliers", "reprojection_error_present"):
             np.testing.assert_allclose(getattr(plain, name), getattr(compiled, name), atol=1e-7)
         for name in ("n_inliers", "n_present", "inliers", "valid", "swapped"):
-            np.testing.assert_array_equal(getattr(plain, name), getattr(compiled, name), err_msg=name)
+            np.testing.assert_array_equal(
+                getattr(plain, name), getattr(compiled, name), err_msg=name
+            )
         assert compiled.swapped.any(), options
 
 

@@ -38,7 +38,9 @@ from trigger.triggerbox_wire import (
 )
 
 FAST = 0.5
-GOOD_IDENTITY = Identity(PROTOCOL_VERSION, (1, 0, 0), 16_000_000, 239, 10_000_000, 4, "OMS-TriggerBox/hostile")
+GOOD_IDENTITY = Identity(
+    PROTOCOL_VERSION, (1, 0, 0), 16_000_000, 239, 10_000_000, 4, "OMS-TriggerBox/hostile"
+)
 
 
 @contextlib.contextmanager
@@ -89,7 +91,9 @@ def relay_to(port: str) -> Callable[[socket.socket, threading.Event], None]:
     return serve
 
 
-def scripted_box(reply: Callable[[Frame], tuple[MessageType, bytes] | None]) -> Callable[[socket.socket, threading.Event], None]:
+def scripted_box(
+    reply: Callable[[Frame], tuple[MessageType, bytes] | None],
+) -> Callable[[socket.socket, threading.Event], None]:
     """Serve as a box that answers each request frame with ``reply(frame)`` (None: silence)."""
 
     def serve(connection: socket.socket, stop: threading.Event) -> None:
@@ -130,10 +134,13 @@ def test_the_trigger_box_works_over_a_socket_url() -> None:
 
 
 def test_the_33120a_driver_opens_a_loop_url_and_says_an_echo_is_no_33120a() -> None:
-    with pytest.raises(TriggerProtocolError, match=(
-        r"^loop://: reply to '\*IDN\?' does not parse: '\*IDN\?' \(expected four fields like "
-        r"'HEWLETT-PACKARD,33120A,0,x\.x-x\.x-x\.x'\)$"
-    )):
+    with pytest.raises(
+        TriggerProtocolError,
+        match=(
+            r"^loop://: reply to '\*IDN\?' does not parse: '\*IDN\?' \(expected four fields like "
+            r"'HEWLETT-PACKARD,33120A,0,x\.x-x\.x-x\.x'\)$"
+        ),
+    ):
         Agilent33120A("loop://", timeout_s=FAST)
 
 
@@ -149,31 +156,49 @@ def test_a_box_acknowledging_a_rate_with_period_zero_is_a_clear_error() -> None:
             return ack(request, bytes(32))  # an idle box: no rate yet
         return ack(request)
 
-    refused = pytest.raises(TriggerProtocolError, match=(
-        r"^trigger box on socket://127\.0\.0\.1:\d+: the reply to SET_RATE does not parse: "
-        r"SET_RATE acknowledgement period_cycles is 0, expected > 0; the output was stopped$"
-    ))
+    refused = pytest.raises(
+        TriggerProtocolError,
+        match=(
+            r"^trigger box on socket://127\.0\.0\.1:\d+: the reply to SET_RATE does not parse: "
+            r"SET_RATE acknowledgement period_cycles is 0, expected > 0; the output was stopped$"
+        ),
+    )
     with tcp_server(scripted_box(reply)) as url, TriggerBox(url, timeout_s=FAST) as box, refused:
         box.configure(TriggerConfig(rate_hz=30.0))
 
 
-@pytest.mark.parametrize(("identity", "message"), [
-    (Identity(PROTOCOL_VERSION, (1, 0, 0), 0, 239, 10_000_000, 4, "OMS-TriggerBox/x"),
-     r"IDENTITY f_cpu_hz is 0, expected > 0"),
-    (Identity(PROTOCOL_VERSION, (1, 0, 0), 16_000_000, 5000, 10, 4, "OMS-TriggerBox/x"),
-     r"IDENTITY rate range is 5000\.\.10 mHz, expected 0 < min_rate_millihertz <= max_rate_millihertz"),
-])
+@pytest.mark.parametrize(
+    ("identity", "message"),
+    [
+        (
+            Identity(PROTOCOL_VERSION, (1, 0, 0), 0, 239, 10_000_000, 4, "OMS-TriggerBox/x"),
+            r"IDENTITY f_cpu_hz is 0, expected > 0",
+        ),
+        (
+            Identity(PROTOCOL_VERSION, (1, 0, 0), 16_000_000, 5000, 10, 4, "OMS-TriggerBox/x"),
+            r"IDENTITY rate range is 5000\.\.10 mHz, expected 0 < min_rate_millihertz <= max_rate_millihertz",
+        ),
+    ],
+)
 def test_a_box_with_an_absurd_identity_is_refused(identity: Identity, message: str) -> None:
     def reply(request: Frame) -> tuple[MessageType, bytes]:
         return ack(request, identity.pack())
 
-    with tcp_server(scripted_box(reply)) as url, pytest.raises(WrongInstrument, match=(
-        rf"^trigger box on socket://127\.0\.0\.1:\d+: IDENTIFY reply does not parse: {message}$"
-    )):
+    with (
+        tcp_server(scripted_box(reply)) as url,
+        pytest.raises(
+            WrongInstrument,
+            match=(
+                rf"^trigger box on socket://127\.0\.0\.1:\d+: IDENTIFY reply does not parse: {message}$"
+            ),
+        ),
+    ):
         TriggerBox(url, timeout_s=FAST, boot_timeout_s=FAST)
 
 
-def test_a_flooding_port_logs_a_few_warnings_not_one_per_frame(caplog: pytest.LogCaptureFixture) -> None:
+def test_a_flooding_port_logs_a_few_warnings_not_one_per_frame(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     junk = garbled(Frame(MessageType.ACK, 1, b"\x01")) * 200
 
     def flood(connection: socket.socket, stop: threading.Event) -> None:
@@ -198,18 +223,38 @@ def test_a_flooding_port_logs_a_few_warnings_not_one_per_frame(caplog: pytest.Lo
 
 @pytest.mark.parametrize("value", [math.inf, math.nan, -1.0, 0.0])
 def test_a_serial_timeout_must_be_finite_and_positive(value: float) -> None:
-    with pytest.raises(ValueError, match=rf"^trigger box timeout_s must be a finite number of seconds > 0, got {value!r}$"):
+    with pytest.raises(
+        ValueError,
+        match=rf"^trigger box timeout_s must be a finite number of seconds > 0, got {value!r}$",
+    ):
         TriggerBox("loop://", timeout_s=value)
-    with pytest.raises(ValueError, match=rf"^serial timeout_s must be a finite number of seconds > 0, got {value!r}$"):
+    with pytest.raises(
+        ValueError,
+        match=rf"^serial timeout_s must be a finite number of seconds > 0, got {value!r}$",
+    ):
         Agilent33120A("loop://", timeout_s=value)
 
 
 @pytest.mark.parametrize("value", ["inf", "nan", "-1"])
 def test_oms_trigger_timeout_must_be_finite(value: str, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exited:
-        cli.main(["trigger", "identify", "--device", "triggerbox", "--port", "/dev/null", "--timeout", value])
+        cli.main(
+            [
+                "trigger",
+                "identify",
+                "--device",
+                "triggerbox",
+                "--port",
+                "/dev/null",
+                "--timeout",
+                value,
+            ]
+        )
     assert exited.value.code == 2
-    assert f"argument --timeout: must be a finite number of seconds > 0, got '{value}'" in capsys.readouterr().err
+    assert (
+        f"argument --timeout: must be a finite number of seconds > 0, got '{value}'"
+        in capsys.readouterr().err
+    )
 
 
 # -- the trigger box from the command line, one process per command ---------------------
@@ -226,7 +271,9 @@ def test_box_status_after_start_shows_the_rate_and_start_while_running_restarts(
 ) -> None:
     with TriggerBoxEmulator() as emulator:
         port = emulator.port
-        assert oms(capsys, "start", "--device", "triggerbox", "--port", port, "--rate", "30")[0] == 0
+        assert (
+            oms(capsys, "start", "--device", "triggerbox", "--port", port, "--rate", "30")[0] == 0
+        )
         status, out, _ = oms(capsys, "status", "--device", "triggerbox", "--port", port)
         assert status == 0
         assert re.match(r"running: 30\.\d+ Hz, free-running, \d+ emitted", out), out
@@ -246,7 +293,9 @@ def test_box_identify_honours_timeout(capsys: pytest.CaptureFixture[str]) -> Non
         status, _, err = oms(capsys, "identify", "--device", "triggerbox", "--port", emulator.port,
                              "--timeout", "0.3")  # fmt: skip
     assert status == 2
-    assert err.startswith(f"oms trigger: error: trigger box on {emulator.port}: no reply to IDENTIFY within 0.3 s")
+    assert err.startswith(
+        f"oms trigger: error: trigger box on {emulator.port}: no reply to IDENTIFY within 0.3 s"
+    )
 
 
 # -- the small parts ------------------------------------------------------------------------
@@ -254,7 +303,9 @@ def test_box_identify_honours_timeout(capsys: pytest.CaptureFixture[str]) -> Non
 
 def test_error_log_keeps_the_first_and_counts_the_rest() -> None:
     errors = ErrorLog(max_kept=3)
-    threads = [threading.Thread(target=lambda: [errors.add("e") for _ in range(100)]) for _ in range(4)]
+    threads = [
+        threading.Thread(target=lambda: [errors.add("e") for _ in range(100)]) for _ in range(4)
+    ]
     for thread in threads:
         thread.start()
     for thread in threads:
@@ -274,8 +325,13 @@ def test_rate_limited_log_says_how_many_it_suppressed(caplog: pytest.LogCaptureF
 
 
 def test_an_illegal_verb_names_the_state_and_what_is_legal() -> None:
-    table = TransitionTable({"start": Transition(frozenset({TriggerState.ARMED}), TriggerState.RUNNING, "arm first")})
+    table = TransitionTable(
+        {"start": Transition(frozenset({TriggerState.ARMED}), TriggerState.RUNNING, "arm first")}
+    )
     table.check("start", TriggerState.ARMED, "gen")
     assert table.after("start", TriggerState.ARMED) is TriggerState.RUNNING
-    with pytest.raises(Exception, match=r"^gen: cannot start in state 'configured' \(arm first\); start is legal in: armed$"):
+    with pytest.raises(
+        Exception,
+        match=r"^gen: cannot start in state 'configured' \(arm first\); start is legal in: armed$",
+    ):
         table.check("start", TriggerState.CONFIGURED, "gen")

@@ -373,16 +373,22 @@ def test_bad_burst_length_is_refused_before_anything_is_sent(box: TriggerBox) ->
 
 
 def test_an_illegal_verb_names_the_box_state(box: TriggerBox) -> None:
-    with pytest.raises(TriggerError, match=(
-        r"^trigger box on .*: cannot arm in state 'idle' \(configure first\); "
-        r"arm is legal in: armed, configured, fault$"
-    )):
+    with pytest.raises(
+        TriggerError,
+        match=(
+            r"^trigger box on .*: cannot arm in state 'idle' \(configure first\); "
+            r"arm is legal in: armed, configured, fault$"
+        ),
+    ):
         box.arm()
     box.configure(TriggerConfig(rate_hz=100.0))
     box.start()
-    with pytest.raises(TriggerError, match=(
-        r"^trigger box on .*: cannot start in state 'running'; start is legal in: armed, configured$"
-    )):
+    with pytest.raises(
+        TriggerError,
+        match=(
+            r"^trigger box on .*: cannot start in state 'running'; start is legal in: armed, configured$"
+        ),
+    ):
         box.start()
     box.configure(TriggerConfig(rate_hz=200.0))  # a running box is stopped, then reconfigured
     assert box.status().state is TriggerState.CONFIGURED

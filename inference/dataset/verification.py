@@ -35,13 +35,20 @@ ACTIONS = ("drop", "keep", "move")
 @dataclass(frozen=True)
 class Verification:
     """Per annotation (N, 13): ``error_px`` leave-one-out reprojection error, normalised by
-    the geometry of the other views (see :func:`_loo`; NaN: not labelled or untested), ``threshold_px`` the threshold in that camera's pixels,
-    ``flagged``, and ``reprojected`` (N, 13, 2) where the others put the landmark."""
+    the geometry of the other views (see :func:`_loo`; NaN: not labelled or untested),
+    ``threshold_px`` the threshold in that camera's pixels, ``flagged``, ``reprojected``
+    (N, 13, 2) where the others put the landmark; and for a landmark left with exactly
+    two annotations (which leave-one-out cannot test) ``pair_error_px``, the root sum of
+    squares of both views' residuals of their two-view fit (chi with one degree of
+    freedom in pixels of annotation noise; NaN elsewhere) and ``pair_disagrees`` where it
+    is above the threshold: one of the two is wrong, which one the geometry cannot say."""
 
     error_px: np.ndarray
     threshold_px: np.ndarray
     flagged: np.ndarray
     reprojected: np.ndarray
+    pair_error_px: np.ndarray
+    pair_disagrees: np.ndarray
 
 
 def _jacobians(rig: Rig, points3d: np.ndarray) -> np.ndarray:
@@ -127,7 +134,33 @@ def verify_annotations(
     final_error, final_reproj = _score_flagged(
         annotations, rig, labelled, flagged, error, reprojected
     )
-    return Verification(final_error, threshold_px, flagged, final_reproj)
+    pair = _pair_errors(annotations, rig, labelled & ~flagged)
+    disagrees = np.nan_to_num(pair / threshold_px, nan=0.0) > 1.0
+    return Verification(final_error, threshold_px, flagged, final_reproj, pair, disagrees)
+
+
+def _pair_errors(annotations: Annotations, rig: Rig, usable: np.ndarray) -> np.ndarray:
+    """(N, 13) two-view consistency of landmarks with exactly two usable annotations."""
+    view_of = rig.indices_of(list(annotations.cameras))
+    frame_ids, row = np.unique(annotations.frames, return_inverse=True)
+    full = np.full((len(frame_ids), len(rig), MACAQUE.n_landmarks, 2), np.nan)
+    full[row, view_of] = np.where(usable[..., None], annotations.points, np.nan)
+    count = np.isfinite(full[..., 0]).sum(axis=1)  # (F, 13)
+    two = count[row] == 2  # (N, 13)
+    out = np.full(usable.shape, np.nan)
+    if not (two & usable).any():
+        return out
+    fit = triangulate(np.where((count == 2)[:, None, :, None], full, np.nan), rig, mode="dlt")
+    residual = np.full(usable.shape, np.nan)
+    for v in np.unique(view_of):
+        rows = view_of == v
+        projected = rig[int(v)].project(fit.points3d[row[rows]])
+        residual[rows] = np.sum((projected - annotations.points[rows]) ** 2, axis=-1)
+    residual[~(two & usable)] = 0.0
+    total = np.zeros((len(frame_ids), MACAQUE.n_landmarks))
+    np.add.at(total, row, residual)
+    out[two & usable] = np.sqrt(total[row])[two & usable]
+    return out
 
 
 def _score_flagged(annotations, rig, labelled, flagged, error, reprojected):
@@ -155,7 +188,8 @@ def write_report(path: Path, annotations: Annotations, verification: Verificatio
     with Path(path).open("w", newline="") as handle:
         out = csv.writer(handle)
         out.writerow(["frame", "camera", "landmark", "x_px", "y_px", "loo_error_px",
-                      "threshold_px", "flagged", "reprojected_x_px", "reprojected_y_px"])  # fmt: skip
+                      "threshold_px", "flagged", "reprojected_x_px", "reprojected_y_px",
+                      "pair_error_px", "pair_disagrees"])  # fmt: skip
         for i, (frame, camera) in enumerate(
             zip(annotations.frames, annotations.cameras, strict=True)
         ):
@@ -165,10 +199,12 @@ def write_report(path: Path, annotations: Annotations, verification: Verificatio
                     continue
                 e = verification.error_px[i, j]
                 rx, ry = verification.reprojected[i, j]
+                pe = verification.pair_error_px[i, j]
                 out.writerow([int(frame), camera, name, f"{x:.2f}", f"{y:.2f}",
                               "" if np.isnan(e) else f"{e:.2f}", f"{verification.threshold_px[i, j]:.2f}",
                               int(verification.flagged[i, j]),
-                              "" if np.isnan(rx) else f"{rx:.2f}", "" if np.isnan(ry) else f"{ry:.2f}"])  # fmt: skip
+                              "" if np.isnan(rx) else f"{rx:.2f}", "" if np.isnan(ry) else f"{ry:.2f}",
+                              "" if np.isnan(pe) else f"{pe:.2f}", int(verification.pair_disagrees[i, j])])  # fmt: skip
                 rows += 1
     return rows
 
@@ -176,14 +212,19 @@ def write_report(path: Path, annotations: Annotations, verification: Verificatio
 def corrections_template(annotations: Annotations, verification: Verification) -> dict:
     """The corrections file written beside the report: one entry per flagged annotation,
     ``action`` "drop" (the default: left out), which the annotator may change to "keep"
-    (use it as labelled) or "move" with ``xy`` (full-frame pixels of the right place)."""
+    (use it as labelled) or "move" with ``xy`` (full-frame pixels of the right place);
+    and one per annotation of a two-view pair that disagrees, ``action`` "keep" (the
+    geometry cannot tell which of the two is wrong: look, then drop or move one)."""
     entries = []
-    for i, j in zip(*np.nonzero(verification.flagged), strict=True):
+    for i, j in zip(*np.nonzero(verification.flagged | verification.pair_disagrees), strict=True):
+        flagged = bool(verification.flagged[i, j])
+        score = verification.error_px[i, j] if flagged else verification.pair_error_px[i, j]
         entries.append({
             "frame": int(annotations.frames[i]), "camera": annotations.cameras[i],
-            "landmark": MACAQUE.landmarks[j], "action": "drop",
+            "landmark": MACAQUE.landmarks[j], "action": "drop" if flagged else "keep",
+            "reason": "leave-one-out" if flagged else "two views disagree",
             "xy": [float(v) for v in annotations.points[i, j]],
-            "loo_error_px": round(float(verification.error_px[i, j]), 2),
+            "error_px": round(float(score), 2),
         })  # fmt: skip
     return {"format": CORRECTIONS_FORMAT, "version": 1, "corrections": entries}
 
