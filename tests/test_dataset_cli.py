@@ -78,6 +78,11 @@ def test_pipeline_end_to_end(studio_files, tmp_path, capsys):
     truth = scene.points3d[doc["frames"], 0].mean(axis=1)
     assert np.linalg.norm(np.array(doc["centres"]) - truth, axis=1).max() < 0.3
 
+    by_ratio = tmp_path / "by_ratio.json"
+    assert _oms("keyframes", "--frames", frames, "--calibration", calib, "--ratio", 0.1,
+                "--out", by_ratio) == 0  # fmt: skip
+    assert len(json.loads(by_ratio.read_text())["frames"]) == 3
+
     task = tmp_path / "task"
     assert _oms("propose", "--keyframes", keyframes, "--frames", frames, "--calibration", calib,
                 "--views", 4, "--out", task) == 0  # fmt: skip
