@@ -7,8 +7,9 @@ same with a second subscriber that subscribes and never reads (the "slow subscri
 The reading subscriber is a separate process (``PoseSubscriber``); the publisher is
 ``PosePublisher`` on loopback TCP, one animal per pose (a ~470-byte message).
 
-- **throughput**: publish ``--messages`` poses as fast as the caller can; messages/s is
-  what the reading subscriber received per second of publishing, plus its losses.
+- **throughput**: publish ``--messages`` prepared poses as fast as the caller can:
+  messages/s published, and received by the reading subscriber, with its losses (gaps
+  in ``seq``) and the time one ``publish()`` call takes (encode + send).
 - **latency**: publish at ``--rate-hz`` for ``--seconds``; latency is the subscriber's
   receive time minus the pose's publish time (both CLOCK_REALTIME on one host), p50/p99.
 """
@@ -68,9 +69,10 @@ def _run(messages: int, paced_hz: float | None, slow: bool) -> dict:
         while pub.status().subscriptions < (2 if slow else 1) and time.monotonic() < deadline:
             time.sleep(0.001)
         call_ns = np.empty(messages, dtype=np.int64)
+        poses = [[_animal(i)] for i in range(messages)]  # built before the clock starts
         start = time.perf_counter()
         for i in range(messages):
-            animals = [_animal(i)]
+            animals = poses[i]
             t0 = time.perf_counter_ns()
             pub.publish(i, time.time_ns(), animals)
             call_ns[i] = time.perf_counter_ns() - t0
@@ -80,7 +82,12 @@ def _run(messages: int, paced_hz: float | None, slow: bool) -> dict:
         latencies, received, lost, first, last = results.get(timeout=60)
         reader.join(timeout=30)
         status = pub.status()
-        if stalled is not None:
+        kept = None
+        if stalled is not None:  # what the slow subscriber held on to; the rest was dropped for it alone
+            kept = 0
+            while stalled.poll(200):
+                if stalled.recv_multipart()[0] == b"pose":
+                    kept += 1
             stalled.close()
     return {
         "publish_s": publish_s,
@@ -91,6 +98,7 @@ def _run(messages: int, paced_hz: float | None, slow: bool) -> dict:
         "latency_us": np.percentile(latencies, [50, 99]) / 1e3 if latencies.size else [np.nan, np.nan],
         "call_us": np.percentile(call_ns, [50, 99]) / 1e3,
         "dropped": status.dropped,
+        "slow_kept": kept,
     }
 
 
@@ -112,6 +120,7 @@ def main() -> None:
             f"subscriber received {burst['received']} ({burst['receive_rate']:,.0f} msg/s), lost {burst['lost']}, "
             f"sends refused {burst['dropped']}; publish() p50 {burst['call_us'][0]:.1f} us "
             f"p99 {burst['call_us'][1]:.1f} us"
+            + (f"; the slow subscriber kept {burst['slow_kept']} of {args.messages}" if slow else "")
         )
         print(
             f"  paced {args.rate_hz:g} Hz x {args.seconds:g} s: latency p50 {steady['latency_us'][0]:.0f} us "
