@@ -120,3 +120,11 @@ def test_column_nanmedians_is_nanmedian() -> None:
 def test_solver_must_be_a_causal_solver() -> None:
     with pytest.raises(ValueError, match=r"^solver must be a CausalSolver, got 'compiled'$"):
         CausalRefiner(studio_rig(4), solver="compiled")
+
+
+def test_kernel_uses_the_reference_solvers_constants() -> None:
+    from inference.geometry import gauss_newton, refine_problem
+
+    for name in ("_INITIAL_DAMPING", "_DAMPING_DOWN", "_DAMPING_UP", "_MAX_DAMPING", "_DIAGONAL_FLOOR"):
+        assert getattr(causal_kernel, name) == getattr(gauss_newton, name), name
+    assert causal_kernel._MIN_DEPTH_M == refine_problem._MIN_DEPTH_M

@@ -16,8 +16,11 @@ block; a limb couples two points of one frame through a rank-1 3x3 block; smooth
 for every coordinate. So ``H v`` costs ~20 multiply-adds per unknown, and the damped
 Newton step is solved by conjugate gradients preconditioned with the exact solve of each
 landmark's time chain (its 3F unknowns: the point blocks and ``S``, a banded system of
-bandwidth 6), which leaves only the limb coupling to the iterations. Solved to a
-relative residual of 1e-10, the step is the direct solve's to rounding.
+bandwidth 6), which leaves only the limb coupling to the iterations (while the window
+has no smoothness term yet, each frame's dense block preconditions instead, which is a
+direct solve). Solved to a relative residual of 1e-10, the step is the direct solve's to
+rounding. Cauchy's logs are summed as the log of a running product. The damping
+constants are gauss_newton's (a test holds them equal).
 """
 
 from __future__ import annotations

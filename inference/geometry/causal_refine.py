@@ -10,7 +10,10 @@ median of the per-frame input's limb lengths over a bounded history.
 
 Per-frame cost is bounded: the window, the solver's iterations per frame
 (``iterations_per_frame``; the warm start leaves little to do) and the limb history
-are all of fixed size.
+are all of fixed size. The window is solved by the compiled kernel of
+:mod:`inference.geometry.causal_kernel` (~1.5 ms a frame at 62 views on one core);
+``solver=CausalSolver.SPARSE`` runs the reference (``SequenceProblem`` with scipy, the
+offline refiner's solver, ~10x slower), which gives the same frames to ~1e-13 m.
 
 Missing data: a landmark not seen (triangulated, or in two views) at a frame is carried
 by the limb and smoothness terms for up to ``max_gap_frames`` frames after its last
