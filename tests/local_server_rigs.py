@@ -1,0 +1,52 @@
+"""Rig files for the local-server tests: N sim cameras on one host, small frames."""
+
+from __future__ import annotations
+
+import pathlib
+
+from acquisition.rig_model import RigFile
+from acquisition.rigfile import load_rig_file
+
+
+def write_sim_rig(folder: pathlib.Path, n_cameras: int, *, width: int = 64, height: int = 48,
+                  encoding: str = "raw", control: str = "tcp://127.0.0.1:5550", trigger: str = "sim",
+                  host: str = "solo", rate_hz: float = 30.0, extra: str = "") -> pathlib.Path:
+    cameras = "\n".join(
+        f'[[camera]]\nname = "cam_{i + 1}"\nserial = "SIM-{i + 1:04d}"\nhost = "{host}"\n' for i in range(n_cameras)
+    )
+    quality = 'jpeg_quality = 90\n' if encoding == "jpeg" else ""
+    text = f"""
+[defaults.camera]
+backend = "sim"
+width = {width}
+height = {height}
+exposure_us = 2000.0
+
+[[host]]
+name = "{host}"
+address = "127.0.0.1"
+
+{cameras}
+
+[trigger]
+device = "{trigger}"
+host = "{host}"
+rate_hz = {rate_hz}
+
+[storage]
+volume = "{folder / 'volume'}"
+encoding = "{encoding}"
+{quality}
+[endpoints]
+control = "{control}"
+telemetry = "tcp://127.0.0.1:5551"
+pose_stream = "tcp://127.0.0.1:5552"
+{extra}
+"""
+    path = folder / "rig.toml"
+    path.write_text(text)
+    return path
+
+
+def sim_rig(folder: pathlib.Path, n_cameras: int, **kw) -> RigFile:
+    return load_rig_file(write_sim_rig(folder, n_cameras, **kw))
