@@ -10,11 +10,13 @@ from acquisition.rigfile import load_rig_file
 
 def write_sim_rig(folder: pathlib.Path, n_cameras: int, *, width: int = 64, height: int = 48,
                   encoding: str = "raw", control: str = "tcp://127.0.0.1:5550", trigger: str = "sim",
-                  host: str = "solo", rate_hz: float = 30.0, extra: str = "") -> pathlib.Path:
+                  host: str = "solo", rate_hz: float = 30.0, extra: str = "",
+                  trigger_host: str | None = None) -> pathlib.Path:
     cameras = "\n".join(
         f'[[camera]]\nname = "cam_{i + 1}"\nserial = "SIM-{i + 1:04d}"\nhost = "{host}"\n' for i in range(n_cameras)
     )
     quality = 'jpeg_quality = 90\n' if encoding == "jpeg" else ""
+    trigger_table = f'[[host]]\nname = "{trigger_host}"\naddress = "127.0.0.1"\n' if trigger_host else ""
     text = f"""
 [defaults.camera]
 backend = "sim"
@@ -25,12 +27,12 @@ exposure_us = 2000.0
 [[host]]
 name = "{host}"
 address = "127.0.0.1"
-
+{trigger_table}
 {cameras}
 
 [trigger]
 device = "{trigger}"
-host = "{host}"
+host = "{trigger_host or host}"
 rate_hz = {rate_hz}
 
 [storage]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 import time
 
 import numpy as np
@@ -94,7 +95,7 @@ def gap_lines(tmp_path):
 
 
 def test_an_unplugged_camera_is_reopened_and_its_interval_is_a_disconnected_gap(tmp_path):
-    rig, bus, backend, recorder = make(tmp_path, reconnect_interval_s=0.01)
+    _rig, bus, backend, recorder = make(tmp_path, reconnect_interval_s=0.01)
     try:
         recorder.arm()
         bus.start()
@@ -128,8 +129,8 @@ def test_an_unplugged_camera_is_reopened_and_its_interval_is_a_disconnected_gap(
 
 
 def test_a_full_buffer_pool_drops_with_a_gap_record_and_grabbing_never_waits(tmp_path, monkeypatch):
-    rig, bus, backend, recorder = make(tmp_path, n_cameras=1, buffers_per_camera=2)
-    release = __import__("threading").Event()
+    _rig, bus, backend, recorder = make(tmp_path, n_cameras=1, buffers_per_camera=2)
+    release = threading.Event()
     real = recorder.pool._do
 
     def slow(job):
@@ -193,7 +194,7 @@ def test_restarted_on_its_session_it_resumes_after_the_newest_index_with_a_down_
 
 
 def test_jpeg_frames_decode_to_the_camera_image(tmp_path):
-    rig, bus, backend, recorder = make(tmp_path, n_cameras=1, encoding="jpeg")
+    _rig, bus, backend, recorder = make(tmp_path, n_cameras=1, encoding="jpeg")
     try:
         recorder.arm()
         bus.start()

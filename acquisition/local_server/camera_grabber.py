@@ -12,6 +12,7 @@ and re-anchored; the interval in between is the assigner's ``disconnected`` gap.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import logging
 import threading
@@ -301,10 +302,8 @@ class CameraGrabber:
             self._segment_filed = 0
         camera, self.camera = self.camera, None
         if camera is not None:
-            try:
+            with contextlib.suppress(CameraError):
                 self._last_health = camera.health()
-            except CameraError:
-                pass
             try:
                 camera.close()
             except CameraError as exc:
@@ -323,10 +322,8 @@ class CameraGrabber:
             camera.start()
         except CameraError as exc:
             log.info("camera %s: reopened but not restarted yet: %s", self.name, exc)
-            try:
+            with contextlib.suppress(CameraError):
                 camera.close()
-            except CameraError:
-                pass
             return
         with self._lock:
             self._reconnects += 1

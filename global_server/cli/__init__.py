@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "global_server.cli.archive_cmd",
     "global_server.cli.export_cmd",
     "global_server.cli.keys_cmd",
+    "global_server.cli.local_server_cmd",
 )
 
 EXIT_USER_ERROR = 2

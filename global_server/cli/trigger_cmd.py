@@ -24,6 +24,8 @@ from trigger.protocol import TriggerConfig, TriggerError, TriggerGenerator, Trig
 from trigger.sim_bus import SimulatedTriggerBus
 from trigger.ttl_wire import TtlWireError, TtlWirePublisher
 
+SUBSCRIBER_WAIT_S = 10.0  # --subscribers without --timeout (the sim takes no --timeout)
+
 EMULATORS = {
     "agilent33120a": "trigger.emulators.agilent33120a:Agilent33120AEmulator",
     "triggerbox": "trigger.emulators.triggerbox:TriggerBoxEmulator",
@@ -179,14 +181,16 @@ def _start(args: argparse.Namespace) -> int:
     generator = _open(args)
     wire = None if args.wire is None else TtlWirePublisher(args.wire)
     try:
-        # configure stops a running generator first: start while running is a restart
         if wire is not None:
             wire.attach(generator)
-            if args.subscribers > 0 and not wire.wait_for_subscribers(args.subscribers, args.timeout):
+            # the merge with main: --timeout is for serial devices; the sim waits this long
+            wait_s = args.timeout if args.timeout is not None else SUBSCRIBER_WAIT_S
+            if args.subscribers > 0 and not wire.wait_for_subscribers(args.subscribers, wait_s):
                 raise CommandError(
                     f"--subscribers {args.subscribers}: only {wire.subscribers} receiver(s) "
-                    f"connected to {wire.endpoint} within {args.timeout:g} s"
+                    f"connected to {wire.endpoint} within {wait_s:g} s"
                 )
+        # configure stops a running generator first: start while running is a restart
         generator.configure(config)
         generator.arm()
         generator.start(args.pulses)

@@ -1,0 +1,478 @@
+"""The local-server daemon: one per camera host (``oms local-server --rig RIG --host NAME``).
+
+It connects to the global server's control socket (``[endpoints] control``; CURVE with
+``--keys``), registers with its protocol and software versions, and answers the
+global server's commands (docs/protocol.md): ``configure`` (open and configure the
+host's cameras, create the session folder ``VOLUME/SESSION/HOST``), ``preflight``,
+``arm`` (every camera streams, waiting for pulses), ``start``, ``stop``, ``status``,
+``shutdown``; on the host that the rig's ``[trigger]`` names, also ``trigger_arm``,
+``trigger_start``, ``trigger_stop`` and ``trigger_status``. Every second it sends
+``telemetry`` and the ``sync_records`` filed since the last.
+
+It records whether or not the global server is there: when the server goes, frames keep
+going to the ring; when it comes back, the daemon registers again (naming its session).
+The session it records is named in ``VOLUME/.HOST.active.json``; a daemon started (after
+``kill -9``) with that file present reopens the session folder (storage recovery), arms
+at once and goes on, the indices it missed written as ``down`` gaps.
+
+Sim cameras (``backend = "sim"``) see the simulated TTL wire: the trigger host publishes
+its sim bus there, every host's cameras subscribe (``ipc://VOLUME/.oms-ttl-wire`` unless
+``--ttl-wire`` says otherwise).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import pathlib
+import re
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import psutil
+
+from acquisition.cameras.protocol import CameraBackend, CameraError
+from acquisition.local_server import host_preflight as pf
+from acquisition.local_server.host_recorder import HostRecorder
+from acquisition.rig_model import CameraBackendKind, RigFile, TriggerDevice
+from acquisition.rigfile import load_rig_file
+from acquisition.storage import VolumeFull
+from acquisition.storage.session_folder import write_json_atomically
+from global_server.protocol.control import CommandFailed, ControlClient, ControlTimeout, RemoteError
+from global_server.protocol.curve import load_client_keys
+from global_server.protocol.messages import (
+    PROTOCOL_VERSION,
+    Ack,
+    Arm,
+    Armed,
+    CameraTelemetry,
+    Configure,
+    ErrorCode,
+    GapRecord,
+    HostStatus,
+    Preflight,
+    PreflightReport,
+    Register,
+    Registered,
+    Shutdown,
+    Start,
+    Status,
+    Stop,
+    SyncRecord,
+    SyncRecords,
+    Telemetry,
+    TriggerArm,
+    TriggerStart,
+    TriggerStatusReport,
+    TriggerStatusRequest,
+    TriggerStop,
+)
+from trigger.protocol import TriggerConfig, TriggerError, TriggerGenerator
+
+log = logging.getLogger(__name__)
+
+SOFTWARE_VERSION = "0.1.0"
+TELEMETRY_INTERVAL_S = 1.0
+SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+class DaemonState:
+    IDLE = "idle"
+    CONFIGURED = "configured"
+    ARMED = "armed"
+    RECORDING = "recording"
+    STOPPED = "stopped"
+
+
+@dataclass
+class _Disk:
+    last_bytes: int = 0
+    last_ns: int = 0
+
+
+def sim_backend_for(rig: RigFile, host: str, pulses) -> CameraBackend:
+    """A sim studio with the host's cameras (serials ``SIM-NNNN``) on the given pulse source."""
+    from acquisition.cameras.sim import SimBackend
+    from acquisition.cameras.sim_device import SimDeviceModel
+
+    cameras = rig.cameras_on(host)
+    numbers = []
+    for camera in cameras:
+        match = re.fullmatch(r"SIM-(\d{4})", camera.serial)
+        if match is None:
+            raise ValueError(f"{rig.path}: sim camera {camera.name!r} has serial {camera.serial!r}; expected 'SIM-NNNN'")
+        numbers.append(int(match.group(1)))
+    s = cameras[0].settings
+    return SimBackend(max(numbers), bus=pulses, model=SimDeviceModel(sensor_width=s.width, sensor_height=s.height))
+
+
+class LocalServer:
+    def __init__(self, rig_path: str | os.PathLike[str], host: str, *, keys_dir: str | os.PathLike[str] | None = None,
+                 ttl_wire: str | None = None, backend: CameraBackend | None = None,
+                 ring_overrides: dict | None = None, heartbeat_interval_s: float = 0.5,
+                 telemetry_interval_s: float = TELEMETRY_INTERVAL_S) -> None:
+        self.rig_path = pathlib.Path(rig_path)
+        self.rig = load_rig_file(self.rig_path)
+        names = [h.name for h in self.rig.hosts]
+        if host not in names:
+            raise ValueError(f"{self.rig_path}: no [[host]] named {host!r} (hosts: {', '.join(map(repr, names))})")
+        if not self.rig.cameras_on(host):
+            raise ValueError(f"{self.rig_path}: host {host!r} runs no camera")
+        self.host = host
+        self.owns_trigger = self.rig.trigger.host == host
+        self.volume = self.rig.storage.volume
+        self.volume.mkdir(parents=True, exist_ok=True)
+        self._ring_overrides = ring_overrides or {}
+        self._lock = threading.RLock()  # commands vs telemetry
+        self.state = DaemonState.IDLE
+        self.session: str | None = None
+        self.recorder: HostRecorder | None = None
+        self._done = threading.Event()
+        self._registered = False
+        self._telemetry_s = telemetry_interval_s
+        self._disk = _Disk()
+        self._clock_state = pf.clock_sync_state()
+        self._alarms: list[str] = []
+        sim = all(c.backend is CameraBackendKind.SIM for c in self.rig.cameras_on(host))
+        self.ttl_endpoint = ttl_wire or f"ipc://{self.volume}/.oms-ttl-wire"
+        self._wire_publisher = None
+        self._wire_receiver = None
+        self.generator: TriggerGenerator | None = None
+        if self.owns_trigger and self.rig.trigger.device is TriggerDevice.SIM:
+            from trigger.sim_bus import SimulatedTriggerBus
+            from trigger.ttl_wire import TtlWirePublisher
+
+            self.generator = SimulatedTriggerBus()
+            self._wire_publisher = TtlWirePublisher(self.ttl_endpoint)
+            self._wire_publisher.attach(self.generator)
+        if backend is None:
+            if not sim:
+                from acquisition.cameras import create_backend
+
+                kinds = {c.backend for c in self.rig.cameras_on(host)}
+                if len(kinds) != 1:
+                    raise ValueError(f"host {host!r} mixes camera backends {sorted(k.value for k in kinds)}; one per host")
+                backend = create_backend(kinds.pop().value)
+            else:
+                from trigger.ttl_wire import TtlWireReceiver
+
+                self._wire_receiver = TtlWireReceiver(self.ttl_endpoint, name=f"{host} ttl-wire")
+                backend = sim_backend_for(self.rig, host, self._wire_receiver)
+        self.backend = backend
+        keys = load_client_keys(keys_dir) if keys_dir is not None else None
+        handlers = {
+            Configure: self._configure, Preflight: self._preflight, Arm: self._arm, Start: self._start,
+            Stop: self._stop, Status: self._status, Shutdown: self._shutdown,
+            TriggerArm: self._trigger_arm, TriggerStart: self._trigger_start, TriggerStop: self._trigger_stop,
+            TriggerStatusRequest: self._trigger_status,
+        }
+        self.client = ControlClient(self.rig.endpoints.control, handlers, keys=keys,
+                                    heartbeat_interval_s=heartbeat_interval_s, name=f"local-server-{host}")
+        self._resume()
+        self._telemetry_thread = threading.Thread(target=self._telemetry_loop, name="telemetry", daemon=True)
+        self._telemetry_thread.start()
+
+    # --- the active-session marker ----------------------------------------------------
+    @property
+    def _marker(self) -> pathlib.Path:
+        return self.volume / f".{self.host}.active.json"
+
+    def _folder(self, session: str) -> pathlib.Path:
+        return self.volume / session / self.host
+
+    def _resume(self) -> None:
+        try:
+            marker = json.loads(self._marker.read_text())
+            session = marker["session"]
+        except FileNotFoundError:
+            return
+        except (ValueError, KeyError, TypeError) as exc:
+            log.error("%s: unreadable (%s); not resuming", self._marker, exc)
+            return
+        folder = self._folder(session)
+        log.warning("resuming session %s from %s (the previous daemon did not stop it)", session, folder)
+        try:
+            self.recorder = self._new_recorder(folder)
+            self.recorder.arm()
+        except (CameraError, ValueError, OSError) as exc:
+            self._alarm(f"session {session}: cannot resume from {folder}: {exc}")
+            self.recorder = None
+            return
+        self.session, self.state = session, DaemonState.RECORDING
+        self._alarm(f"session {session}: resumed after a restart; the indices missed are 'down' gaps")
+
+    def _new_recorder(self, folder: pathlib.Path) -> HostRecorder:
+        from dataclasses import replace
+
+        from acquisition.storage import RingConfig
+
+        rig = self.rig
+        ring = replace(RingConfig(mode=rig.storage.mode, encoding=rig.storage.encoding,
+                                  jpeg_quality=rig.storage.jpeg_quality), **self._ring_overrides)
+        pulses = self._wire_receiver
+        return HostRecorder(rig, self.host, self.backend, folder, pulses=pulses, ring=ring,
+                            live_tap_prefix=f"oms-{self.host}", manifest={"rig": str(self.rig_path)})
+
+    # --- command handlers (the client's handler thread, in arrival order) -------------
+    def _require(self, *states: str) -> None:
+        if self.state not in states:
+            raise CommandFailed(ErrorCode.ILLEGAL_STATE, f"local server {self.host} is {self.state}; this needs {' or '.join(states)}")
+
+    def _check_session(self, session: str) -> None:
+        if self.session is not None and session != self.session:
+            raise CommandFailed(ErrorCode.ILLEGAL_STATE, f"local server {self.host} has session {self.session!r}, not {session!r}")
+
+    def _configure(self, message: Configure, peer) -> Ack:
+        with self._lock:
+            self._require(DaemonState.IDLE, DaemonState.STOPPED)
+            if not SESSION_NAME.match(message.session):
+                raise CommandFailed(ErrorCode.FAILED, f"session name {message.session!r}: 1-64 letters, digits, '_', '.', '-'")
+            folder = self._folder(message.session)
+            if folder.exists():
+                raise CommandFailed(ErrorCode.FAILED, f"session {message.session!r} exists on this host ({folder}); choose a new name")
+            try:
+                recorder = self._new_recorder(folder)
+            except (CameraError, VolumeFull, ValueError, OSError) as exc:
+                raise CommandFailed(ErrorCode.FAILED, f"configure: {exc}") from exc
+            write_json_atomically(self._marker, {"session": message.session, "folder": str(folder)})
+            self.recorder, self.session, self.state = recorder, message.session, DaemonState.CONFIGURED
+            return Ack(self.state, f"{len(recorder.grabbers)} cameras configured; session folder {folder}")
+
+    def _preflight(self, message: Preflight, peer) -> PreflightReport:
+        with self._lock:
+            self._require(DaemonState.CONFIGURED)
+            self._check_session(message.session)
+            assert self.recorder is not None
+            cameras = self.rig.cameras_on(self.host)
+            load = pf.HostLoad.of(cameras, self.rig.trigger.config.rate_hz, self.rig.storage.encoding)
+            measured = pf.write_probe(self.volume)
+            checks = [
+                pf.receive_buffer_check(load, cameras), pf.mtu_check(cameras),
+                pf.free_space_check(self.volume, load, message.planned_duration_s, measured),
+                pf.bandwidth_check(load, measured),
+                *pf.camera_checks(cameras, {n: g.camera for n, g in self.recorder.grabbers.items() if g.camera},
+                                  self.rig.trigger.config.rate_hz),
+                pf.clock_check(pf.clock_sync_state()),
+            ]
+            return PreflightReport(self.host, all(c.passed for c in checks), checks)
+
+    def _arm(self, message: Arm, peer) -> Armed:
+        with self._lock:
+            self._require(DaemonState.CONFIGURED)
+            self._check_session(message.session)
+            assert self.recorder is not None
+            try:
+                self.recorder.arm()
+            except CameraError as exc:
+                raise CommandFailed(ErrorCode.FAILED, f"arm: {exc}") from exc
+            self.state = DaemonState.ARMED
+            return Armed(self.host, list(self.recorder.grabbers))
+
+    def _start(self, message: Start, peer) -> Ack:
+        with self._lock:
+            self._require(DaemonState.ARMED, DaemonState.RECORDING)
+            self._check_session(message.session)
+            self.state = DaemonState.RECORDING
+            return Ack(self.state)
+
+    def _stop(self, message: Stop, peer) -> Ack:
+        with self._lock:
+            self._require(DaemonState.ARMED, DaemonState.RECORDING, DaemonState.CONFIGURED)
+            self._check_session(message.session)
+            assert self.recorder is not None
+            pulses = None if message.last_trigger_index is None else message.last_trigger_index + 1
+            if self.state != DaemonState.CONFIGURED:
+                drained = self.recorder.stop(pulses)
+            else:
+                drained = True
+            self._flush_sync_records()
+            status = self.recorder.status()
+            self.recorder.close()
+            self.recorder = None
+            self._marker.unlink(missing_ok=True)
+            self.state = DaemonState.STOPPED
+            frames = sum(s.committed for s in status)
+            return Ack(self.state, f"{frames} frames committed" + ("" if drained else "; the writers did not drain in 30 s"))
+
+    def _status(self, message: Status, peer) -> HostStatus:
+        return HostStatus(self.host, self.state, self.session, self._camera_telemetry(1.0), self._alarms[-32:])
+
+    def _shutdown(self, message: Shutdown, peer) -> Ack:
+        self._done.set()
+        return Ack("shutting_down")
+
+    # --- the trigger generator (the host [trigger] names) ---------------------------
+    def _generator(self) -> TriggerGenerator:
+        if not self.owns_trigger:
+            raise CommandFailed(ErrorCode.UNSUPPORTED, f"host {self.host} does not own the trigger (host {self.rig.trigger.host!r} does)")
+        if self.generator is None:
+            from trigger.factory import open_generator
+
+            t = self.rig.trigger
+            try:
+                self.generator = open_generator(t.device.value, port=t.port)
+            except (TriggerError, OSError, ValueError) as exc:
+                raise CommandFailed(ErrorCode.FAILED, f"trigger {t.device.value} on {t.port}: {exc}") from exc
+        return self.generator
+
+    def _trigger_arm(self, message: TriggerArm, peer) -> Ack:
+        generator = self._generator()
+        try:
+            config = TriggerConfig(rate_hz=message.rate_hz, duty_cycle=message.duty_cycle)
+            generator.configure(config)
+            generator.arm()
+        except (TriggerError, ValueError) as exc:
+            raise CommandFailed(ErrorCode.FAILED, f"trigger arm: {exc}") from exc
+        return Ack("trigger_armed")
+
+    def _trigger_start(self, message: TriggerStart, peer) -> Ack:
+        generator = self._generator()
+        if self._wire_publisher is not None:
+            self._wire_publisher.wait_for_subscribers(1, 2.0)
+        try:
+            generator.start(message.pulses)
+        except (TriggerError, ValueError) as exc:
+            raise CommandFailed(ErrorCode.FAILED, f"trigger start: {exc}") from exc
+        return Ack("trigger_running")
+
+    def _trigger_stop(self, message: TriggerStop, peer) -> Ack:
+        try:
+            self._generator().stop()
+        except TriggerError as exc:
+            raise CommandFailed(ErrorCode.FAILED, f"trigger stop: {exc}") from exc
+        return Ack("trigger_stopped")
+
+    def _trigger_status(self, message: TriggerStatusRequest, peer) -> TriggerStatusReport:
+        try:
+            s = self._generator().status()
+        except TriggerError as exc:
+            raise CommandFailed(ErrorCode.FAILED, f"trigger status: {exc}") from exc
+        return TriggerStatusReport(s.state.value, s.rate_hz, s.pulses_requested, s.pulses_emitted, s.counts_pulses,
+                                   list(s.errors), s.detail)
+
+    # --- telemetry, registration ------------------------------------------------------
+    def _alarm(self, text: str) -> None:
+        log.warning("%s", text)
+        self._alarms.append(text)
+        del self._alarms[:-256]
+
+    def _camera_telemetry(self, interval_s: float) -> list[CameraTelemetry]:
+        recorder = self.recorder
+        if recorder is None:
+            return []
+        out = []
+        previous = getattr(self, "_previous_frames", {})
+        now = {}
+        for s in recorder.status():
+            now[s.camera] = s.frames
+            h = s.health
+            health = "none" if h is None else (
+                f"{'lost' if h.lost else 'streaming' if h.streaming else 'idle'} delivered={h.frames_delivered} "
+                f"lost={h.frames_lost} incomplete={h.frames_incomplete} resends={h.packet_resends} "
+                f"temp={h.temperature_c} link={h.link_speed_mbps}")
+            fps = max(0, s.frames - previous.get(s.camera, s.frames)) / interval_s
+            out.append(CameraTelemetry(s.camera, s.frames, fps, s.lost + s.dropped, s.gaps, s.last_trigger_index,
+                                       s.queue_depth, f"{s.state}; {health}", s.drift_ppm, s.lag_ns))
+        self._previous_frames = now
+        return out
+
+    def _telemetry(self, interval_s: float) -> Telemetry:
+        recorder = self.recorder
+        written = sum(s.bytes_written for s in recorder.status()) if recorder else 0
+        now = time.monotonic_ns()
+        disk = self._disk
+        mb_s = 0.0
+        if disk.last_ns and written >= disk.last_bytes:
+            mb_s = (written - disk.last_bytes) / 1e6 / ((now - disk.last_ns) / 1e9)
+        disk.last_bytes, disk.last_ns = written, now
+        usage = psutil.disk_usage(str(self.volume))
+        alarms = recorder.recent_alarms()[-16:] if recorder else []
+        return Telemetry(self.host, now, self.session, self.state, self._camera_telemetry(interval_s), mb_s,
+                         usage.percent / 100, psutil.cpu_percent(None), psutil.virtual_memory().percent,
+                         self._clock_state, alarms)
+
+    def _flush_sync_records(self) -> None:
+        recorder = self.recorder
+        if recorder is None or self.session is None or not self.client.server_alive:
+            return
+        entries, gaps = recorder.take_sync_records()
+        if not entries and not gaps:
+            return
+        records = [SyncRecord(e.camera, e.trigger_index, e.frame_id, e.host_time_ns, e.device_time_ns, None)
+                   for e in entries]
+        gap_records = [GapRecord(g.camera, _gap_kind(g, reason), g.first_index, g.last_index, reason)
+                       for g, reason in gaps]
+        batch = 5000  # keeps a message far under the 4 MiB limit
+        for i in range(0, max(len(records), 1), batch):
+            self.client.send(SyncRecords(self.host, self.session, records[i:i + batch],
+                                         gap_records if i == 0 else []))
+
+    def _telemetry_loop(self) -> None:
+        interval = self._telemetry_s
+        while not self._done.wait(interval):
+            try:
+                if not self.client.server_alive:
+                    self._registered = False
+                    continue
+                if not self._registered:
+                    self._register()
+                with self._lock:
+                    telemetry = self._telemetry(interval)
+                    self._flush_sync_records()
+                self.client.send(telemetry)
+            except Exception:  # telemetry never stops the daemon
+                log.exception("telemetry failed")
+
+    def _register(self) -> None:
+        cameras = [c.name for c in self.rig.cameras_on(self.host)]
+        try:
+            reply = self.client.request(Register(self.host, SOFTWARE_VERSION, cameras, os.getpid(), self.session), 2.0)
+        except RemoteError as exc:
+            self._alarm(f"the global server refused registration: {exc}")
+            return
+        except ControlTimeout:
+            return
+        if isinstance(reply, Registered):
+            self._registered = True
+            log.info("registered with the global server %s (protocol %s)", reply.server_version, PROTOCOL_VERSION)
+
+    # --- running ------------------------------------------------------------------------
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Until ``shutdown`` (True) or the timeout."""
+        return self._done.wait(timeout_s)
+
+    def request_shutdown(self) -> None:
+        self._done.set()
+
+    def close(self) -> None:
+        """Stop recording cleanly (a signal or ``shutdown``): the session is stopped."""
+        self._done.set()
+        self._telemetry_thread.join()
+        with self._lock:
+            if self.recorder is not None:
+                self.recorder.stop()
+                self.recorder.close()
+                self.recorder = None
+                self._marker.unlink(missing_ok=True)
+        self.client.close()
+        if self.generator is not None:
+            self.generator.close()
+        for wire in (self._wire_publisher, self._wire_receiver):
+            if wire is not None:
+                wire.close()
+        if hasattr(self.backend, "close"):
+            self.backend.close()
+
+
+def _gap_kind(gap, reason: str) -> str:
+    if reason.startswith("down"):
+        return "down"
+    if reason.startswith("dropped"):
+        return "dropped"
+    return {"mixed": "transport_loss", "undelivered": "transport_loss"}.get(gap.kind.value, gap.kind.value)
+
+
+Factory = Callable[..., LocalServer]

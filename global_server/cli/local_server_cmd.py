@@ -1,0 +1,64 @@
+"""``oms local-server --rig RIG.toml --host NAME [--keys DIR]``: one camera host's daemon.
+
+Runs until the global server sends ``shutdown`` or the process gets SIGTERM/SIGINT (both
+stop the session cleanly). ``kill -9`` leaves the session's marker on the volume: the next
+start resumes it (acquisition/local_server/daemon.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import pathlib
+import signal
+
+from global_server.cli.errors import CommandError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "local-server",
+        help="run one camera host's local-server daemon",
+        description="Record the host's cameras under the global server's control (docs/protocol.md).",
+    )
+    parser.add_argument("--rig", type=pathlib.Path, required=True, metavar="RIG.toml")
+    parser.add_argument("--host", required=True, metavar="NAME", help="the [[host]] this daemon runs")
+    parser.add_argument("--keys", type=pathlib.Path, metavar="DIR",
+                        help="CURVE keys (client.key_secret, server.key) from 'oms keys init'")
+    parser.add_argument("--ttl-wire", metavar="ENDPOINT",
+                        help="the simulated TTL wire (sim cameras; default ipc://VOLUME/.oms-ttl-wire)")
+    parser.add_argument("--ring-mb", type=_ring_mb, default=64 << 10, metavar="MB",
+                        help="ring buffer per camera, MiB, preallocated at configure (default 65536: 64 GiB)")
+    parser.set_defaults(func=run)
+
+
+def _ring_mb(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--ring-mb must be an integer >= 1 (MiB), got {text!r}")
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    from acquisition.local_server.daemon import LocalServer
+    from global_server.protocol.curve import KeyFileError
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        server = LocalServer(args.rig, args.host, keys_dir=args.keys, ttl_wire=args.ttl_wire,
+                             ring_overrides={"ring_bytes": args.ring_mb << 20})
+    except (KeyFileError, ValueError, FileNotFoundError) as exc:
+        raise CommandError(str(exc)) from exc
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: server.request_shutdown())
+    print(f"local server {args.host}: {len(server.rig.cameras_on(args.host))} cameras, "
+          f"control {server.rig.endpoints.control}, state {server.state}", flush=True)
+    try:
+        while not server.wait(0.5):
+            pass
+    finally:
+        server.close()
+    return 0

@@ -1,0 +1,214 @@
+"""The daemon as a real process: a fake global server (ControlServer with CURVE) drives it;
+the pulses come over the simulated TTL wire from another process."""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from acquisition.local_server.host_recorder import GAPS_FILE
+from acquisition.storage import RecordKind, SessionReader
+from global_server.protocol.codec import encode
+from global_server.protocol.control import ControlServer, ControlTimeout
+from global_server.protocol.curve import init_keys, load_server_keys
+from global_server.protocol.messages import (
+    Arm,
+    Configure,
+    HostStatus,
+    Preflight,
+    PreflightReport,
+    Register,
+    Registered,
+    Shutdown,
+    Start,
+    Status,
+    Stop,
+    SyncRecords,
+    Telemetry,
+)
+from tests.local_server_rigs import write_sim_rig
+
+pytestmark = pytest.mark.system
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+class FakeGlobalServer:
+    def __init__(self, endpoint, keys):
+        self.registrations: queue.Queue = queue.Queue()
+        self.telemetry: list[Telemetry] = []
+        self.records: list[SyncRecords] = []
+        self.server = ControlServer(endpoint, {
+            Register: self._register,
+            Telemetry: lambda m, p: self.telemetry.append(m),
+            SyncRecords: lambda m, p: self.records.append(m),
+        }, keys=keys)
+        self.peer = None
+
+    def _register(self, message, peer):
+        self.peer = peer
+        self.registrations.put(message)
+        return Registered("test-global", 0.5)
+
+    def wait_register(self, timeout_s=30.0) -> Register:
+        return self.registrations.get(timeout=timeout_s)
+
+    def request(self, message, timeout_s=30.0):
+        return self.server.request(self.peer, message, timeout_s)
+
+    def close(self):
+        self.server.close()
+
+
+def oms(*args, **kw):
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    return subprocess.Popen([sys.executable, "-m", "global_server.cli", *args], env=env, cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=kw.pop("stderr", None if os.environ.get("OMS_TEST_DAEMON_LOG") else subprocess.DEVNULL), **kw)
+
+
+def stop_process(p):
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+@pytest.fixture
+def studio(tmp_path):
+    keys = tmp_path / "keys"
+    init_keys(keys)
+    endpoint = f"ipc://{tmp_path}/control"
+    wire = f"ipc://{tmp_path}/wire"
+    rig = write_sim_rig(tmp_path, 2, control=endpoint, trigger_host="trig",
+                        extra="[sync]\nreceive_latency_ms = 16.0\n")
+    return tmp_path, keys, endpoint, wire, rig
+
+
+def wait_until(predicate, timeout_s=30.0, what="condition"):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def newest_index(gs):
+    cams = [c for t in gs.telemetry[-1:] for c in t.cameras]
+    return min((c.last_trigger_index or -1) for c in cams) if cams else -1
+
+
+def test_kill_9_and_restart_resumes_the_session_and_a_stopped_pulse_source_is_survived(studio):
+    tmp_path, keys, endpoint, wire, rig = studio
+    gs = FakeGlobalServer(endpoint, load_server_keys(keys))
+    daemon = oms("local-server", "--rig", str(rig), "--host", "solo", "--keys", str(keys), "--ttl-wire", wire, "--ring-mb", "16")
+    pulses = None
+    try:
+        reg = gs.wait_register()
+        assert (reg.host, reg.cameras, reg.session) == ("solo", ("cam_1", "cam_2"), None)
+        assert gs.request(Configure("s1", rig.read_text(), "")).state == "configured"
+        report = gs.request(Preflight("s1", 60.0))
+        assert isinstance(report, PreflightReport)
+        assert {c.name for c in report.checks} >= {"receive_buffer", "mtu", "free_space", "write_bandwidth",
+                                                     "camera", "clock_sync"}
+        assert [c.passed for c in report.checks if c.name == "camera"] == [True, True]
+        assert tuple(gs.request(Arm("s1")).cameras) == ("cam_1", "cam_2")
+        assert gs.request(Start("s1")).state == "recording"
+        pulses = oms("trigger", "start", "--device", "sim", "--rate", "30", "--wire", wire, "--subscribers", "1")
+        wait_until(lambda: newest_index(gs) > 30, what="30 indices recorded")
+        daemon.kill()  # kill -9
+        daemon.wait()
+        time.sleep(1.0)  # ~30 pulses while it is down
+        daemon = oms("local-server", "--rig", str(rig), "--host", "solo", "--keys", str(keys), "--ttl-wire", wire, "--ring-mb", "16")
+        reg = gs.wait_register()
+        assert reg.session == "s1"
+        count = len(gs.telemetry)
+        wait_until(lambda: len(gs.telemetry) > count and gs.telemetry[-1].state == "recording"
+                   and newest_index(gs) > 90, what="recording again after the restart")
+        stop_process(pulses)  # the pulse source stops mid-session: the daemon stays up
+        time.sleep(1.5)
+        status = gs.request(Status())
+        assert isinstance(status, HostStatus) and status.state == "recording"
+        ack = gs.request(Stop("s1"))
+        assert ack.state == "stopped"
+        gs.request(Shutdown())
+        daemon.wait(30)
+        assert daemon.returncode == 0
+    finally:
+        for p in (daemon, pulses):
+            if p is not None:
+                stop_process(p)
+        gs.close()
+    folder = tmp_path / "volume" / "s1" / "solo"
+    gaps = (folder / GAPS_FILE).read_text()
+    assert '"reason": "down' in gaps
+    with SessionReader(folder) as reader:
+        for name in ("cam_1", "cam_2"):
+            records = {r.trigger_index: r.kind for r in reader.camera(name).records(payload=False)}
+            newest = max(records)
+            missing = [i for i in range(newest + 1) if i not in records]
+            assert len(missing) <= 8, missing  # only what was pending in the reorder window at the kill
+            down = [i for i, k in records.items() if k is not RecordKind.FRAME]
+            # one run: the second the daemon was down plus its restart (seconds on a loaded machine)
+            assert len(down) >= 15 and down == list(range(down[0], down[0] + len(down))), down
+            assert sum(k is RecordKind.FRAME for k in records.values()) > 60
+
+
+def test_unauthenticated_and_malformed_control_messages_leave_it_recording(studio):
+    tmp_path, keys, endpoint, wire, rig = studio
+    rogue_keys = tmp_path / "rogue"
+    init_keys(rogue_keys)
+    rogue = FakeGlobalServer(endpoint, load_server_keys(rogue_keys))  # the wrong server key
+    daemon = oms("local-server", "--rig", str(rig), "--host", "solo", "--keys", str(keys), "--ttl-wire", wire, "--ring-mb", "16")
+    pulses = None
+    try:
+        with pytest.raises(queue.Empty):
+            rogue.wait_register(4.0)  # the CURVE handshake fails: no command could reach it
+        rogue.close()
+        gs = FakeGlobalServer(endpoint, load_server_keys(keys))
+        gs.wait_register()
+        gs.request(Configure("s2", "", ""))
+        gs.request(Arm("s2"))
+        gs.request(Start("s2"))
+        pulses = oms("trigger", "start", "--device", "sim", "--rate", "30", "--wire", wire, "--subscribers", "1")
+        wait_until(lambda: newest_index(gs) > 5, what="recording")
+
+        valid = encode(Status(), id=99)
+
+        @settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+        @given(st.one_of(
+            st.binary(max_size=256),
+            st.binary(min_size=1, max_size=64).map(lambda b: valid[: len(valid) // 2] + b),
+            st.just(b"\x81\xa4type\xa9configure"), st.just(b"\xc7\x01\x05x"),  # missing fields, ext type
+            st.just(b"\x92" * 10000),
+        ))
+        def throw(data):
+            gs.server._queue(gs.peer.identity, data)
+
+        throw()
+        gs.server._queue(gs.peer.identity, b"\x00" * (5 << 20))  # oversize
+        before = newest_index(gs)
+        status = gs.request(Status(), 10.0)
+        assert isinstance(status, HostStatus) and status.state == "recording"
+        wait_until(lambda: newest_index(gs) > before + 15, what="still recording after the fuzz")
+        assert daemon.poll() is None
+        gs.request(Stop("s2"))
+        gs.request(Shutdown())
+        daemon.wait(30)
+        gs.close()
+    except ControlTimeout:
+        raise
+    finally:
+        for p in (daemon, pulses):
+            if p is not None:
+                stop_process(p)
