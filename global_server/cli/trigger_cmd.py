@@ -141,9 +141,10 @@ def _open(args: argparse.Namespace) -> TriggerGenerator:
         raise CommandError(f"--device {args.device} takes no --port (it runs in this process)")
     if serial and not args.port:
         raise CommandError(f"--device {args.device} needs --port, e.g. /dev/ttyUSB0 or socket://host:port")
-    if not serial and args.timeout is not None:
+    if not serial and args.timeout is not None and getattr(args, "wire", None) is None:
+        # with --wire, --timeout bounds the wait for --subscribers
         raise CommandError(f"--device {args.device} takes no --timeout (it answers at once)")
-    return open_generator(args.device, args.port, timeout_s=args.timeout)
+    return open_generator(args.device, args.port, timeout_s=args.timeout if serial else None)
 
 
 def _describe(status: TriggerStatus) -> str:
