@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from acquisition.local_server.host_recorder import GAPS_FILE
 from acquisition.storage import RecordKind, SessionReader
 from global_server.protocol.codec import encode
-from global_server.protocol.control import ControlServer, ControlTimeout
+from global_server.protocol.control import ControlServer, ControlTimeout, RemoteError
 from global_server.protocol.curve import init_keys, load_server_keys
 from global_server.protocol.messages import (
     Arm,
@@ -212,3 +212,63 @@ def test_unauthenticated_and_malformed_control_messages_leave_it_recording(studi
         for p in (daemon, pulses):
             if p is not None:
                 stop_process(p)
+
+
+@pytest.fixture
+def small_volume(tmp_path):
+    """A 40 MB tmpfs as the recording volume (root)."""
+    if os.geteuid() != 0 and not os.environ.get("OMS_REQUIRE_TRANSPORTS"):
+        pytest.skip("mounting a tmpfs needs root")
+    mount = tmp_path / "small"
+    mount.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=40m", "tmpfs", str(mount)], check=True)
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=True)
+
+
+def test_a_full_ring_in_record_mode_stops_that_recording_and_the_daemon_reports_it(tmp_path, small_volume):
+    keys = tmp_path / "keys"
+    init_keys(keys)
+    endpoint, wire = f"ipc://{tmp_path}/control", f"ipc://{tmp_path}/wire"
+    rig = write_sim_rig(tmp_path, 2, control=endpoint, trigger_host="trig", width=640, height=480,
+                        extra="[sync]\nreceive_latency_ms = 16.0\n")
+    rig.write_text(rig.read_text().replace(f'volume = "{tmp_path / "volume"}"', f'volume = "{small_volume}"'))
+    gs = FakeGlobalServer(endpoint, load_server_keys(keys))
+    args = ("local-server", "--rig", str(rig), "--host", "solo", "--keys", str(keys), "--ttl-wire", wire)
+    daemon = oms(*args, "--ring-mb", "64", "--index-entries", "4096")  # 2 x 64 MB rings do not fit 40 MB
+    pulses = None
+    try:
+        gs.wait_register()
+        with pytest.raises(RemoteError, match=r"^failed: configure: .*volume .* is full: \d+ bytes wanted"):
+            gs.request(Configure("big", "", ""))
+        gs.request(Shutdown())
+        daemon.wait(30)
+        daemon = oms(*args, "--ring-mb", "8", "--index-entries", "4096")  # fits; record mode fills each after ~26 frames
+        gs.wait_register()
+        gs.request(Configure("s3", "", ""))
+        gs.request(Arm("s3"))
+        gs.request(Start("s3"))
+        pulses = oms("trigger", "start", "--device", "sim", "--rate", "30", "--wire", wire, "--subscribers", "1")
+
+        def full():
+            cams = gs.telemetry[-1].cameras if gs.telemetry else []
+            return len(cams) == 2 and all(c.health.startswith("stopped_full") for c in cams)
+
+        wait_until(full, what="both rings full")
+        assert any("recording stopped" in a and "oms archive" in a for a in gs.telemetry[-1].alarms)
+        assert gs.request(Status()).state == "recording"  # up, answering, the session still open
+        gs.request(Stop("s3"))
+        gs.request(Shutdown())
+        daemon.wait(30)
+    finally:
+        for p in (daemon, pulses):
+            if p is not None:
+                stop_process(p)
+        gs.close()
+    with SessionReader(small_volume / "s3" / "solo") as reader:
+        for name in ("cam_1", "cam_2"):
+            frames = [r for r in reader.camera(name).records() if r.kind is RecordKind.FRAME]
+            assert 20 <= len(frames) <= 30
+            assert all(r.image().shape == (480, 640) for r in frames)  # every committed frame intact

@@ -27,6 +27,7 @@ import logging
 import os
 import pathlib
 import re
+import shutil
 import threading
 import time
 from collections.abc import Callable
@@ -236,6 +237,7 @@ class LocalServer:
             try:
                 recorder = self._new_recorder(folder)
             except (CameraError, VolumeFull, ValueError, OSError) as exc:
+                shutil.rmtree(folder, ignore_errors=True)  # it did not exist: leave no half-made rings
                 raise CommandFailed(ErrorCode.FAILED, f"configure: {exc}") from exc
             write_json_atomically(self._marker, {"session": message.session, "folder": str(folder)})
             self.recorder, self.session, self.state = recorder, message.session, DaemonState.CONFIGURED

@@ -27,18 +27,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="CURVE keys (client.key_secret, server.key) from 'oms keys init'")
     parser.add_argument("--ttl-wire", metavar="ENDPOINT",
                         help="the simulated TTL wire (sim cameras; default ipc://VOLUME/.oms-ttl-wire)")
-    parser.add_argument("--ring-mb", type=_ring_mb, default=64 << 10, metavar="MB",
+    parser.add_argument("--ring-mb", type=_positive, default=64 << 10, metavar="MB",
                         help="ring buffer per camera, MiB, preallocated at configure (default 65536: 64 GiB)")
+    parser.add_argument("--index-entries", type=_positive, default=1 << 19, metavar="N",
+                        help="index entries per camera: trigger indices the ring can address (default 524288: 4.85 h at 30 Hz)")
     parser.set_defaults(func=run)
 
 
-def _ring_mb(text: str) -> int:
+def _positive(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
         value = 0
     if value < 1:
-        raise argparse.ArgumentTypeError(f"--ring-mb must be an integer >= 1 (MiB), got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
     return value
 
 
@@ -49,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         server = LocalServer(args.rig, args.host, keys_dir=args.keys, ttl_wire=args.ttl_wire,
-                             ring_overrides={"ring_bytes": args.ring_mb << 20})
+                             ring_overrides={"ring_bytes": args.ring_mb << 20,
+                                             "index_entries": args.index_entries})
     except (KeyFileError, ValueError, FileNotFoundError) as exc:
         raise CommandError(str(exc)) from exc
     for sig in (signal.SIGTERM, signal.SIGINT):
