@@ -1,4 +1,4 @@
-"""The rig file (``RIG.toml``, DESIGN.md "Rig file"; every key is documented in docs/rig.md).
+"""The rig file (``RIG.toml``, docs/architecture.md; every key is documented in docs/rig.md).
 
 Loaded once into frozen dataclasses; unknown keys, mistyped values, duplicate camera
 names or serials and references to undeclared hosts are :class:`ConfigError`\\ s naming
@@ -13,7 +13,6 @@ import ipaddress
 import os
 import pathlib
 import re
-import tomllib
 from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
@@ -36,6 +35,7 @@ from acquisition.rig_model import (
     RigCamera,
     RigFile,
     RigHost,
+    SimSource,
     StorageMode,
     StorageSettings,
     SyncSettings,
@@ -44,6 +44,7 @@ from acquisition.rig_model import (
     backend_counts,
     resolve_cti,
 )
+from inference.geometry.toml_file import read_toml
 from trigger.protocol import TriggerConfig
 
 __all__ = [
@@ -55,6 +56,7 @@ __all__ = [
     "RigCamera",
     "RigFile",
     "RigHost",
+    "SimSource",
     "StorageMode",
     "StorageSettings",
     "SyncSettings",
@@ -68,13 +70,14 @@ __all__ = [
 
 # -- checks used by the schema: each raises ValueError("<what the value must be>") ---------
 
-_ENDPOINT = re.compile(r"^(tcp://(\*|[A-Za-z0-9.-]+|\[[0-9A-Fa-f:.]+\]):(\d{1,5})|ipc://.+)$")
-_HOSTNAME = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?$")
+# Matched with fullmatch: "$" alone also matches before a trailing newline.
+_ENDPOINT = re.compile(r"tcp://(\*|[A-Za-z0-9.-]+|\[[0-9A-Fa-f:.]+\]):(\d{1,5})|ipc://.+")
+_HOSTNAME = re.compile(r"[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?")
 
 
 def _check_endpoint(value: str) -> None:
-    match = _ENDPOINT.match(value)
-    if not match or (match.group(3) and not 1 <= int(match.group(3)) <= 65535):
+    match = _ENDPOINT.fullmatch(value)
+    if not match or (match.group(2) and not 1 <= int(match.group(2)) <= 65535):
         raise ValueError("a ZeroMQ address such as 'tcp://10.0.0.1:5550' or 'ipc:///run/oms/control'")
 
 
@@ -89,7 +92,7 @@ def _check_host_address(value: str) -> None:
     try:
         ipaddress.ip_address(value)
     except ValueError:
-        if not _HOSTNAME.match(value):
+        if not _HOSTNAME.fullmatch(value):
             raise ValueError("an IP address or host name") from None
 
 
@@ -101,7 +104,13 @@ def _check_absolute(value: pathlib.Path) -> None:
 # -- schemas -----------------------------------------------------------------------------
 
 SETTINGS_FIELDS = dataclass_fields(CameraSettings)
-BACKEND_ONLY_KEYS = {"cti": CameraBackendKind.HARVESTERS, "address": CameraBackendKind.ARAVIS}
+BACKEND_ONLY_KEYS = {
+    "cti": CameraBackendKind.HARVESTERS,
+    "address": CameraBackendKind.ARAVIS,
+    "source": CameraBackendKind.SIM,
+    "scene_seed": CameraBackendKind.SIM,
+}
+SIM_DEFAULTS = {"source": SimSource.PATTERN, "scene_seed": 0}
 CAMERA_SCHEMA: dict[str, Field] = {
     "name": Field(str),
     "serial": Field(str),
@@ -110,15 +119,22 @@ CAMERA_SCHEMA: dict[str, Field] = {
     **SETTINGS_FIELDS,
     "cti": Field(pathlib.Path, None),
     "address": Field(str, None, check=_check_ip),
+    "source": Field(SimSource, None),
+    "scene_seed": Field(int, None, ge=0),
 }
 PER_CAMERA_KEYS = ("name", "serial")  # unique to each camera: no default
 DEFAULTS_SCHEMA = {k: v for k, v in CAMERA_SCHEMA.items() if k not in PER_CAMERA_KEYS}
-HOST_SCHEMA = {"name": Field(str), "address": Field(str, check=_check_host_address)}
+HOST_SCHEMA = {
+    "name": Field(str),
+    "address": Field(str, check=_check_host_address),
+    "volume": Field(pathlib.Path, None, check=_check_absolute),
+}
 TRIGGER_CONFIG_FIELDS = dataclass_fields(TriggerConfig)
 TRIGGER_SCHEMA: dict[str, Field] = {
     "device": Field(TriggerDevice),
     "host": Field(str),
     "port": Field(str, None),
+    "wire": Field(str, None, check=_check_endpoint),
     **TRIGGER_CONFIG_FIELDS,
 }
 STORAGE_SCHEMA = {
@@ -232,6 +248,9 @@ def _parse_camera(table: Mapping[str, Any], defaults: Mapping[str, Any], where: 
         settings=settings,
         cti=values["cti"],
         address=values["address"],
+        **{k: default if values[k] is None else values[k] for k, default in SIM_DEFAULTS.items()}
+        if backend is CameraBackendKind.SIM
+        else {},
     )
 
 
@@ -265,7 +284,7 @@ def _parse_trigger(
     config = _with_settings_errors(
         where, lambda: TriggerConfig(**{k: values[k] for k in TRIGGER_CONFIG_FIELDS})
     )
-    return TriggerSettings(values["device"], values["host"], values["port"], config)
+    return TriggerSettings(values["device"], values["host"], values["port"], config, values["wire"])
 
 
 def _parse_storage(document: Mapping[str, Any], file: str) -> StorageSettings:
@@ -280,9 +299,32 @@ def _parse_storage(document: Mapping[str, Any], file: str) -> StorageSettings:
     return StorageSettings(**values)
 
 
+def _endpoint_identity(address: str) -> tuple[str, str]:
+    """(host or ipc path, port or '') of a checked endpoint."""
+    if address.startswith("ipc://"):
+        return address, ""
+    host, _, port = address.removeprefix("tcp://").rpartition(":")
+    return host, port
+
+
 def _parse_endpoints(document: Mapping[str, Any], file: str) -> Endpoints:
     where = f"{file}: [endpoints]"
-    return Endpoints(**parse_table(require_table(document["endpoints"], where), ENDPOINTS_SCHEMA, where))
+    values = parse_table(require_table(document["endpoints"], where), ENDPOINTS_SCHEMA, where)
+    # Two sockets cannot share an address: the second bind fails at start-up, on the
+    # global server, long after the rig file was accepted. A tcp port on "*" is every
+    # interface, so it clashes with the same port on any host.
+    seen: dict[tuple[str, str], str] = {}
+    for key, address in values.items():
+        host, port = _endpoint_identity(address)
+        for (other_host, other_port), other_key in seen.items():
+            same_port = port and port == other_port and "*" in (host, other_host)
+            if (host, port) == (other_host, other_port) or same_port:
+                raise ConfigError(
+                    f"{where}: key {key!r}: address {address!r} is already used by "
+                    f"{other_key!r} ({values[other_key]!r}); every endpoint needs its own"
+                )
+        seen[host, port] = key
+    return Endpoints(**values)
 
 
 def _parse_sync(document: Mapping[str, Any], file: str) -> SyncSettings:
@@ -323,16 +365,4 @@ def parse_rig(document: Mapping[str, Any], path: str | os.PathLike[str]) -> RigF
 
 def load_rig_file(path: str | os.PathLike[str]) -> RigFile:
     """Read and validate a rig file; every problem is a :class:`ConfigError` naming the file."""
-    file = os.fspath(path)
-    try:
-        with open(path, "rb") as f:
-            document = tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{file}: no such rig file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{file}: not a valid TOML file: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{file}: not a valid TOML file: {exc.reason} at byte {exc.start}") from None
-    except OSError as exc:
-        raise ConfigError(f"{file}: cannot read the rig file: {exc.strerror}") from None
-    return parse_rig(document, path)
+    return parse_rig(read_toml(path, "rig file", ConfigError), path)

@@ -11,20 +11,22 @@ terminal and prints the port to use, one line, until interrupted.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import math
+import pathlib
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from types import FrameType
 
-from global_server.cli.errors import CommandError
+from global_server.cli.errors import CommandError, operator_input
 from trigger.factory import GENERATORS, known_devices, open_generator
 from trigger.protocol import TriggerConfig, TriggerError, TriggerGenerator, TriggerStatus
 from trigger.sim_bus import SimulatedTriggerBus
 from trigger.ttl_wire import TtlWireError, TtlWirePublisher
 
-SUBSCRIBER_WAIT_S = 10.0  # --subscribers without --timeout (the sim takes no --timeout)
+SUBSCRIBER_WAIT_S = 10.0  # --subscribers without --timeout: how long to wait for receivers
 
 EMULATORS = {
     "agilent33120a": "trigger.emulators.agilent33120a:Agilent33120AEmulator",
@@ -123,13 +125,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="publish the emulator's output pulses on the simulated TTL wire at ENDPOINT "
         "(ipc://PATH or tcp://127.0.0.1:PORT), so cameras in other processes expose on them",
     )
+    emulate.add_argument(
+        "--link",
+        type=pathlib.Path,
+        metavar="PATH",
+        help="also make PATH a symbolic link to the pseudo-terminal (the port a rig file "
+        "written by 'oms sim rig' names); removed on exit",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         if args.action == "emulate":
-            return _emulate(args.device, args.wire)
+            return _emulate(args.device, args.wire, args.link)
         return _ACTIONS[args.action](args)
     except (TriggerError, TtlWireError) as exc:
         raise CommandError(str(exc)) from exc
@@ -141,10 +150,13 @@ def _open(args: argparse.Namespace) -> TriggerGenerator:
         raise CommandError(f"--device {args.device} takes no --port (it runs in this process)")
     if serial and not args.port:
         raise CommandError(f"--device {args.device} needs --port, e.g. /dev/ttyUSB0 or socket://host:port")
-    if not serial and args.timeout is not None and getattr(args, "wire", None) is None:
-        # with --wire, --timeout bounds the wait for --subscribers
-        raise CommandError(f"--device {args.device} takes no --timeout (it answers at once)")
-    return open_generator(args.device, args.port, timeout_s=args.timeout if serial else None)
+    if not serial and args.timeout is not None and not getattr(args, "subscribers", 0):
+        raise CommandError(
+            f"--device {args.device} takes no --timeout (it answers at once) unless --subscribers waits for receivers"
+        )
+    with operator_input():  # e.g. a port that cannot be opened as given
+        # the sim bus answers at once: a --timeout there bounds only the wait for --subscribers
+        return open_generator(args.device, args.port, timeout_s=args.timeout if serial else None)
 
 
 def _describe(status: TriggerStatus) -> str:
@@ -170,10 +182,8 @@ def _identify(args: argparse.Namespace) -> int:
 
 
 def _start(args: argparse.Namespace) -> int:
-    try:
+    with operator_input():
         config = TriggerConfig(rate_hz=args.rate, duty_cycle=args.duty)
-    except ValueError as exc:  # names the setting and the value
-        raise CommandError(str(exc)) from exc
     if args.wire is not None and GENERATORS[args.device].needs_port:
         raise CommandError(
             f"--wire publishes the in-process sim bus only; for {args.device!r} give "
@@ -184,8 +194,7 @@ def _start(args: argparse.Namespace) -> int:
     try:
         if wire is not None:
             wire.attach(generator)
-            # the merge with main: --timeout is for serial devices; the sim waits this long
-            wait_s = args.timeout if args.timeout is not None else SUBSCRIBER_WAIT_S
+            wait_s = SUBSCRIBER_WAIT_S if args.timeout is None else args.timeout
             if args.subscribers > 0 and not wire.wait_for_subscribers(args.subscribers, wait_s):
                 raise CommandError(
                     f"--subscribers {args.subscribers}: only {wire.subscribers} receiver(s) "
@@ -246,7 +255,24 @@ _ACTIONS: dict[str, Callable[[argparse.Namespace], int]] = {
 }
 
 
-def _emulate(device: str, wire_endpoint: str | None) -> int:
+@contextlib.contextmanager
+def _linked(link: pathlib.Path | None, port: str) -> Iterator[None]:
+    """``link`` -> ``port`` while serving; an existing file other than a link is not replaced."""
+    if link is None:
+        yield
+        return
+    if link.exists() and not link.is_symlink():
+        raise CommandError(f"--link {link}: exists and is not a symbolic link; refusing to replace it")
+    if link.is_symlink():
+        link.unlink()  # a stale link of an emulator that was killed
+    link.symlink_to(port)
+    try:
+        yield
+    finally:
+        link.unlink(missing_ok=True)
+
+
+def _emulate(device: str, wire_endpoint: str | None, link: pathlib.Path | None) -> int:
     module_name, _, class_name = EMULATORS[device].partition(":")
     try:
         emulator_class = getattr(importlib.import_module(module_name), class_name)
@@ -265,8 +291,9 @@ def _emulate(device: str, wire_endpoint: str | None) -> int:
         with emulator_class() as emulator:  # entering starts serving
             if wire is not None:
                 wire.attach(emulator)  # the output line's pulses go out on the wire
-            print(emulator.port, flush=True)
-            done.wait()
+            with _linked(link, emulator.port):
+                print(emulator.port, flush=True)
+                done.wait()
     except KeyboardInterrupt:
         pass  # Ctrl-C is how an operator ends the emulator: a normal exit
     finally:
