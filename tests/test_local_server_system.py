@@ -164,7 +164,7 @@ def test_kill_9_and_restart_resumes_the_session_and_a_stopped_pulse_source_is_su
             assert sum(k is RecordKind.FRAME for k in records.values()) > 60
 
 
-def test_unauthenticated_and_malformed_control_messages_leave_it_recording(studio):
+def test_unauthenticated_and_malformed_messages_and_a_server_gone_and_back_leave_it_recording(studio):
     tmp_path, keys, endpoint, wire, rig = studio
     rogue_keys = tmp_path / "rogue"
     init_keys(rogue_keys)
@@ -202,6 +202,14 @@ def test_unauthenticated_and_malformed_control_messages_leave_it_recording(studi
         assert isinstance(status, HostStatus) and status.state == "recording"
         wait_until(lambda: newest_index(gs) > before + 15, what="still recording after the fuzz")
         assert daemon.poll() is None
+        # the global server goes away and comes back: the daemon records on and registers again
+        seen = newest_index(gs)
+        gs.close()
+        time.sleep(2.0)
+        gs = FakeGlobalServer(endpoint, load_server_keys(keys))
+        reg = gs.wait_register()
+        assert reg.session == "s2"
+        wait_until(lambda: newest_index(gs) > seen + 60, what="frames recorded while the server was gone")
         gs.request(Stop("s2"))
         gs.request(Shutdown())
         daemon.wait(30)

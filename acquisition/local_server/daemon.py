@@ -16,8 +16,8 @@ The session it records is named in ``VOLUME/.HOST.active.json``; a daemon starte
 at once and goes on, the indices it missed written as ``down`` gaps.
 
 Sim cameras (``backend = "sim"``) see the simulated TTL wire: the trigger host publishes
-its sim bus there, every host's cameras subscribe (``ipc://VOLUME/.oms-ttl-wire`` unless
-``--ttl-wire`` says otherwise).
+its sim bus there, every host's cameras subscribe (``--ttl-wire``, else the rig's
+``[trigger] wire``, else ``ipc://VOLUME/.oms-ttl-wire``).
 """
 
 from __future__ import annotations
@@ -100,6 +100,10 @@ def sim_backend_for(rig: RigFile, host: str, pulses) -> CameraBackend:
     from acquisition.cameras.sim_device import SimDeviceModel
 
     cameras = rig.cameras_on(host)
+    rendered = [c.name for c in cameras if c.source is not None and c.source.value != "pattern"]
+    if rendered:
+        raise ValueError(f"{rig.path}: sim camera {rendered[0]!r}: source {cameras[0].source.value!r} is not yet "
+                         "available in the local server; use source = \"pattern\"")
     numbers = []
     for camera in cameras:
         match = re.fullmatch(r"SIM-(\d{4})", camera.serial)
@@ -124,7 +128,7 @@ class LocalServer:
             raise ValueError(f"{self.rig_path}: host {host!r} runs no camera")
         self.host = host
         self.owns_trigger = self.rig.trigger.host == host
-        self.volume = self.rig.storage.volume
+        self.volume = self.rig.volume_of(host)
         self.volume.mkdir(parents=True, exist_ok=True)
         self._ring_overrides = ring_overrides or {}
         self._lock = threading.RLock()  # commands vs telemetry
@@ -138,7 +142,7 @@ class LocalServer:
         self._clock_state = pf.clock_sync_state()
         self._alarms: list[str] = []
         sim = all(c.backend is CameraBackendKind.SIM for c in self.rig.cameras_on(host))
-        self.ttl_endpoint = ttl_wire or f"ipc://{self.volume}/.oms-ttl-wire"
+        self.ttl_endpoint = ttl_wire or self.rig.trigger.wire or f"ipc://{self.volume}/.oms-ttl-wire"
         self._wire_publisher = None
         self._wire_receiver = None
         self.generator: TriggerGenerator | None = None

@@ -73,7 +73,7 @@ def mtu_check(cameras: Sequence[RigCamera], mtus: dict[str, int] | None = None) 
         return PreflightCheck("mtu", True, "no network cameras on this host (sim): not needed")
     if mtus is None:
         mtus = {name: s.mtu for name, s in psutil.net_if_stats().items() if s.isup and name != "lo"}
-    need = wanted + 28  # IP and UDP headers around the GVSP packet
+    need = wanted  # GevSCPSPacketSize counts the IP and UDP headers: the whole IP packet fits the MTU
     best = max(mtus.items(), key=lambda kv: kv[1], default=(None, 0))
     detail = f"packet size {wanted} needs MTU >= {need}; interfaces up: " + (
         ", ".join(f"{n} {m}" for n, m in sorted(mtus.items())) or "none")
@@ -81,7 +81,7 @@ def mtu_check(cameras: Sequence[RigCamera], mtus: dict[str, int] | None = None) 
         return PreflightCheck("mtu", True, detail)
     return PreflightCheck("mtu", False, detail,
                           f"enable jumbo frames on the camera NIC ('ip link set dev IFACE mtu 9000', deploy/nic-settings.sh) "
-                          f"or lower packet_size in the rig file to {max(576, best[1] - 28)}")
+                          f"or lower packet_size in the rig file to {max(576, best[1])}")
 
 
 def write_probe(folder: pathlib.Path, size: int = PROBE_BYTES) -> float:
