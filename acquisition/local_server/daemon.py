@@ -417,14 +417,21 @@ class LocalServer:
                                          gap_records if i == 0 else []))
 
     def _telemetry_loop(self) -> None:
+        """Telemetry every interval; the server's presence is watched every 0.1 s, so that
+        an absence of more than the heartbeat timeout (1.5 s) is never missed."""
         interval = self._telemetry_s
-        while not self._done.wait(interval):
+        next_ns = time.monotonic_ns() + int(interval * 1e9)
+        while not self._done.wait(0.1):
             try:
                 if not self.client.server_alive:
                     self._registered = False
                     continue
                 if not self._registered:
                     self._register()
+                now = time.monotonic_ns()
+                if not self._registered or now < next_ns:
+                    continue  # nothing goes to a server that has not accepted this host
+                next_ns = max(next_ns + int(interval * 1e9), now)
                 with self._lock:
                     telemetry = self._telemetry(interval)
                     self._flush_sync_records()
