@@ -33,6 +33,10 @@ from global_server.protocol.messages import (
     Stop,
     SyncRecords,
     Telemetry,
+    TriggerArm,
+    TriggerStart,
+    TriggerStatusReport,
+    TriggerStatusRequest,
 )
 from tests.local_server_rigs import write_sim_rig
 
@@ -280,3 +284,49 @@ def test_a_full_ring_in_record_mode_stops_that_recording_and_the_daemon_reports_
             frames = [r for r in reader.camera(name).records() if r.kind is RecordKind.FRAME]
             assert 20 <= len(frames) <= 30
             assert all(r.image().shape == (480, 640) for r in frames)  # every committed frame intact
+
+
+def test_the_trigger_host_drives_the_generator_and_refuses_bad_commands(tmp_path):
+    keys = tmp_path / "keys"
+    init_keys(keys)
+    endpoint, wire = f"ipc://{tmp_path}/control", f"ipc://{tmp_path}/wire"
+    rig = write_sim_rig(tmp_path, 2, control=endpoint, extra="[sync]\nreceive_latency_ms = 16.0\n")  # solo owns it
+    gs = FakeGlobalServer(endpoint, load_server_keys(keys))
+    daemon = oms("local-server", "--rig", str(rig), "--host", "solo", "--keys", str(keys), "--ttl-wire", wire,
+                 "--ring-mb", "16", "--index-entries", "4096")
+    try:
+        gs.wait_register()
+        with pytest.raises(RemoteError, match=r"^illegal_state: local server solo is idle; this needs configured$"):
+            gs.request(Arm("s4"))
+        with pytest.raises(RemoteError, match=r"^failed: session name 'a/b': 1-64 letters"):
+            gs.request(Configure("a/b", "", ""))
+        gs.request(Configure("s4", "", ""))
+        with pytest.raises(RemoteError, match=r"^illegal_state: local server solo has session 's4', not 'other'$"):
+            gs.request(Arm("other"))
+        gs.request(Arm("s4"))
+        gs.request(Start("s4"))
+        assert gs.request(TriggerArm(30.0)).state == "trigger_armed"
+        assert gs.request(TriggerStart(45)).state == "trigger_running"
+        wait_until(lambda: gs.request(TriggerStatusRequest()).pulses_emitted == 45, what="45 pulses")
+        report = gs.request(TriggerStatusRequest())
+        assert isinstance(report, TriggerStatusReport) and report.counts_pulses
+        time.sleep(1.0)
+        assert gs.request(Stop("s4", 44)).detail == "90 frames committed"
+        gs.request(Shutdown())
+        daemon.wait(30)
+        assert daemon.returncode == 0
+    finally:
+        stop_process(daemon)
+        gs.close()
+    with SessionReader(tmp_path / "volume" / "s4" / "solo") as reader:
+        for name in ("cam_1", "cam_2"):
+            assert [r.kind for r in reader.camera(name).records(payload=False)] == [RecordKind.FRAME] * 45
+
+
+def test_a_host_the_rig_does_not_declare_is_an_operator_error(tmp_path):
+    rig = write_sim_rig(tmp_path, 1)
+    done = subprocess.run([sys.executable, "-m", "global_server.cli", "local-server", "--rig", str(rig),
+                           "--host", "nope"], env={**os.environ, "PYTHONPATH": ROOT}, cwd=ROOT,
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert done.returncode == 2
+    assert done.stderr.strip().endswith(f"{rig}: no [[host]] named 'nope' (hosts: 'solo')")
