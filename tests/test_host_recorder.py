@@ -76,6 +76,8 @@ def test_every_pulse_is_filed_and_committed_at_its_index(tmp_path):
         bus.stop()
         assert recorder.stop(pulses_emitted=120)
         status = {s.camera: s for s in recorder.status()}
+        entries, gaps = recorder.take_sync_records()
+        edge = recorder.timeline.timeline.edge_ns
     finally:
         recorder.close()
         backend.close()
@@ -83,6 +85,9 @@ def test_every_pulse_is_filed_and_committed_at_its_index(tmp_path):
         s = status[name]
         assert (s.frames, s.committed, s.dropped, s.gaps) == (120, 120, 0, 0), s
         assert s.last_trigger_index == 119
+    assert gaps == [] and len(entries) == 3 * 120
+    # clock-corrected exposure: the pulse edge plus the camera's small offset from its own grid
+    assert all(abs(e.exposure_ns - edge(e.trigger_index)) < 1_000_000 for e in entries)
     with SessionReader(tmp_path / "session") as reader:
         for name in rig.camera_names:
             records = list(reader.camera(name).records())

@@ -56,6 +56,7 @@ class _Held:
     index: int
     meta: FrameMeta | None  # None: dropped (no buffer)
     job: FrameJob | None
+    exposure_ns: int | None = None  # the assigner's clock-corrected exposure (sync health's skew)
 
 
 @dataclass(frozen=True)
@@ -91,7 +92,7 @@ class CameraGrabber:
         receive_latency_ns: int,
         on_gap: Callable[[Gap, str], None],
         on_alarm: Callable[[SyncAlarm | str], None],
-        on_filed: Callable[[str, int, FrameMeta], None] | None = None,
+        on_filed: Callable[[str, int, FrameMeta, int | None], None] | None = None,
         tap: LiveTapWriter | None = None,
         reconnect_interval_s: float = 0.5,
         resume_floor: int = 0,
@@ -240,7 +241,7 @@ class CameraGrabber:
             if buffer is not None:
                 buffer.reshape(-1)[: pixels.size] = pixels.reshape(-1)  # the copy out of the driver's buffer
                 job = FrameJob(meta, buffer, self._buffers)
-            self._held.append(_Held(index, meta if job is not None else None, job))
+            self._held.append(_Held(index, meta if job is not None else None, job, a.exposure_ns))
             self._release_held(keep=self._hold_limit())
 
     def _hold_limit(self) -> int:
@@ -254,6 +255,8 @@ class CameraGrabber:
             if held.index in moves:
                 new = moves[held.index]
                 moved.add(held.index)
+                if held.exposure_ns is not None:  # the same shutter time, one grid step over
+                    held.exposure_ns += round((new - held.index) * self._timeline.period_ns)
                 held.index = new
                 if held.job is not None:
                     held.job.meta = replace(held.job.meta, trigger_index=new)
@@ -274,7 +277,7 @@ class CameraGrabber:
                 continue
             self._pool.submit(held.job)
             if self._on_filed is not None:
-                self._on_filed(self.name, held.index, held.job.meta)
+                self._on_filed(self.name, held.index, held.job.meta, held.exposure_ns)
 
     def _gap(self, gap: Gap, reason: str) -> None:
         if gap.last_index < self._floor:

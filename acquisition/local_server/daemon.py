@@ -407,7 +407,7 @@ class LocalServer:
         entries, gaps = recorder.take_sync_records()
         if not entries and not gaps:
             return
-        records = [SyncRecord(e.camera, e.trigger_index, e.frame_id, e.host_time_ns, e.device_time_ns, None)
+        records = [SyncRecord(e.camera, e.trigger_index, e.frame_id, e.host_time_ns, e.device_time_ns, e.exposure_ns)
                    for e in entries]
         gap_records = [GapRecord(g.camera, _gap_kind(g, reason), g.first_index, g.last_index, reason)
                        for g, reason in gaps]

@@ -82,6 +82,7 @@ class SyncEntry:
     frame_id: int
     host_time_ns: int
     device_time_ns: int | None
+    exposure_ns: int | None  # clock-corrected exposure on the host clock (Assignment.exposure_ns)
 
 
 class HostRecorder:
@@ -259,11 +260,11 @@ class HostRecorder:
         self.state = "closed"
 
     # --- callbacks from the grabbers and the pool -------------------------------------
-    def _filed(self, camera: str, index: int, meta: FrameMeta) -> None:
+    def _filed(self, camera: str, index: int, meta: FrameMeta, exposure_ns: int | None) -> None:
         self._save_timeline()
         with self._sync_lock:
             self._sync_entries.append(SyncEntry(camera, index, meta.device_frame_id or 0, meta.host_receive_ns,
-                                                meta.device_timestamp_ns))
+                                                meta.device_timestamp_ns, exposure_ns))
         depth = self.grabbers[camera]._buffers.in_flight if camera in self.grabbers else 0
         if depth >= self._queue_alarm and camera not in self._alarm_active:
             self._alarm_active.add(camera)
