@@ -38,6 +38,7 @@ COMMAND_MODULES = (
     "global_server.cli.archive_cmd",
     "global_server.cli.export_cmd",
     "global_server.cli.keys_cmd",
+    "global_server.cli.local_server_cmd",
     "global_server.cli.model_cmd",
     "global_server.cli.pose_worker_cmd",
     "global_server.cli.pose_server_cmd",
