@@ -1,0 +1,929 @@
+"""The session controller: the global server's side of the control plane.
+
+It binds the rig's ``[endpoints] control`` (a ``ControlServer``, CURVE with keys), takes
+``register`` from each local server (refusing another software version, naming both),
+and runs sessions over them, one at a time, each an explicit state machine
+(``global_server.session_state``):
+
+- **start**: configure every host (the rig's and calibration's text, the session
+  metadata) → pre-flight every host (all must pass, or the start fails naming host,
+  camera and check) → arm every host and wait for each ``armed`` → put every host in
+  recording → arm and start the trigger on the host that owns it. Handshakes only.
+- **stop**: stop the trigger → drain until every camera delivered the last pulse (sync
+  health says so) or ``drain_timeout_s`` → ``stop`` every host (it acks when drained and
+  its manifest is written) → fetch each host's manifest (``session_report_request``) →
+  write the merged report under ``state_dir/NAME/``.
+- A host lost mid-session (no heartbeat for 3 intervals) raises an alert at once; the
+  others keep recording. When it registers again it rejoins: a host that kept its
+  session (a partition) just goes on; one that lost it (restarted) is configured, armed
+  and started again, and the trigger indices it was away are ``down`` gaps of each of its
+  cameras in the report.
+- A global server restarted mid-session rebuilds the session from the hosts: a host
+  registering with a session the controller does not know makes it that session's
+  controller, in ``recording``.
+
+Sync records and gap records feed :class:`~global_server.sync_health.SyncHealth` with the
+rig's ``[sync]`` thresholds; its alarms and the host alerts go to ``subscribe_alerts``
+listeners and into ``status``. Operator requests (``session_start``, ``session_stop``,
+``status``, ``sessions_list``, ``session_report_request``) arrive on the same socket.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import json
+import logging
+import os
+import pathlib
+import re
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from acquisition.local_server.pulse_timeline import PulseTimeline
+from acquisition.local_server.sync_records import Gap, GapKind
+from acquisition.manifest import HostManifest, ManifestError, software_versions
+from acquisition.rig_model import RigFile
+from global_server.protocol import messages as m
+from global_server.protocol.control import (
+    CommandFailed,
+    ControlServer,
+    ControlTimeout,
+    Peer,
+    PeerEvent,
+    RemoteError,
+)
+from global_server.protocol.curve import CurveServerKeys
+from global_server.session_report import merge_manifests
+from global_server.session_state import (
+    IllegalTransition,
+    SessionCommand,
+    SessionState,
+    SessionStateMachine,
+)
+from global_server.sync_health import SyncHealth
+from trigger.observe import Listeners, Subscription
+
+logger = logging.getLogger(__name__)
+
+SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+REPORT_FILE = "report.json"
+MONITOR_S = 0.1  # sync health advances, auto-stop and rejoin work run this often
+INTERVAL_BIN_S = 1.0  # the report's frame-interval series: one point per camera per second
+_WIRE_GAP_KINDS = {
+    "missed_pulse": GapKind.MISSED_PULSE, "transport_loss": GapKind.TRANSPORT_LOSS, "mixed": GapKind.MIXED,
+    "disconnected": GapKind.DISCONNECTED, "undelivered": GapKind.UNDELIVERED, "down": GapKind.DISCONNECTED,
+    "dropped": GapKind.TRANSPORT_LOSS,
+}  # fmt: skip
+
+
+def appliance_version() -> str:
+    return software_versions().get("openmonkeystudio", "unknown")
+
+
+@dataclass
+class HostLink:
+    """What the controller knows of one local server."""
+
+    name: str
+    peer: bytes
+    cameras: tuple[str, ...]
+    version: str
+    pid: int
+    alive: bool = True
+    session: str | None = None  # the session it said it records, at registration
+    telemetry: m.Telemetry | None = None
+    lost_index: int | None = None  # the trigger index when it was lost mid-session
+    needs_rejoin: bool = False
+
+
+@dataclass
+class _Session:
+    machine: SessionStateMachine
+    request: m.SessionStart
+    rate_hz: float
+    health: SyncHealth | None = None
+    timeline: PulseTimeline | None = None
+    started_ns: int | None = None  # the trigger's start
+    first_pulse_ns: int | None = None  # the first sync record's pulse edge
+    down_gaps: list[m.GapRecord] = field(default_factory=list)
+    intervals: dict[str, dict[int, float]] = field(
+        default_factory=dict
+    )  # camera -> second -> max ms
+    last_frame: dict[str, tuple[int, int]] = field(
+        default_factory=dict
+    )  # camera -> (index, host ns)
+    rebuilt: bool = False
+    stopping: bool = False
+
+
+class SessionController:
+    """See the module docstring. ``endpoint`` defaults to the rig's control endpoint."""
+
+    def __init__(
+        self,
+        rig: RigFile,
+        state_dir: str | os.PathLike[str],
+        *,
+        endpoint: str | None = None,
+        keys: CurveServerKeys | None = None,
+        heartbeat_interval_s: float = 0.5,
+        request_timeout_s: float = 10.0,
+        drain_timeout_s: float = 10.0,
+        software_version: str | None = None,
+    ) -> None:
+        self.rig = rig
+        self.state_dir = pathlib.Path(state_dir)
+        self.state_dir.mkdir(parents=True, exist_ok=True)
+        self.version = software_version or appliance_version()
+        self.request_timeout_s = request_timeout_s
+        self.drain_timeout_s = drain_timeout_s
+        self._rig_text = rig.path.read_text(encoding="utf-8")
+        self._calibration_text = (
+            rig.calibration.read_text(encoding="utf-8") if rig.calibration else ""
+        )
+        self._lock = threading.RLock()
+        self._changed = threading.Condition(self._lock)
+        self._session_lock = threading.Lock()  # one start/stop at a time
+        self._hosts: dict[str, HostLink] = {}
+        self._session: _Session | None = None
+        self._alerts: Listeners[str] = Listeners("controller alerts")
+        self._records: Listeners[m.SyncRecords] = Listeners("controller sync records")
+        self._recent_alerts: deque[str] = deque(maxlen=64)
+        self._pool = concurrent.futures.ThreadPoolExecutor(
+            max(4, len(rig.hosts)), thread_name_prefix="controller"
+        )
+        self._closing = threading.Event()
+        handlers = {
+            m.Register: self._on_register, m.Telemetry: self._on_telemetry, m.SyncRecords: self._on_sync_records,
+            m.SessionStart: lambda msg, peer: self.start(msg), m.SessionStop: lambda msg, peer: self.request_stop(),
+            m.Status: lambda msg, peer: self.status(), m.SessionsList: lambda msg, peer: m.Sessions(self.sessions()),
+            m.SessionReportRequest: lambda msg, peer: self.report_message(msg.name),
+        }  # fmt: skip
+        self.server = ControlServer(
+            endpoint or rig.endpoints.control, handlers, keys=keys, heartbeat_interval_s=heartbeat_interval_s,
+            name="global-server",
+        )  # fmt: skip
+        self.endpoint = self.server.endpoint
+        self._peers_sub = self.server.subscribe_peers(self._on_peer)
+        self._monitor = threading.Thread(
+            target=self._monitor_loop, name="controller-monitor", daemon=True
+        )
+        self._monitor.start()
+
+    # -- observers -------------------------------------------------------------------------
+
+    def subscribe_alerts(self, listener: Callable[[str], None]) -> Subscription:
+        """``listener(text)`` for every operator alert (host lost, sync alarm, failure)."""
+        return self._alerts.subscribe(listener)
+
+    def subscribe_records(self, listener: Callable[[m.SyncRecords], None]) -> Subscription:
+        """``listener(SyncRecords)`` for every batch a host sends (``oms sync-check``)."""
+        return self._records.subscribe(listener)
+
+    def _alert(self, text: str) -> None:
+        logger.warning("%s", text)
+        with self._lock:
+            self._recent_alerts.append(text)
+        self._alerts.emit(text)
+
+    # -- hosts -----------------------------------------------------------------------------
+
+    def wait_for_hosts(self, timeout_s: float) -> bool:
+        """Block until every host of the rig has registered and is alive."""
+        with self._changed:
+            return self._changed.wait_for(lambda: not self._missing_hosts(), timeout_s)
+
+    def _missing_hosts(self) -> list[str]:
+        return [
+            h.name
+            for h in self.rig.hosts
+            if not (h.name in self._hosts and self._hosts[h.name].alive)
+        ]
+
+    def hosts(self) -> tuple[HostLink, ...]:
+        with self._lock:
+            return tuple(self._hosts.values())
+
+    def _on_register(self, msg: m.Register, peer: Peer) -> m.Message:
+        if msg.software_version != self.version:
+            raise CommandFailed(
+                m.ErrorCode.VERSION_MISMATCH,
+                f"local server {msg.host!r} runs openmonkeystudio {msg.software_version}, this global server "
+                f"runs {self.version}: install one version on every host",
+            )
+        names = [h.name for h in self.rig.hosts]
+        if msg.host not in names:
+            raise CommandFailed(
+                m.ErrorCode.FAILED,
+                f"host {msg.host!r} is not in the rig {self.rig.path} (hosts: {', '.join(names)})",
+            )
+        expected = [c.name for c in self.rig.cameras_on(msg.host)]
+        if sorted(msg.cameras) != sorted(expected):
+            raise CommandFailed(
+                m.ErrorCode.FAILED,
+                f"host {msg.host!r} has cameras {', '.join(msg.cameras) or 'none'}; the rig gives it {', '.join(expected)}",
+            )
+        with self._changed:
+            old = self._hosts.get(msg.host)
+            link = HostLink(
+                msg.host,
+                peer.identity,
+                tuple(msg.cameras),
+                msg.software_version,
+                msg.pid,
+                session=msg.session,
+            )
+            session = self._session
+            if old is not None:
+                link.lost_index = old.lost_index
+            if session is None and msg.session is not None:
+                self._session = session = self._rebuild(msg.session)
+            restarted = session is not None and msg.session != session.machine.name
+            if restarted and session.machine.state in (SessionState.RECORDING, SessionState.ARMED):
+                link.needs_rejoin = True  # it lost the session: configure, arm and start it again
+            self._hosts[msg.host] = link
+            self._changed.notify_all()
+        if old is not None and not old.alive:
+            self._alert(f"host {msg.host} is back (pid {msg.pid})")
+        return m.Registered(self.version, self.server.heartbeat_interval_s)
+
+    def _rebuild(self, name: str) -> _Session:
+        """A host records a session this (restarted) global server does not know: adopt it."""
+        machine = SessionStateMachine(name, SessionState.RECORDING, since_ns=time.monotonic_ns())
+        self._alert(f"session {name} rebuilt from the local servers (the global server restarted)")
+        rate = self.rig.trigger.config.rate_hz
+        return _Session(machine, m.SessionStart(name), rate, rebuilt=True)
+
+    def _on_peer(self, event: PeerEvent) -> None:
+        if event.kind != "lost":
+            return
+        with self._lock:
+            link = next((h for h in self._hosts.values() if h.peer == event.peer.identity), None)
+            if link is None or not link.alive:
+                return
+            link.alive = False
+            session = self._session
+            recording = session is not None and session.machine.state is SessionState.RECORDING
+            if recording and session is not None and session.timeline is not None:
+                link.lost_index = session.timeline.emitted_by(time.monotonic_ns())
+        where = (
+            f" at trigger index {link.lost_index}"
+            if recording and link.lost_index is not None
+            else ""
+        )
+        self._alert(
+            f"host {link.name} lost{where}: no heartbeat for {self.server.peer_timeout_s:g} s "
+            f"(cameras {', '.join(link.cameras)}); the other hosts keep recording"
+        )
+
+    def _link(self, host: str) -> HostLink:
+        with self._lock:
+            link = self._hosts.get(host)
+        if link is None or not link.alive:
+            raise CommandFailed(m.ErrorCode.FAILED, f"host {host} is not connected")
+        return link
+
+    def _ask(self, host: str, message: m.Message, timeout_s: float | None = None) -> m.Message:
+        link = self._link(host)
+        try:
+            return self.server.request(link.peer, message, timeout_s or self.request_timeout_s)
+        except RemoteError as exc:
+            raise CommandFailed(
+                m.ErrorCode.FAILED, f"host {host} refused {message.TYPE}: {exc}"
+            ) from None
+        except ControlTimeout:
+            raise CommandFailed(
+                m.ErrorCode.FAILED,
+                f"host {host} did not answer {message.TYPE} within {timeout_s or self.request_timeout_s:g} s",
+            ) from None
+
+    def _ask_all(
+        self, hosts: Sequence[str], make: Callable[[str], m.Message], timeout_s: float | None = None
+    ) -> dict[str, m.Message | CommandFailed]:
+        """The same request to every host at once; each host's reply or failure."""
+        futures = {h: self._pool.submit(self._ask, h, make(h), timeout_s) for h in hosts}
+        out: dict[str, m.Message | CommandFailed] = {}
+        for host, future in futures.items():
+            try:
+                out[host] = future.result()
+            except CommandFailed as exc:
+                out[host] = exc
+        return out
+
+    # -- telemetry and sync records --------------------------------------------------------
+
+    def _on_telemetry(self, msg: m.Telemetry, peer: Peer) -> None:
+        with self._lock:
+            link = self._hosts.get(msg.host)
+            if link is None or link.peer != peer.identity:
+                return None  # not registered on this connection: ignored, as the spec says
+            link.telemetry = msg
+            session = self._session
+            if session is not None and session.health is not None:
+                for cam in msg.cameras:
+                    if cam.drift_ppm is not None and cam.camera in session.health.names:
+                        session.health.note_drift(cam.camera, cam.drift_ppm)
+        return None
+
+    def _on_sync_records(self, msg: m.SyncRecords, peer: Peer) -> None:
+        with self._lock:
+            link = self._hosts.get(msg.host)
+            session = self._session
+            if (
+                link is None
+                or link.peer != peer.identity
+                or session is None
+                or session.machine.name != msg.session
+            ):
+                return None
+            self._feed(session, msg)
+            self._changed.notify_all()
+        self._records.emit(msg)
+        return None
+
+    def _feed(self, session: _Session, msg: m.SyncRecords) -> None:
+        names = set(self.rig.camera_names)
+        records = [r for r in msg.records if r.camera in names]
+        if records and session.health is None:
+            first = min(records, key=lambda r: r.trigger_index)
+            period = 1e9 / session.rate_hz
+            edge = (
+                first.corrected_time_ns
+                if first.corrected_time_ns is not None
+                else first.host_time_ns
+            )
+            session.timeline = PulseTimeline(int(edge - first.trigger_index * period), period)
+            session.health = SyncHealth(self.rig.camera_names, session.timeline, self.rig.sync)
+        if session.first_pulse_ns is None and records:
+            session.first_pulse_ns = time.monotonic_ns()
+        health = session.health
+        if health is None:
+            return
+        if records:
+            health.record_frames(
+                [r.camera for r in records],
+                [r.trigger_index for r in records],
+                [np.nan if r.corrected_time_ns is None else r.corrected_time_ns for r in records],
+                [r.host_time_ns for r in records],
+                [r.frame_id for r in records],
+            )
+            bin_pulses = max(1, round(session.rate_hz * INTERVAL_BIN_S))
+            for r in records:
+                last = session.last_frame.get(r.camera)
+                if last is not None and r.trigger_index > last[0]:
+                    ms = (r.host_time_ns - last[1]) / 1e6 / (r.trigger_index - last[0])
+                    series = session.intervals.setdefault(r.camera, {})
+                    b = r.trigger_index // bin_pulses
+                    series[b] = max(series.get(b, 0.0), ms)
+                if last is None or r.trigger_index > last[0]:
+                    session.last_frame[r.camera] = (r.trigger_index, r.host_time_ns)
+        for g in msg.gaps:
+            if g.camera in names and g.first_index <= g.last_index:
+                kind = _WIRE_GAP_KINDS.get(g.kind, GapKind.UNDELIVERED)
+                length = g.last_index - g.first_index + 1
+                lost = length if kind is GapKind.TRANSPORT_LOSS else 0
+                health.record_gap(
+                    Gap(g.camera, kind, g.first_index, g.last_index, lost, length - lost)
+                )
+
+    # -- the monitor -----------------------------------------------------------------------
+
+    def _monitor_loop(self) -> None:
+        while not self._closing.wait(MONITOR_S):
+            try:
+                self._monitor_once()
+            except Exception:  # the monitor must outlive any one failure; the failure is logged
+                logger.exception("controller monitor")
+
+    def _monitor_once(self) -> None:
+        alarms = ()
+        with self._lock:
+            session = self._session
+            if (
+                session is not None
+                and session.health is not None
+                and not session.machine.state.final
+            ):
+                alarms = session.health.advance(time.monotonic_ns())
+            rejoin = [h.name for h in self._hosts.values() if h.alive and h.needs_rejoin]
+        for alarm in alarms:
+            self._alert(f"sync: {alarm.message}")
+        for host in rejoin:
+            self._rejoin(host)
+        recording = session is not None and session.machine.state is SessionState.RECORDING
+        if recording and not session.stopping and self._due_to_stop(session):
+            session.stopping = True
+            self._pool.submit(self._stop_quietly)
+
+    def _due_to_stop(self, session: _Session) -> bool:
+        if session.started_ns is None:
+            return False
+        elapsed_s = (time.monotonic_ns() - session.started_ns) / 1e9
+        req = session.request
+        if req.duration_s is not None:
+            return elapsed_s >= req.duration_s
+        if req.pulses is not None and elapsed_s >= req.pulses / session.rate_hz:
+            status = self._trigger_status()
+            if status is not None and status.pulses_emitted is not None:
+                return status.pulses_emitted >= req.pulses or status.state not in ("running",)
+            return True
+        return False
+
+    def _stop_quietly(self) -> None:
+        try:
+            self.stop()
+        except CommandFailed as exc:
+            self._alert(f"automatic stop failed: {exc}")
+
+    def _rejoin(self, host: str) -> None:
+        """A restarted host comes back mid-session: configure, arm and start it again."""
+        with self._lock:
+            session = self._session
+            link = self._hosts[host]
+            link.needs_rejoin = False
+            if session is None or session.machine.state is not SessionState.RECORDING:
+                return
+            name = session.machine.name
+            back = session.timeline.emitted_by(time.monotonic_ns()) if session.timeline else None
+        try:
+            self._ask(host, self._configure_message(session))
+            self._ask(host, m.Arm(name))
+            self._ask(host, m.Start(name))
+        except CommandFailed as exc:
+            self._alert(f"host {host} could not rejoin session {name}: {exc}")
+            return
+        with self._lock:
+            first = link.lost_index
+            if first is not None and back is not None and back > first:
+                for cam in link.cameras:
+                    session.down_gaps.append(
+                        m.GapRecord(cam, "down", first, back - 1, f"host {host} was down")
+                    )
+            link.lost_index = None
+        self._alert(
+            f"host {host} rejoined session {name}"
+            + (f" at trigger index {back}" if back is not None else "")
+        )
+
+    # -- sessions --------------------------------------------------------------------------
+
+    def _configure_message(self, session: _Session) -> m.Configure:
+        r = session.request
+        metadata = {
+            "subject": r.subject, "experimenter": r.experimenter, "protocol": r.experiment_protocol, "notes": r.notes,
+            "duration_s": r.duration_s, "pulses": r.pulses,
+        }  # fmt: skip
+        return m.Configure(session.machine.name, self._rig_text, self._calibration_text, metadata)
+
+    def _apply(self, session: _Session, command: SessionCommand, reason: str = "") -> None:
+        with self._changed:
+            session.machine.apply(command, at_ns=time.monotonic_ns(), reason=reason)
+            self._changed.notify_all()
+
+    def start(self, request: m.SessionStart) -> m.SessionState:
+        """Run a session's start; the reply names the state (``recording``) or raises."""
+        if not SESSION_NAME.match(request.name):
+            raise CommandFailed(
+                m.ErrorCode.FAILED,
+                f"session name {request.name!r}: expected 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit",
+            )
+        if request.duration_s is not None and request.pulses is not None:
+            raise CommandFailed(
+                m.ErrorCode.FAILED, "give a session a duration or a pulse count, not both"
+            )
+        for key, value in (("duration_s", request.duration_s), ("pulses", request.pulses)):
+            if value is not None and not value > 0:
+                raise CommandFailed(m.ErrorCode.FAILED, f"session {key} must be > 0, got {value!r}")
+        if not self._session_lock.acquire(blocking=False):
+            raise CommandFailed(
+                m.ErrorCode.FAILED, "the global server is busy starting or stopping a session"
+            )
+        try:
+            return self._start(request)
+        finally:
+            self._session_lock.release()
+
+    def _start(self, request: m.SessionStart) -> m.SessionState:
+        with self._lock:
+            current = self._session
+            if current is not None and not current.machine.state.final:
+                raise CommandFailed(
+                    m.ErrorCode.ILLEGAL_STATE,
+                    f"session {current.machine.name} is {current.machine.state.value}: stop it before starting another",
+                )
+            if (self.state_dir / request.name).exists():
+                raise CommandFailed(
+                    m.ErrorCode.FAILED,
+                    f"session {request.name!r} exists already; choose another name",
+                )
+            missing = self._missing_hosts()
+            if missing:
+                raise CommandFailed(
+                    m.ErrorCode.FAILED,
+                    f"cannot start {request.name}: host(s) {', '.join(missing)} not connected "
+                    f"({len(self.rig.hosts) - len(missing)} of {len(self.rig.hosts)} registered)",
+                )
+            session = _Session(
+                SessionStateMachine(request.name), request, self.rig.trigger.config.rate_hz
+            )
+            self._session = session
+        hosts = [h.name for h in self.rig.hosts]
+        name = request.name
+        (self.state_dir / name).mkdir(parents=True)
+        try:
+            self._expect(
+                session,
+                self._ask_all(hosts, lambda h: self._configure_message(session)),
+                "configure",
+            )
+            self._apply(session, SessionCommand.CONFIGURE)
+            self._apply(session, SessionCommand.PREFLIGHT)
+            planned = request.duration_s if request.duration_s is not None else (
+                request.pulses / session.rate_hz if request.pulses is not None else None
+            )  # fmt: skip
+            reports = self._expect(
+                session, self._ask_all(hosts, lambda h: m.Preflight(name, planned)), "preflight"
+            )
+            failures = [
+                f"{host} {c.camera + ' ' if c.camera else ''}{c.name}: {c.detail}" + (f" ({c.fix})" if c.fix else "")
+                for host, r in reports.items() if isinstance(r, m.PreflightReport)
+                for c in r.checks if not c.passed
+            ]  # fmt: skip
+            if failures:
+                raise CommandFailed(m.ErrorCode.FAILED, f"pre-flight failed: {'; '.join(failures)}")
+            armed = self._expect(session, self._ask_all(hosts, lambda h: m.Arm(name)), "arm")
+            for host, reply in armed.items():
+                want = {c.name for c in self.rig.cameras_on(host)}
+                got = set(reply.cameras) if isinstance(reply, m.Armed) else set()
+                if want - got:
+                    raise CommandFailed(
+                        m.ErrorCode.FAILED,
+                        f"host {host} did not arm {', '.join(sorted(want - got))}",
+                    )
+            self._apply(session, SessionCommand.ARM)
+            self._expect(session, self._ask_all(hosts, lambda h: m.Start(name)), "start")
+            trigger_host = self.rig.trigger.host
+            config = self.rig.trigger.config
+            self._ask(trigger_host, m.TriggerArm(config.rate_hz, config.duty_cycle))
+            session.started_ns = time.monotonic_ns()
+            self._ask(trigger_host, m.TriggerStart(request.pulses))
+            self._apply(session, SessionCommand.START)
+        except CommandFailed as exc:
+            self._fail(session, hosts, str(exc))
+            raise
+        self._write_state(session)
+        return m.SessionState(
+            name,
+            session.machine.state.value,
+            f"{len(hosts)} hosts, {len(self.rig.cameras)} cameras",
+        )
+
+    def _expect(self, session: _Session, replies: dict[str, Any], verb: str) -> dict[str, Any]:
+        failed = [f"{h}: {r}" for h, r in replies.items() if isinstance(r, CommandFailed)]
+        if failed:
+            raise CommandFailed(
+                m.ErrorCode.FAILED, f"{verb} failed on {len(failed)} host(s): {'; '.join(failed)}"
+            )
+        return replies
+
+    def _fail(self, session: _Session, hosts: Sequence[str], reason: str) -> None:
+        """A start that failed part way: nothing keeps pulsing or recording."""
+        if session.machine.state not in (
+            SessionState.IDLE,
+            SessionState.CONFIGURED,
+            SessionState.PREFLIGHT,
+        ):
+            with self._lock:
+                trigger_alive = (
+                    self.rig.trigger.host in self._hosts
+                    and self._hosts[self.rig.trigger.host].alive
+                )
+            if trigger_alive:
+                # best effort: the failure being reported is the start's
+                with contextlib.suppress(CommandFailed):
+                    self._ask(self.rig.trigger.host, m.TriggerStop())
+            self._ask_all(
+                [h for h in hosts if self._is_alive(h)], lambda h: m.Stop(session.machine.name)
+            )
+        if not session.machine.state.final:
+            self._apply(session, SessionCommand.FAIL, reason)
+        self._write_state(session)
+        self._alert(f"session {session.machine.name} failed: {reason}")
+
+    def _is_alive(self, host: str) -> bool:
+        with self._lock:
+            return host in self._hosts and self._hosts[host].alive
+
+    def _trigger_status(self) -> m.TriggerStatusReport | None:
+        try:
+            reply = self._ask(self.rig.trigger.host, m.TriggerStatusRequest(), 2.0)
+        except CommandFailed:
+            return None
+        return reply if isinstance(reply, m.TriggerStatusReport) else None
+
+    def request_stop(self) -> m.SessionState:
+        """The operator's stop: begun on a worker, answered at once with ``draining``.
+
+        The stop waits for the hosts' last sync records, which arrive on the control
+        server's one handler thread: the stop must not hold that thread."""
+        with self._lock:
+            session = self._session
+            if session is None or session.machine.state.final or session.machine.state not in (
+                SessionState.ARMED, SessionState.RECORDING,
+            ):  # fmt: skip
+                state = "idle" if session is None else session.machine.state.value
+                name = "" if session is None else f" (session {session.machine.name} is {state})"
+                raise CommandFailed(m.ErrorCode.ILLEGAL_STATE, f"no session is recording{name}")
+            session.stopping = True
+        self._pool.submit(self._stop_quietly)
+        return m.SessionState(
+            session.machine.name, SessionState.DRAINING.value, "stopping: trigger, drain, manifests"
+        )
+
+    def stop(self) -> m.SessionState:
+        """Stop the running session and write its report; the reply names ``finalized``."""
+        if not self._session_lock.acquire(timeout=self.request_timeout_s):
+            raise CommandFailed(
+                m.ErrorCode.FAILED, "the global server is busy starting or stopping a session"
+            )
+        try:
+            return self._stop()
+        finally:
+            self._session_lock.release()
+
+    def _stop(self) -> m.SessionState:
+        with self._lock:
+            session = self._session
+            if session is None or session.machine.state.final:
+                state = "idle" if session is None else session.machine.state.value
+                raise CommandFailed(
+                    m.ErrorCode.ILLEGAL_STATE, f"no session is recording (the last one is {state})"
+                )
+            session.stopping = True
+        try:
+            self._apply(session, SessionCommand.STOP)
+        except IllegalTransition as exc:
+            raise CommandFailed(m.ErrorCode.ILLEGAL_STATE, str(exc)) from None
+        name = session.machine.name
+        emitted: int | None = None
+        if self._is_alive(self.rig.trigger.host):
+            try:
+                self._ask(self.rig.trigger.host, m.TriggerStop())
+            except CommandFailed as exc:
+                self._alert(f"session {name}: the trigger did not stop: {exc}")
+            status = self._trigger_status()
+            emitted = status.pulses_emitted if status is not None else None
+        with self._changed:
+            if emitted is None and session.timeline is not None:
+                emitted = session.timeline.emitted_by(time.monotonic_ns())
+            if session.health is not None and emitted is not None:
+                session.health.end_pulses(emitted)
+                # drain: until every camera has the last index (or a gap explains it), or the timeout
+                last = emitted - 1
+                self._changed.wait_for(lambda: self._drained(session, last), self.drain_timeout_s)
+        hosts = [h.name for h in self.rig.hosts if self._is_alive(h.name)]
+        last_index = None if emitted is None else emitted - 1
+        stops = self._ask_all(
+            hosts, lambda h: m.Stop(name, last_index), self.drain_timeout_s + self.request_timeout_s
+        )
+        problems = [f"{h}: {r}" for h, r in stops.items() if isinstance(r, CommandFailed)]
+        reports = self._ask_all(hosts, lambda h: m.SessionReportRequest(name))
+        manifests = []
+        for host, reply in reports.items():
+            if isinstance(reply, m.SessionReport):
+                try:
+                    manifests.append(
+                        HostManifest.from_dict(dict(reply.manifest), f"{host}'s manifest")
+                    )
+                except ManifestError as exc:
+                    problems.append(f"{host}: {exc}")
+            else:
+                problems.append(f"{host}: {reply}")
+        lost = [h.name for h in self.rig.hosts if h.name not in hosts]
+        problems += [f"{h}: not connected at stop; its manifest is on its volume" for h in lost]
+        with self._lock:
+            if session.health is not None and emitted is not None:
+                for alarm in session.health.close(emitted):
+                    self._recent_alerts.append(f"sync: {alarm.message}")
+        # the report first, then the state: whoever sees "finalized" finds the report
+        report = self._write_report(session, manifests, emitted, problems, SessionState.FINALIZED)
+        self._apply(session, SessionCommand.FINALIZE, "; ".join(problems))
+        self._write_state(session)
+        detail = f"{report['frames_received']} of {report['frames_expected']} frames, {report['gaps']} gaps"
+        if problems:
+            detail += "; " + "; ".join(problems)
+            self._alert(f"session {name}: {'; '.join(problems)}")
+        return m.SessionState(name, session.machine.state.value, detail)
+
+    def _drained(self, session: _Session, last: int) -> bool:
+        snap = session.health.snapshot() if session.health is not None else None
+        if snap is None:
+            return True
+        alive_cameras = {c for h in self._hosts.values() if h.alive for c in h.cameras}
+        return all(
+            c.last_index is not None and c.last_index >= last
+            for c in snap.cameras
+            if c.name in alive_cameras
+        )
+
+    # -- reports ---------------------------------------------------------------------------
+
+    def _write_state(self, session: _Session) -> None:
+        folder = self.state_dir / session.machine.name
+        folder.mkdir(parents=True, exist_ok=True)
+        snap = session.machine.snapshot()
+        _write_json(
+            folder / "state.json",
+            {"session": snap.name, "state": snap.state.value, "reason": snap.reason},
+        )
+
+    def _write_report(
+        self,
+        session: _Session,
+        manifests: Sequence[HostManifest],
+        emitted: int | None,
+        problems: Sequence[str],
+        state: SessionState,
+    ) -> dict[str, Any]:
+        folder = self.state_dir / session.machine.name
+        for manifest in manifests:
+            manifest.write(_mkdir(folder / "hosts" / manifest.host))
+        if manifests:
+            report = merge_manifests(manifests, state=state).to_dict()
+        else:
+            report = {"session": session.machine.name, "state": state.value, "frames_expected": 0,
+                      "frames_received": 0, "gaps": 0, "gap_indices": 0, "cameras": {}, "folders": {}}  # fmt: skip
+        for gap in session.down_gaps:  # the controller's own records: a host that was down
+            cam = report["cameras"].get(gap.camera)
+            length = gap.last_index - gap.first_index + 1
+            if cam is not None:
+                cam["gaps"] += 1
+                cam["gap_indices"] += length
+                cam.setdefault("gaps_by_kind", {})["down"] = (
+                    cam.get("gaps_by_kind", {}).get("down", 0) + length
+                )
+            report["gaps"] += 1
+            report["gap_indices"] += length
+        report["down_gaps"] = [
+            {
+                "camera": g.camera,
+                "kind": g.kind,
+                "first_index": g.first_index,
+                "last_index": g.last_index,
+                "reason": g.reason,
+            }
+            for g in session.down_gaps
+        ]
+        report["pulses_emitted"] = emitted
+        report["rate_hz"] = session.rate_hz
+        report["problems"] = list(problems)
+        report["rebuilt"] = session.rebuilt
+        report["sync"] = self._sync_summary(session)
+        report["intervals"] = {
+            "bin_s": INTERVAL_BIN_S,
+            "max_interval_ms": {
+                cam: [[b, round(v, 3)] for b, v in sorted(s.items())]
+                for cam, s in session.intervals.items()
+            },
+        }
+        _write_json(folder / REPORT_FILE, report)
+        return report
+
+    def _sync_summary(self, session: _Session) -> dict[str, Any]:
+        if session.health is None:
+            return {}
+        snap = session.health.snapshot()
+        return {
+            "spread_p50_ms": None if snap.spread_p50_ns is None else snap.spread_p50_ns / 1e6,
+            "spread_max_ms": None if snap.spread_max_ns is None else snap.spread_max_ns / 1e6,
+            "alarms": dict(snap.alarms),
+            "cameras": {
+                c.name: {
+                    "frames": c.frames,
+                    "late": c.late,
+                    "missing": c.missing,
+                    "unexplained": c.unexplained,
+                    "lag_ms": c.lag_ms,
+                    "drift_ppm": c.drift_ppm,
+                    "stalled": c.stalled,
+                }
+                for c in snap.cameras
+            },
+        }
+
+    def sessions(self) -> tuple[str, ...]:
+        """Every session this global server has a folder of, oldest first."""
+        folders = [
+            p for p in self.state_dir.iterdir() if p.is_dir() and (p / "state.json").exists()
+        ]
+        return tuple(p.name for p in sorted(folders, key=lambda p: p.stat().st_mtime))
+
+    def report(self, name: str) -> dict[str, Any]:
+        """The merged report of a finished session (``report.json``)."""
+        path = self.state_dir / name / REPORT_FILE
+        if not SESSION_NAME.match(name) or not path.is_file():
+            known = ", ".join(self.sessions()) or "none"
+            raise CommandFailed(
+                m.ErrorCode.FAILED, f"no report of session {name!r} (sessions with one: {known})"
+            )
+        return json.loads(path.read_text(encoding="utf-8"))
+
+    def report_message(self, name: str) -> m.SessionReport:
+        r = self.report(name)
+        cams = {
+            n: m.CameraReport(c["expected"], c["received"], c["gaps"])
+            for n, c in r["cameras"].items()
+        }
+        return m.SessionReport(
+            name,
+            r["state"],
+            r["frames_expected"],
+            r["frames_received"],
+            r["gaps"],
+            cams,
+            dict(r["folders"]),
+            r,
+        )
+
+    def status(self) -> m.RigStatus:
+        with self._lock:
+            session = self._session
+            hosts = []
+            for h in self.rig.hosts:
+                link = self._hosts.get(h.name)
+                if link is None:
+                    hosts.append(m.HostStatus(h.name, "not connected", None, (), ()))
+                    continue
+                t = link.telemetry
+                alarms = list(t.alarms) if t else []
+                if not link.alive:
+                    alarms.insert(0, "lost: no heartbeat")
+                if t is not None and t.disk_fill > 0.9:
+                    alarms.append(f"disk {t.disk_fill:.0%} full")
+                if t is not None and not t.clock_sync.startswith("synchronised"):
+                    alarms.append(f"clock {t.clock_sync}")
+                state = (t.state if t else "registered") if link.alive else "lost"
+                hosts.append(
+                    m.HostStatus(
+                        h.name,
+                        state,
+                        t.session if t else link.session,
+                        t.cameras if t else (),
+                        tuple(alarms),
+                    )
+                )
+            name = session.machine.name if session else None
+            state = session.machine.state.value if session else "idle"
+            return m.RigStatus(tuple(hosts), name, state, tuple(self._recent_alerts)[-16:])
+
+    @property
+    def session_state(self) -> SessionState | None:
+        with self._lock:
+            return None if self._session is None else self._session.machine.state
+
+    def wait_for_state(self, states: Sequence[SessionState], timeout_s: float) -> bool:
+        with self._changed:
+            return self._changed.wait_for(
+                lambda: self._session is not None and self._session.machine.state in states,
+                timeout_s,
+            )
+
+    def timings(self) -> Mapping[str, int | None]:
+        """ns on ``time.monotonic_ns``: when the trigger started and the first frame came (bench)."""
+        with self._lock:
+            s = self._session
+            return {
+                "started_ns": s.started_ns if s else None,
+                "first_record_ns": s.first_pulse_ns if s else None,
+            }
+
+    def close(self) -> None:
+        self._closing.set()
+        self._monitor.join(2.0)
+        self._peers_sub.close()
+        self.server.close()
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> SessionController:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _mkdir(path: pathlib.Path) -> pathlib.Path:
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _write_json(path: pathlib.Path, data: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
