@@ -781,6 +781,9 @@ class SessionController:
             }
             for g in session.down_gaps
         ]
+        report["host_gaps"] = {
+            mf.host: [{"camera": c.name, **g.to_dict()} for c in mf.cameras for g in c.gaps] for mf in manifests
+        }
         report["pulses_emitted"] = emitted
         report["rate_hz"] = session.rate_hz
         report["problems"] = list(problems)

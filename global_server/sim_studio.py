@@ -27,25 +27,47 @@ def camera_names(cameras: int) -> list[str]:
 
 
 def write_sim_rig(
-    folder: str | os.PathLike[str], cameras: int, hosts: int, *, rate_hz: float = 30.0, skew_alarm_ms: float = 1.0
+    folder: str | os.PathLike[str],
+    cameras: int,
+    hosts: int,
+    *,
+    rate_hz: float = 30.0,
+    skew_alarm_ms: float = 1.0,
 ) -> pathlib.Path:
     """``folder/rig.toml``: cameras ``cam_1..cam_N`` dealt in turn to hosts ``local1..local_H``;
     the trigger (the sim bus) on ``local1``; endpoints ``ipc://`` in ``folder``."""
     if not isinstance(cameras, int) or cameras < 1:
         raise ValueError(f"--cameras must be an integer >= 1, got {cameras!r}")
     if not isinstance(hosts, int) or not 1 <= hosts <= cameras:
-        raise ValueError(f"--hosts must be an integer from 1 to the camera count ({cameras}), got {hosts!r}")
+        raise ValueError(
+            f"--hosts must be an integer from 1 to the camera count ({cameras}), got {hosts!r}"
+        )
     folder = pathlib.Path(folder).resolve()
     folder.mkdir(parents=True, exist_ok=True)
-    lines = [f'# a simulated studio: {cameras} cameras on {hosts} hosts (oms sync-check --sim)', ""]
+    lines = [f"# a simulated studio: {cameras} cameras on {hosts} hosts (oms sync-check --sim)", ""]
     lines += ["[trigger]", 'device = "sim"', 'host = "local1"', f"rate_hz = {float(rate_hz)}", ""]
-    lines += ["[storage]", f'volume = "{folder / "volume"}"', 'mode = "ring"', 'encoding = "raw"', ""]
-    lines += ["[endpoints]"] + [f'{k} = "ipc://{folder / k}"' for k in ("control", "telemetry", "pose_stream")] + [""]
+    lines += [
+        "[storage]",
+        f'volume = "{folder / "volume"}"',
+        'mode = "ring"',
+        'encoding = "raw"',
+        "",
+    ]
+    lines += (
+        ["[endpoints]"]
+        + [f'{k} = "ipc://{folder / k}"' for k in ("control", "telemetry", "pose_stream")]
+        + [""]
+    )
     lines += ["[sync]", f"skew_alarm_ms = {float(skew_alarm_ms)}", ""]
     for h in range(1, hosts + 1):
         lines += ["[[host]]", f'name = "local{h}"', 'address = "127.0.0.1"', ""]
     for i, name in enumerate(camera_names(cameras)):
-        lines += ["[[camera]]", f'name = "{name}"', f'serial = "SIM-{i + 1}"', f'host = "local{i % hosts + 1}"']
+        lines += [
+            "[[camera]]",
+            f'name = "{name}"',
+            f'serial = "SIM-{i + 1}"',
+            f'host = "local{i % hosts + 1}"',
+        ]
         lines += ['backend = "sim"', ""]
     path = folder / "rig.toml"
     path.write_text("\n".join(lines), encoding="utf-8")
@@ -72,7 +94,9 @@ class SimStudio:
         names = set(rig.camera_names)
         unknown = sorted({f.camera for f in faults} - names)
         if unknown:
-            raise ValueError(f"--inject names camera(s) not in the rig: {', '.join(unknown)} (cameras: cam_1..cam_{len(names)})")
+            raise ValueError(
+                f"--inject names camera(s) not in the rig: {', '.join(unknown)} (cameras: cam_1..cam_{len(names)})"
+            )
         self.faults = tuple(faults)
         self.keys = keys
         self.software_version = software_version
@@ -87,7 +111,13 @@ class SimStudio:
 
     def command(self, host: str) -> list[str]:
         cams = [c.name for c in self.rig.cameras_on(host)]
-        cmd = [sys.executable, "-m", "acquisition.local_server.sim_local_server", "--control", self.control]
+        cmd = [
+            sys.executable,
+            "-m",
+            "acquisition.local_server.sim_local_server",
+            "--control",
+            self.control,
+        ]
         cmd += ["--host", host, "--cameras", ",".join(cams), "--wire", self.wire]
         cmd += ["--folder", str(self.folder / "volume" / host)]
         if host == self.rig.trigger.host:
@@ -134,5 +164,7 @@ class SimStudio:
         self.close()
 
 
-def load_sim_rig(folder: str | os.PathLike[str], cameras: int, hosts: int, **kwargs: float) -> RigFile:
+def load_sim_rig(
+    folder: str | os.PathLike[str], cameras: int, hosts: int, **kwargs: float
+) -> RigFile:
     return load_rig_file(write_sim_rig(folder, cameras, hosts, **kwargs))

@@ -38,6 +38,9 @@ COMMAND_MODULES = (
     "global_server.cli.archive_cmd",
     "global_server.cli.export_cmd",
     "global_server.cli.keys_cmd",
+    "global_server.cli.global_server_cmd",
+    "global_server.cli.sync_check_cmd",
+    "global_server.cli.status_cmd",
 )
 
 EXIT_USER_ERROR = EXIT_OPERATOR_ERROR  # the name older callers import
