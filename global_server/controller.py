@@ -262,7 +262,8 @@ class SessionController:
         return _Session(machine, m.SessionStart(name), rate, rebuilt=True)
 
     def _on_peer(self, event: PeerEvent) -> None:
-        if event.kind != "lost":
+        if event.kind == "joined":
+            self._pool.submit(self._probe, event.peer)
             return
         with self._lock:
             link = next((h for h in self._hosts.values() if h.peer == event.peer.identity), None)
@@ -272,7 +273,11 @@ class SessionController:
             session = self._session
             recording = session is not None and session.machine.state is SessionState.RECORDING
             if recording and session is not None and session.timeline is not None:
-                link.lost_index = session.timeline.emitted_by(time.monotonic_ns())
+                # its down time starts after the newest frame it filed (the loss is noticed later)
+                newest = [session.last_frame[c][0] for c in link.cameras if c in session.last_frame]
+                link.lost_index = (
+                    max(newest) + 1 if newest else session.timeline.emitted_by(time.monotonic_ns())
+                )
         where = (
             f" at trigger index {link.lost_index}"
             if recording and link.lost_index is not None
@@ -281,6 +286,48 @@ class SessionController:
         self._alert(
             f"host {link.name} lost{where}: no heartbeat for {self.server.peer_timeout_s:g} s "
             f"(cameras {', '.join(link.cameras)}); the other hosts keep recording"
+        )
+
+    def _probe(self, peer: Peer) -> None:
+        """Ask a new connection who it is: after a restart of this global server the local
+        servers' heartbeats reconnect without a new ``register``, so they are found here
+        (operator commands answer ``unsupported`` and are left alone)."""
+        with self._lock:
+            if any(h.peer == peer.identity for h in self._hosts.values()):
+                return
+        try:
+            reply = self.server.request(peer, m.Status(), 2.0)
+        except (RemoteError, ControlTimeout):
+            return
+        if not isinstance(reply, m.HostStatus) or reply.host not in {
+            h.name for h in self.rig.hosts
+        }:
+            return
+        if reply.state not in ("armed", "recording") or reply.session is None:
+            return  # a host between sessions registers by itself (and gets its version checked)
+        with self._changed:
+            known = self._hosts.get(reply.host)
+            if known is not None and known.alive and known.peer != peer.identity:
+                return  # registered meanwhile on another connection
+            if known is not None and known.peer == peer.identity:
+                return
+            cameras = tuple(c.camera for c in reply.cameras) or tuple(
+                c.name for c in self.rig.cameras_on(reply.host)
+            )
+            link = HostLink(
+                reply.host,
+                peer.identity,
+                cameras,
+                "unknown (found after a restart)",
+                0,
+                session=reply.session,
+            )
+            if self._session is None:
+                self._session = self._rebuild(reply.session)
+            self._hosts[reply.host] = link
+            self._changed.notify_all()
+        self._alert(
+            f"host {reply.host} found on the control socket ({reply.state}, session {reply.session or '-'})"
         )
 
     def _link(self, host: str) -> HostLink:
@@ -709,9 +756,13 @@ class SessionController:
         lost = [h.name for h in self.rig.hosts if h.name not in hosts]
         problems += [f"{h}: not connected at stop; its manifest is on its volume" for h in lost]
         with self._lock:
-            if session.health is not None and emitted is not None:
-                for alarm in session.health.close(emitted):
-                    self._recent_alerts.append(f"sync: {alarm.message}")
+            closing = (
+                session.health.close(emitted)
+                if session.health is not None and emitted is not None
+                else ()
+            )
+        for alarm in closing:
+            self._alert(f"sync: {alarm.message}")
         # the report first, then the state: whoever sees "finalized" finds the report
         report = self._write_report(session, manifests, emitted, problems, SessionState.FINALIZED)
         self._apply(session, SessionCommand.FINALIZE, "; ".join(problems))
@@ -782,7 +833,8 @@ class SessionController:
             for g in session.down_gaps
         ]
         report["host_gaps"] = {
-            mf.host: [{"camera": c.name, **g.to_dict()} for c in mf.cameras for g in c.gaps] for mf in manifests
+            mf.host: [{"camera": c.name, **g.to_dict()} for c in mf.cameras for g in c.gaps]
+            for mf in manifests
         }
         report["pulses_emitted"] = emitted
         report["rate_hz"] = session.rate_hz

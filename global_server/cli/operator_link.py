@@ -27,6 +27,7 @@ from global_server.protocol.curve import (
 
 KEYS_VARIABLE = "OMS_KEYS"
 KEYS_FOLDER = "keys"  # beside the rig file
+TIMEOUT_VARIABLE = "OMS_CONTROL_TIMEOUT_S"  # how long a command waits for the global server's answer
 DEFAULT_TIMEOUT_S = 10.0
 
 

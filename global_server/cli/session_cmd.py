@@ -63,6 +63,7 @@ def _start(args: argparse.Namespace) -> int:
         args.name, args.duration, args.pulses, args.subject, args.experimenter, args.protocol, args.notes
     )
     with GlobalServerLink(args, rig) as link:
+        link.request(m.Status())  # the handshake: a refused key or a dead server is told at once
         reply = link.request(request, timeout_s=args.timeout)
     assert isinstance(reply, m.SessionState)
     print(f"session {reply.name}: {reply.state}" + (f" ({reply.detail})" if reply.detail else ""))
