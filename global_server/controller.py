@@ -908,6 +908,13 @@ class SessionController:
         )
 
     def status(self) -> m.RigStatus:
+        """Every host's state now (asked, 1 s at most), with telemetry's disk and clock alarms."""
+        alive = [h.name for h in self.rig.hosts if self._is_alive(h.name)]
+        fresh = {
+            h: r
+            for h, r in self._ask_all(alive, lambda h: m.Status(), 1.0).items()
+            if isinstance(r, m.HostStatus)
+        }
         with self._lock:
             session = self._session
             hosts = []
@@ -924,14 +931,18 @@ class SessionController:
                     alarms.append(f"disk {t.disk_fill:.0%} full")
                 if t is not None and not t.clock_sync.startswith("synchronised"):
                     alarms.append(f"clock {t.clock_sync}")
+                now = fresh.get(h.name)
+                if now is not None:
+                    alarms += [a for a in now.alarms if a not in alarms]
+                    hosts.append(
+                        m.HostStatus(h.name, now.state, now.session, now.cameras, tuple(alarms))
+                    )
+                    continue
                 state = (t.state if t else "registered") if link.alive else "lost"
+                cameras = t.cameras if t else ()
                 hosts.append(
                     m.HostStatus(
-                        h.name,
-                        state,
-                        t.session if t else link.session,
-                        t.cameras if t else (),
-                        tuple(alarms),
+                        h.name, state, t.session if t else link.session, cameras, tuple(alarms)
                     )
                 )
             name = session.machine.name if session else None

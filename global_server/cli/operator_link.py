@@ -27,7 +27,9 @@ from global_server.protocol.curve import (
 
 KEYS_VARIABLE = "OMS_KEYS"
 KEYS_FOLDER = "keys"  # beside the rig file
-TIMEOUT_VARIABLE = "OMS_CONTROL_TIMEOUT_S"  # how long a command waits for the global server's answer
+TIMEOUT_VARIABLE = (
+    "OMS_CONTROL_TIMEOUT_S"  # how long a command waits for the global server's answer
+)
 DEFAULT_TIMEOUT_S = 10.0
 
 
@@ -78,10 +80,20 @@ class GlobalServerLink:
     """One operator command's connection to the global server."""
 
     def __init__(
-        self, args: argparse.Namespace, rig: RigFile, timeout_s: float = DEFAULT_TIMEOUT_S
+        self, args: argparse.Namespace, rig: RigFile, timeout_s: float | None = None
     ) -> None:
         self.endpoint = rig.endpoints.control
         self.keys = client_keys(args, rig)
+        if timeout_s is None:
+            text = os.environ.get(TIMEOUT_VARIABLE, str(DEFAULT_TIMEOUT_S))
+            try:
+                timeout_s = float(text)
+            except ValueError:
+                raise CommandError(
+                    f"${TIMEOUT_VARIABLE} must be a number of seconds, got {text!r}"
+                ) from None
+            if not timeout_s > 0:
+                raise CommandError(f"${TIMEOUT_VARIABLE} must be > 0 seconds, got {text!r}")
         self.timeout_s = timeout_s
         self.client = ControlClient(self.endpoint, keys=self.keys, name="oms-operator")
 

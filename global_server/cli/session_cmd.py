@@ -38,14 +38,20 @@ def _verify(args: argparse.Namespace) -> int:
     for verdict in verdicts:
         print(verdict.line())
     corrupt = [v.camera for v in verdicts if v.corrupt]
-    print(f"{len(verdicts)} cameras, {len(corrupt)} with corrupt or torn records" + (f": {', '.join(corrupt)}" if corrupt else ""))
+    print(
+        f"{len(verdicts)} cameras, {len(corrupt)} with corrupt or torn records"
+        + (f": {', '.join(corrupt)}" if corrupt else "")
+    )
     return EXIT_CORRUPT if corrupt else 0
 
 
 def _register_verify(verbs: argparse._SubParsersAction) -> None:
-    verify = verbs.add_parser("verify", help="re-read every record and checksum of a session folder",
-                              description="re-read every record and checksum; print per camera frames, gaps by "
-                                          "kind, torn and corrupt records; exit status 1 when anything is corrupt.")
+    verify = verbs.add_parser(
+        "verify",
+        help="re-read every record and checksum of a session folder",
+        description="re-read every record and checksum; print per camera frames, gaps by "
+        "kind, torn and corrupt records; exit status 1 when anything is corrupt.",
+    )
     verify.add_argument("dir", metavar="DIR", help="the session folder")
     verify.set_defaults(func=_verify)
 
@@ -60,7 +66,13 @@ def _start(args: argparse.Namespace) -> int:
         raise CommandError(f"--pulses must be >= 1, got {args.pulses!r}")
     rig = load_rig(args)
     request = m.SessionStart(
-        args.name, args.duration, args.pulses, args.subject, args.experimenter, args.protocol, args.notes
+        args.name,
+        args.duration,
+        args.pulses,
+        args.subject,
+        args.experimenter,
+        args.protocol,
+        args.notes,
     )
     with GlobalServerLink(args, rig) as link:
         link.request(m.Status())  # the handshake: a refused key or a dead server is told at once
@@ -75,12 +87,16 @@ def _stop(args: argparse.Namespace) -> int:
     with GlobalServerLink(args, rig) as link:
         reply = link.request(m.SessionStop())
         assert isinstance(reply, m.SessionState)
-        print(f"session {reply.name}: {reply.state} (stopping the trigger, draining, writing manifests)")
+        print(
+            f"session {reply.name}: {reply.state} (stopping the trigger, draining, writing manifests)"
+        )
         deadline = time.monotonic() + args.timeout
         state = reply.state
         while state not in FINAL_STATES:  # the stop runs on the server; follow it there
             if time.monotonic() > deadline:
-                raise CommandError(f"session {reply.name} still {state} after {args.timeout:g} s; see 'oms status'")
+                raise CommandError(
+                    f"session {reply.name} still {state} after {args.timeout:g} s; see 'oms status'"
+                )
             time.sleep(0.2)  # a poll of the server's state, not a wait for a device
             status = link.request(m.Status())
             assert isinstance(status, m.RigStatus)
@@ -99,14 +115,18 @@ def _report(link: GlobalServerLink, name: str) -> dict:
 
 def _print_summary(r: dict) -> None:
     meta = r.get("metadata", {})
-    print(f"session {r['session']}: {r['state']}, {r.get('started_utc') or '?'} to {r.get('stopped_utc') or '?'}")
+    print(
+        f"session {r['session']}: {r['state']}, {r.get('started_utc') or '?'} to {r.get('stopped_utc') or '?'}"
+    )
     if any(meta.values()):
         print("  " + ", ".join(f"{k} {v}" for k, v in meta.items() if v))
     print(f"  frames {r['frames_received']} of {r['frames_expected']} expected, {r['gaps']} gaps "
           f"({r.get('gap_indices', 0)} trigger indices)")  # fmt: skip
     sync = r.get("sync", {})
     if sync.get("spread_max_ms") is not None:
-        print(f"  camera-to-camera spread: median {sync['spread_p50_ms']:.3f} ms, max {sync['spread_max_ms']:.3f} ms")
+        print(
+            f"  camera-to-camera spread: median {sync['spread_p50_ms']:.3f} ms, max {sync['spread_max_ms']:.3f} ms"
+        )
     for host, folder in r.get("folders", {}).items():
         print(f"  {host}: {folder}")
     for name, c in r.get("cameras", {}).items():
@@ -132,10 +152,16 @@ def _register_start(verbs: argparse._SubParsersAction) -> None:
     p = verbs.add_parser("start", help="start a session on every host (configure, pre-flight, arm, trigger)",
                          description="start a recording session through the global server.")  # fmt: skip
     add_rig_and_keys(p)
-    p.add_argument("--name", required=True, help="the session's name (letters, digits, '.', '_', '-')")
+    p.add_argument(
+        "--name", required=True, help="the session's name (letters, digits, '.', '_', '-')"
+    )
     length = p.add_mutually_exclusive_group()
-    length.add_argument("--duration", type=float, default=None, metavar="S", help="stop by itself after S seconds")
-    length.add_argument("--pulses", type=int, default=None, metavar="N", help="stop by itself after N pulses")
+    length.add_argument(
+        "--duration", type=float, default=None, metavar="S", help="stop by itself after S seconds"
+    )
+    length.add_argument(
+        "--pulses", type=int, default=None, metavar="N", help="stop by itself after N pulses"
+    )
     for key in ("subject", "experimenter", "protocol", "notes"):
         p.add_argument(f"--{key}", default="", help=f"session metadata: {key}")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds the start may take")
@@ -164,7 +190,9 @@ VERBS = (_register_verify, _register_start, _register_stop, _register_report)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("session", help="act on a recording session", description="act on a recording session.")
+    parser = subparsers.add_parser(
+        "session", help="act on a recording session", description="act on a recording session."
+    )
     verbs = parser.add_subparsers(dest="session_command", metavar="VERB")
     verbs.required = True
     for add in VERBS:

@@ -60,7 +60,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _integer(value: str, option: str, minimum: int, maximum: int | None = None) -> int:
-    expected = f"an integer >= {minimum}" if maximum is None else f"an integer within {minimum}..{maximum}"
+    expected = (
+        f"an integer >= {minimum}" if maximum is None else f"an integer within {minimum}..{maximum}"
+    )
     try:
         number = int(value)
     except ValueError:
@@ -110,7 +112,11 @@ def run(args: argparse.Namespace) -> int:
     )
     with progress_bar(frames * cameras, "rendering", unit="image", quiet=args.quiet) as bar:
         summary = export_scene(
-            scene, rig, args.out, pixel_format=pixel_format, overlay=args.overlay,
+            scene,
+            rig,
+            args.out,
+            pixel_format=pixel_format,
+            overlay=args.overlay,
             progress=bar.update,
         )
     width, height = rig[0].size

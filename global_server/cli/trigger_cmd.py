@@ -56,7 +56,9 @@ def _pulse_count(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number of pulses >= 1, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"must be a whole number of pulses >= 1, got {text!r}"
+        ) from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be a whole number of pulses >= 1, got {text!r}")
     return value
@@ -138,7 +140,9 @@ def _open(args: argparse.Namespace) -> TriggerGenerator:
     if not serial and args.port:
         raise CommandError(f"--device {args.device} takes no --port (it runs in this process)")
     if serial and not args.port:
-        raise CommandError(f"--device {args.device} needs --port, e.g. /dev/ttyUSB0 or socket://host:port")
+        raise CommandError(
+            f"--device {args.device} needs --port, e.g. /dev/ttyUSB0 or socket://host:port"
+        )
     if not serial and args.timeout is not None:
         raise CommandError(f"--device {args.device} takes no --timeout (it answers at once)")
     with operator_input():  # e.g. a port that cannot be opened as given
@@ -181,7 +185,9 @@ def _start(args: argparse.Namespace) -> int:
         # configure stops a running generator first: start while running is a restart
         if wire is not None:
             wire.attach(generator)
-            if args.subscribers > 0 and not wire.wait_for_subscribers(args.subscribers, args.timeout):
+            if args.subscribers > 0 and not wire.wait_for_subscribers(
+                args.subscribers, args.timeout
+            ):
                 raise CommandError(
                     f"--subscribers {args.subscribers}: only {wire.subscribers} receiver(s) "
                     f"connected to {wire.endpoint} within {args.timeout:g} s"
