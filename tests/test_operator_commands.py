@@ -38,7 +38,7 @@ def rig_with_keys(tmp_path: pathlib.Path) -> Iterator[pathlib.Path]:
             owns_trigger=h == "local1",
             keys=keys,
             software_version=controller.version,
-        )  # fmt: skip
+        )
         for h in ("local1", "local2")
     ]
     assert controller.wait_for_hosts(10)
