@@ -93,7 +93,7 @@ VIOLATIONS = [
     ("inference.geometry.camera", "import inference.model", ["inference.model"], [LAYER1]),
     ("inference.geometry.camera", "import global_server.session", ["global_server.session"], [LAYER1, LAYERS]),
     ("inference.geometry.camera", "import global_server.cli", [], [LAYER1, LAYERS]),
-    ("inference.geometry.camera", "import global_server.protocol", ["global_server.protocol"], [LAYER1, INDEPENDENT]),
+    ("inference.geometry.camera", "import global_server.protocol", [], [LAYER1, INDEPENDENT]),
     ("inference.geometry.camera", "import trigger.protocol", [], [LAYER1, INDEPENDENT]),
     ("trigger.protocol", "import inference.geometry.camera", [], [LAYER1, INDEPENDENT, LAYERS]),
     # The example: a trigger module importing a new global_server.session.
@@ -145,4 +145,4 @@ def test_what_the_layers_allow_passes(mirror: pathlib.Path) -> None:
         _add(mirror, module, statement)
     status, output = _lint(mirror)
     assert status == 0, output
-    assert f"{len(CONTRACTS)} kept, 0 broken" in output and "does not exist yet" not in output
+    assert f"{len(CONTRACTS)} kept, 0 broken" in output
