@@ -11,6 +11,7 @@ from collections.abc import Iterator
 import pytest
 
 from acquisition.local_server.sim_local_server import Fault, SimLocalServer
+from acquisition.manifest import MANIFEST_FILE
 from acquisition.rig_model import RigFile
 from global_server.controller import SessionController
 from global_server.protocol import messages as m
@@ -101,9 +102,9 @@ def test_a_session_starts_by_handshakes_stops_and_writes_merged_and_host_manifes
     assert set(report["cameras"]) == {"cam_1", "cam_2", "cam_3", "cam_4"}
     assert report["metadata"]["subject"] == "M1"
     for host, folder in report["folders"].items():
-        manifest = json.loads((pathlib.Path(folder) / "manifest.json").read_text())
+        manifest = json.loads((pathlib.Path(folder) / MANIFEST_FILE).read_text())
         assert manifest["host"] == host and manifest["session"] == "s1"
-        assert (c.state_dir / "s1" / "hosts" / host / "manifest.json").is_file()
+        assert (c.state_dir / "s1" / "hosts" / host / MANIFEST_FILE).is_file()
     assert c.sessions() == ("s1",)
     assert report["sync"]["alarms"]["missing_frame"] == 0
 

@@ -65,9 +65,7 @@ class HelpFormatter(argparse.HelpFormatter):
 def _shows_default(action: argparse.Action) -> bool:
     if not action.option_strings or action.default in (None, False, argparse.SUPPRESS):
         return False
-    return not isinstance(
-        action, argparse._HelpAction | argparse._VersionAction | argparse._CountAction
-    )
+    return not isinstance(action, argparse._HelpAction | argparse._VersionAction | argparse._CountAction)
 
 
 def version() -> str:
@@ -78,9 +76,7 @@ def version() -> str:
         return "unknown (the openmonkeystudio distribution is not installed)"
 
 
-def _parsers(
-    parser: argparse.ArgumentParser, depth: int = 0
-) -> Iterator[tuple[int, argparse.ArgumentParser]]:
+def _parsers(parser: argparse.ArgumentParser, depth: int = 0) -> Iterator[tuple[int, argparse.ArgumentParser]]:
     yield depth, parser
     seen: set[int] = set()
     for action in parser._actions:
@@ -102,11 +98,7 @@ def _finish(parser: argparse.ArgumentParser) -> None:
             # One destination per depth: argparse copies a subcommand's namespace over its
             # parent's, so a shared one would lose `oms -v sim render -v`'s first -v.
             sub.add_argument(
-                "-v",
-                "--verbose",
-                action="count",
-                default=0,
-                dest=f"{_VERBOSE_AT}{depth}",
+                "-v", "--verbose", action="count", default=0, dest=f"{_VERBOSE_AT}{depth}",
                 help="more log output; with an internal error, its traceback",
             )
 
@@ -119,10 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
         f"1 internal error (a bug: rerun with -v or {DEBUG_VARIABLE}=1 for the traceback).",
     )
     parser.add_argument(
-        "-v",
-        "--verbose",
-        action="count",
-        default=0,
+        "-v", "--verbose", action="count", default=0,
         help="more log output; with an internal error, its traceback",
     )
     parser.add_argument("--version", action="version", version=f"oms {version()}")

@@ -45,21 +45,15 @@ EXIT_PROBLEMS = 1
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser(
-        "cameras", help="list and check cameras", description="list and check cameras."
-    )
+    parser = subparsers.add_parser("cameras", help="list and check cameras", description="list and check cameras.")
     verbs = parser.add_subparsers(dest="cameras_command", metavar="VERB")
     verbs.required = True
 
-    listing = verbs.add_parser(
-        "list", help="cameras every backend finds", description="list cameras."
-    )
+    listing = verbs.add_parser("list", help="cameras every backend finds", description="list cameras.")
     _backend_options(listing)
     listing.set_defaults(func=run)
 
-    check = verbs.add_parser(
-        "check", help="grab frames from one camera and report", description="check one camera."
-    )
+    check = verbs.add_parser("check", help="grab frames from one camera and report", description="check one camera.")
     check.add_argument("serial", metavar="SERIAL", help="serial number or user-defined name")
     _backend_options(check)
     check.add_argument("--frames", type=int, default=100, help="frames to grab (default 100)")
@@ -67,37 +61,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     check.add_argument("--height", type=int, default=1024)
     check.add_argument("--pixel-format", choices=[f.value for f in PixelFormat], default="Mono8")
     check.add_argument("--exposure-us", type=float, default=5000.0)
-    check.add_argument(
-        "--rate-hz", type=float, default=30.0, help="free-run rate, and the rate pre-flight checks"
-    )
+    check.add_argument("--rate-hz", type=float, default=30.0, help="free-run rate, and the rate pre-flight checks")
     check.add_argument("--trigger", choices=sorted(TRIGGERS), default="off", help="off: free-run")
-    check.add_argument(
-        "--packet-size", type=int, default=None, help="GigE stream packet size, bytes"
-    )
+    check.add_argument("--packet-size", type=int, default=None, help="GigE stream packet size, bytes")
     check.add_argument("--timeout-s", type=float, default=5.0, help="longest wait for one frame")
     add_quiet_option(check)
     check.set_defaults(func=run)
 
 
 def _backend_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--backend", choices=backend_names(), default=None, help="only this backend"
-    )
-    parser.add_argument(
-        "--cti",
-        action="append",
-        default=None,
-        metavar="PATH",
-        help="GenTL producer for harvesters (repeatable; default: GENICAM_GENTL64_PATH)",
-    )
-    parser.add_argument(
-        "--aravis-interface",
-        action="append",
-        default=None,
-        metavar="NAME",
-        choices=("GigEVision", "USB3Vision"),
-        help="transport Aravis searches (repeatable; default: both)",
-    )
+    parser.add_argument("--backend", choices=backend_names(), default=None, help="only this backend")
+    parser.add_argument("--cti", action="append", default=None, metavar="PATH",
+                        help="GenTL producer for harvesters (repeatable; default: GENICAM_GENTL64_PATH)")
+    parser.add_argument("--aravis-interface", action="append", default=None, metavar="NAME",
+                        choices=("GigEVision", "USB3Vision"),
+                        help="transport Aravis searches (repeatable; default: both)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -106,9 +84,7 @@ def run(args: argparse.Namespace) -> int:
     return check_camera(args)
 
 
-def _open_backend(
-    name: str, args: argparse.Namespace, bus: SimulatedTriggerBus | None
-) -> CameraBackend:
+def _open_backend(name: str, args: argparse.Namespace, bus: SimulatedTriggerBus | None) -> CameraBackend:
     options: dict[str, object] = {}
     if name == "harvesters" and args.cti:
         options["cti_paths"] = args.cti
@@ -124,9 +100,7 @@ def _open_backend(
         raise
 
 
-def _backends(
-    args: argparse.Namespace, bus: SimulatedTriggerBus | None = None
-) -> list[tuple[str, CameraBackend]]:
+def _backends(args: argparse.Namespace, bus: SimulatedTriggerBus | None = None) -> list[tuple[str, CameraBackend]]:
     """The backends to ask; an unavailable one is skipped with a note, unless it was named."""
     names = [args.backend] if args.backend else list(LISTED_BY_DEFAULT)
     found = []
@@ -144,10 +118,7 @@ def format_table(devices: list[DeviceInfo]) -> str:
     header = ("BACKEND", "SERIAL", "MODEL", "ADDRESS", "USER ID")
     rows = [header] + [(d.backend, d.serial, d.model, d.address, d.user_id) for d in devices]
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
-    return "\n".join(
-        "  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip()
-        for row in rows
-    )
+    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip() for row in rows)
 
 
 def _release(backends: list[tuple[str, CameraBackend]]) -> None:
@@ -164,9 +135,7 @@ def list_cameras(args: argparse.Namespace) -> int:
         _release(backends)
     if not devices:
         searched = ", ".join(name for name, _ in backends) or "no backend"
-        hint = (
-            "" if args.backend == "sim" else "; the simulated studio is listed with --backend sim"
-        )
+        hint = "" if args.backend == "sim" else "; the simulated studio is listed with --backend sim"
         print(f"no cameras found (searched: {searched}){hint}")
         return 0
     print(format_table(devices))
@@ -176,32 +145,25 @@ def list_cameras(args: argparse.Namespace) -> int:
 def _settings(args: argparse.Namespace) -> CameraSettings:
     source = TRIGGERS[args.trigger]
     return CameraSettings(
-        width=args.width,
-        height=args.height,
-        pixel_format=PixelFormat(args.pixel_format),
-        exposure_us=args.exposure_us,
-        frame_rate_hz=args.rate_hz,
+        width=args.width, height=args.height, pixel_format=PixelFormat(args.pixel_format),
+        exposure_us=args.exposure_us, frame_rate_hz=args.rate_hz,
         trigger_mode=TriggerMode.OFF if source is None else TriggerMode.ON,
-        trigger_source=source or TriggerSource.LINE0,
-        packet_size=args.packet_size,
+        trigger_source=source or TriggerSource.LINE0, packet_size=args.packet_size,
         n_buffers=32,
     )
 
 
 def format_summary(serial: str, summary: GrabSummary) -> str:
     device_jitter = (
-        "n/a (the device has no timestamps)"
-        if summary.device_jitter_us is None
+        "n/a (the device has no timestamps)" if summary.device_jitter_us is None
         else f"{summary.device_jitter_us:.1f} µs"
     )
-    return "\n".join(
-        (
-            f"camera {serial}: {summary.frames} frames at {summary.fps:.2f} fps",
-            f"  lost frames (frame-id gaps): {summary.lost}",
-            f"  incomplete frames: {summary.incomplete}",
-            f"  timestamp jitter: device {device_jitter}, host {summary.host_jitter_us:.1f} µs",
-        )
-    )
+    return "\n".join((
+        f"camera {serial}: {summary.frames} frames at {summary.fps:.2f} fps",
+        f"  lost frames (frame-id gaps): {summary.lost}",
+        f"  incomplete frames: {summary.incomplete}",
+        f"  timestamp jitter: device {device_jitter}, host {summary.host_jitter_us:.1f} µs",
+    ))
 
 
 @contextlib.contextmanager
@@ -221,10 +183,7 @@ def _sim_trigger(args: argparse.Namespace) -> Iterator[SimulatedTriggerBus | Non
 def check_camera(args: argparse.Namespace) -> int:
     if args.frames < 2:
         raise CommandError(f"--frames must be at least 2, got {args.frames}")
-    for option, value, unit in (
-        ("--rate-hz", args.rate_hz, "Hz"),
-        ("--timeout-s", args.timeout_s, "seconds"),
-    ):
+    for option, value, unit in (("--rate-hz", args.rate_hz, "Hz"), ("--timeout-s", args.timeout_s, "seconds")):
         if not (math.isfinite(value) and value > 0):
             raise CommandError(f"{option} must be a finite number of {unit} > 0, got {value!r}")
     with operator_input():  # CameraSettings range-checks the options
@@ -244,16 +203,11 @@ def check_camera(args: argparse.Namespace) -> int:
                 return _grab_and_report(camera, settings, args, bus)
         finally:
             _release(backends)
-    raise CommandError(
-        "; ".join(searched) or f"no camera backend available to find {args.serial!r}"
-    )
+    raise CommandError("; ".join(searched) or f"no camera backend available to find {args.serial!r}")
 
 
 def _grab_and_report(
-    camera: Camera,
-    settings: CameraSettings,
-    args: argparse.Namespace,
-    bus: SimulatedTriggerBus | None,
+    camera: Camera, settings: CameraSettings, args: argparse.Namespace, bus: SimulatedTriggerBus | None
 ) -> int:
     serial = camera.info.serial
     try:
@@ -269,9 +223,7 @@ def _grab_and_report(
             bus.arm()
             bus.start()
         try:
-            with progress_bar(
-                args.frames, f"grabbing {serial}", unit="frame", quiet=args.quiet
-            ) as bar:
+            with progress_bar(args.frames, f"grabbing {serial}", unit="frame", quiet=args.quiet) as bar:
                 for _ in range(args.frames):
                     with camera.fetch(args.timeout_s) as frame:
                         records.append(FrameRecord.of(frame))

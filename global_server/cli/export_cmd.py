@@ -24,21 +24,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         with SessionReader(pathlib.Path(args.dir), cameras) as readers:
             total = len(trigger_range(list(readers.cameras.values()))) * len(readers.cameras)
-        with tqdm(
-            total=total,
-            unit="frame",
-            file=sys.stderr,
-            desc="export",
-            disable=args.quiet or not sys.stderr.isatty(),
-        ) as bar:
-            written = export_session(
-                pathlib.Path(args.dir),
-                pathlib.Path(args.out),
-                format=args.format,
-                cameras=cameras,
-                fps=args.fps,
-                progress=bar.update,
-            )
+        with tqdm(total=total, unit="frame", file=sys.stderr, desc="export",
+                  disable=args.quiet or not sys.stderr.isatty()) as bar:
+            written = export_session(pathlib.Path(args.dir), pathlib.Path(args.out), format=args.format,
+                                     cameras=cameras, fps=args.fps, progress=bar.update)
     except (StorageFormatError, ExportError) as exc:
         raise CommandError(str(exc)) from None
     for name, n in written.items():
@@ -47,18 +36,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser(
-        "export",
-        help="export a session as PNG folders or videos, with frame tables",
-        description="export a session as per-camera PNG folders or videos (ffmpeg), "
-        "each with a frame table (trigger index, frame ids, timestamps, gaps).",
-    )
+    parser = subparsers.add_parser("export", help="export a session as PNG folders or videos, with frame tables",
+                                   description="export a session as per-camera PNG folders or videos (ffmpeg), "
+                                               "each with a frame table (trigger index, frame ids, timestamps, gaps).")
     parser.add_argument("dir", metavar="DIR", help="the session folder")
     parser.add_argument("--format", required=True, choices=FORMATS)
     parser.add_argument("--out", required=True, metavar="DEST", help="output folder")
-    parser.add_argument(
-        "--cameras", metavar="NAMES", help="comma-separated camera names (default: all)"
-    )
+    parser.add_argument("--cameras", metavar="NAMES", help="comma-separated camera names (default: all)")
     parser.add_argument("--fps", type=float, default=30.0, help="video frame rate (default 30)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)

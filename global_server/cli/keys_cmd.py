@@ -29,9 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "and allowed_clients/ to the global server, client.key_secret and server.key to "
         "every local server and operator machine.",
     )
-    init.add_argument(
-        "folder", type=pathlib.Path, metavar="DIR", help="key folder (made if absent)"
-    )
+    init.add_argument("folder", type=pathlib.Path, metavar="DIR", help="key folder (made if absent)")
     parser.set_defaults(func=run)
 
 

@@ -15,13 +15,8 @@ def progress_bar(total: int, description: str, *, unit: str, quiet: bool = False
     """A tqdm bar of ``total`` steps; use it as a context manager and ``update(n)`` it."""
     disabled = quiet or not sys.stderr.isatty()
     return tqdm(
-        total=total,
-        desc=description,
-        unit=unit,
-        file=sys.stderr,
-        disable=disabled,
-        dynamic_ncols=True,
-        leave=False,
+        total=total, desc=description, unit=unit, file=sys.stderr, disable=disabled,
+        dynamic_ncols=True, leave=False,
     )
 
 

@@ -59,9 +59,7 @@ def summary_lines(rig: RigFile) -> Iterator[str]:
         f"duty cycle {trig.config.duty_cycle:g}"
     )
     store = rig.storage
-    encoding = (
-        f"jpeg q{store.jpeg_quality}" if store.encoding.value == "jpeg" else store.encoding.value
-    )
+    encoding = f"jpeg q{store.jpeg_quality}" if store.encoding.value == "jpeg" else store.encoding.value
     yield f"storage: {store.volume}, {store.mode.value} mode, {encoding}"
     ends = rig.endpoints
     yield f"endpoints: control {ends.control}, telemetry {ends.telemetry}, pose stream {ends.pose_stream}"

@@ -38,20 +38,14 @@ def _verify(args: argparse.Namespace) -> int:
     for verdict in verdicts:
         print(verdict.line())
     corrupt = [v.camera for v in verdicts if v.corrupt]
-    print(
-        f"{len(verdicts)} cameras, {len(corrupt)} with corrupt or torn records"
-        + (f": {', '.join(corrupt)}" if corrupt else "")
-    )
+    print(f"{len(verdicts)} cameras, {len(corrupt)} with corrupt or torn records" + (f": {', '.join(corrupt)}" if corrupt else ""))
     return EXIT_CORRUPT if corrupt else 0
 
 
 def _register_verify(verbs: argparse._SubParsersAction) -> None:
-    verify = verbs.add_parser(
-        "verify",
-        help="re-read every record and checksum of a session folder",
-        description="re-read every record and checksum; print per camera frames, gaps by "
-        "kind, torn and corrupt records; exit status 1 when anything is corrupt.",
-    )
+    verify = verbs.add_parser("verify", help="re-read every record and checksum of a session folder",
+                              description="re-read every record and checksum; print per camera frames, gaps by "
+                                          "kind, torn and corrupt records; exit status 1 when anything is corrupt.")
     verify.add_argument("dir", metavar="DIR", help="the session folder")
     verify.set_defaults(func=_verify)
 

@@ -107,9 +107,7 @@ def run_rig(args: argparse.Namespace) -> int:
 
 
 def _integer(value: str, option: str, minimum: int, maximum: int | None = None) -> int:
-    expected = (
-        f"an integer >= {minimum}" if maximum is None else f"an integer within {minimum}..{maximum}"
-    )
+    expected = f"an integer >= {minimum}" if maximum is None else f"an integer within {minimum}..{maximum}"
     try:
         number = int(value)
     except ValueError:
@@ -159,11 +157,7 @@ def run(args: argparse.Namespace) -> int:
     )
     with progress_bar(frames * cameras, "rendering", unit="image", quiet=args.quiet) as bar:
         summary = export_scene(
-            scene,
-            rig,
-            args.out,
-            pixel_format=pixel_format,
-            overlay=args.overlay,
+            scene, rig, args.out, pixel_format=pixel_format, overlay=args.overlay,
             progress=bar.update,
         )
     width, height = rig[0].size

@@ -95,14 +95,13 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def encode(message: Message, *, id: int | None = None, reply_to: int | None = None) -> bytes:
+def encode(
+    message: Message, *, id: int | None = None, reply_to: int | None = None
+) -> bytes:
     """One message as bytes; checks it as a receiver would, so a bad field fails here."""
-    if type(message).TYPE not in MESSAGE_TYPES or MESSAGE_TYPES[type(message).TYPE] is not type(
-        message
-    ):
+    if type(message).TYPE not in MESSAGE_TYPES or MESSAGE_TYPES[type(message).TYPE] is not type(message):
         raise ProtocolError(
-            ErrorCode.UNKNOWN_TYPE,
-            f"cannot encode {type(message).__name__}: not a protocol message",
+            ErrorCode.UNKNOWN_TYPE, f"cannot encode {type(message).__name__}: not a protocol message"
         )
     body = _plain(message)
     envelope: dict[str, Any] = {"protocol": PROTOCOL_VERSION, "type": message.TYPE}
@@ -118,9 +117,7 @@ def encode(message: Message, *, id: int | None = None, reply_to: int | None = No
     try:
         data = msgpack.packb(envelope, use_bin_type=True)
     except (TypeError, ValueError, OverflowError) as exc:
-        raise ProtocolError(
-            ErrorCode.INVALID_FIELD, f"{message.TYPE}: cannot encode: {exc}"
-        ) from None
+        raise ProtocolError(ErrorCode.INVALID_FIELD, f"{message.TYPE}: cannot encode: {exc}") from None
     if len(data) > MAX_MESSAGE_BYTES:
         raise ProtocolError(
             ErrorCode.OVERSIZE,
@@ -139,9 +136,7 @@ def _refuse_ext(code: int, data: bytes) -> Any:
 def unpack(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> dict[str, Any]:
     """The raw map of a message, size- and type-limited; ProtocolError otherwise."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise ProtocolError(
-            ErrorCode.MALFORMED, f"a message must be bytes, got {type(data).__name__}"
-        )
+        raise ProtocolError(ErrorCode.MALFORMED, f"a message must be bytes, got {type(data).__name__}")
     if len(data) > max_bytes:
         raise ProtocolError(
             ErrorCode.OVERSIZE, f"message of {len(data)} bytes is over the {max_bytes}-byte limit"
@@ -157,9 +152,7 @@ def unpack(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> dict[str, Any]:
         )
     except (ValueError, TypeError, msgpack.UnpackException) as exc:
         # ExtraData, FormatError, StackError are ValueErrors; invalid UTF-8 is a UnicodeDecodeError
-        raise ProtocolError(
-            ErrorCode.MALFORMED, f"not a msgpack message: {str(exc) or type(exc).__name__}"
-        ) from None
+        raise ProtocolError(ErrorCode.MALFORMED, f"not a msgpack message: {str(exc) or type(exc).__name__}") from None
     if not isinstance(document, dict):
         raise ProtocolError(
             ErrorCode.MALFORMED, f"a message must be a msgpack map, got {_describe(document)}"
@@ -199,9 +192,7 @@ def decode_envelope(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Envelope
         try:
             ok = compatible(version)
         except ValueError as exc:
-            raise ProtocolError(
-                ErrorCode.INVALID_FIELD, f"envelope field 'protocol': {exc}"
-            ) from None
+            raise ProtocolError(ErrorCode.INVALID_FIELD, f"envelope field 'protocol': {exc}") from None
         if not ok and document.get("type") != Error.TYPE:  # an error is readable by every version
             raise ProtocolError(
                 ErrorCode.VERSION_MISMATCH,
@@ -210,8 +201,7 @@ def decode_envelope(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Envelope
         kind = document.get("type")
         if not isinstance(kind, str):
             raise ProtocolError(
-                ErrorCode.INVALID_FIELD,
-                f"envelope field 'type' must be a string, got {_describe(kind)}",
+                ErrorCode.INVALID_FIELD, f"envelope field 'type' must be a string, got {_describe(kind)}"
             )
         cls = MESSAGE_TYPES.get(kind)
         if cls is None:
@@ -256,9 +246,7 @@ def _short(text: str, limit: int = 60) -> str:
 
 
 def _fail(where: str, expected: str, value: Any) -> ProtocolError:
-    return ProtocolError(
-        ErrorCode.INVALID_FIELD, f"{where} must be {expected}, got {_describe(value)}"
-    )
+    return ProtocolError(ErrorCode.INVALID_FIELD, f"{where} must be {expected}, got {_describe(value)}")
 
 
 def _scalar(kind: type) -> Checker:
@@ -334,9 +322,7 @@ def _checker(annotation: Any, owner: type) -> Checker:
             return annotation(**_decode_fields(annotation, value, where))
 
         return check_record
-    raise TypeError(
-        f"{owner.__name__}: field type {annotation!r} is not in the protocol's vocabulary"
-    )
+    raise TypeError(f"{owner.__name__}: field type {annotation!r} is not in the protocol's vocabulary")
 
 
 @functools.cache

@@ -49,9 +49,7 @@ from trigger.observe import Listeners, Subscription
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_HEARTBEAT_S = (
-    0.5  # a lost peer is noticed within 3 intervals (1.5 s; the operator wants < 2 s)
-)
+DEFAULT_HEARTBEAT_S = 0.5  # a lost peer is noticed within 3 intervals (1.5 s; the operator wants < 2 s)
 DEFAULT_TIMEOUT_S = 5.0
 HANDLER_QUEUE = 1024  # requests waiting for the handler thread; beyond it: "busy" errors
 HARD_LIMIT_FACTOR = 4  # ZMQ_MAXMSGSIZE: a peer sending 4x the limit is disconnected, not parsed
@@ -138,19 +136,13 @@ class _ControlEndpoint:
         name: str,
     ) -> None:
         if not heartbeat_interval_s > 0:
-            raise ValueError(
-                f"{name}: heartbeat_interval_s must be > 0, got {heartbeat_interval_s!r}"
-            )
+            raise ValueError(f"{name}: heartbeat_interval_s must be > 0, got {heartbeat_interval_s!r}")
         handlers = dict(handlers or {})
         for cls, handler in handlers.items():
             if not (isinstance(cls, type) and issubclass(cls, Message)) or cls is Heartbeat:
-                raise TypeError(
-                    f"{name}: handlers are keyed by message class (not Heartbeat), got {cls!r}"
-                )
+                raise TypeError(f"{name}: handlers are keyed by message class (not Heartbeat), got {cls!r}")
             if not callable(handler):
-                raise TypeError(
-                    f"{name}: the handler for {cls.TYPE!r} must be callable, got {handler!r}"
-                )
+                raise TypeError(f"{name}: the handler for {cls.TYPE!r} must be callable, got {handler!r}")
         self.name = name
         self._handlers = {cls.TYPE: handler for cls, handler in handlers.items()}
         self.heartbeat_interval_s = heartbeat_interval_s
@@ -180,9 +172,7 @@ class _ControlEndpoint:
         self._handler_thread: threading.Thread | None = None
 
     def _start_threads(self) -> None:
-        self._io_thread = threading.Thread(
-            target=self._io_loop, name=f"{self.name}-io", daemon=True
-        )
+        self._io_thread = threading.Thread(target=self._io_loop, name=f"{self.name}-io", daemon=True)
         self._handler_thread = threading.Thread(
             target=self._handler_loop, name=f"{self.name}-handler", daemon=True
         )
@@ -231,11 +221,7 @@ class _ControlEndpoint:
     def stats(self) -> ControlStats:
         with self._stats_lock:
             return ControlStats(
-                self._received,
-                self._sent,
-                dict(self._errors_sent),
-                self._handler_failures,
-                self._unmatched,
+                self._received, self._sent, dict(self._errors_sent), self._handler_failures, self._unmatched
             )
 
     # -- the I/O thread -----------------------------------------------------------------
@@ -290,9 +276,7 @@ class _ControlEndpoint:
         with self._stats_lock:
             self._sent += 1
 
-    def _send_error(
-        self, identity: bytes | None, code: ErrorCode, text: str, reply_to: int | None
-    ) -> None:
+    def _send_error(self, identity: bytes | None, code: ErrorCode, text: str, reply_to: int | None) -> None:
         with self._stats_lock:
             self._errors_sent[code.value] += 1
         self._send_now(identity, encode(Error(code.value, text[:1000]), reply_to=reply_to))
@@ -322,9 +306,7 @@ class _ControlEndpoint:
             self._on_heartbeat(identity, message)
             return
         if isinstance(message, Error):  # an error that answers nothing: log, never reply to it
-            logger.warning(
-                "%s: error from %r: %s: %s", self.name, peer, message.code, message.message
-            )
+            logger.warning("%s: error from %r: %s: %s", self.name, peer, message.code, message.message)
             return
         if message.TYPE not in self._handlers:
             self._send_error(
@@ -338,10 +320,7 @@ class _ControlEndpoint:
             self._requests.put_nowait((envelope, peer))
         except queue.Full:
             self._send_error(
-                identity,
-                ErrorCode.FAILED,
-                f"{self.name} is busy: {HANDLER_QUEUE} requests waiting",
-                envelope.id,
+                identity, ErrorCode.FAILED, f"{self.name} is busy: {HANDLER_QUEUE} requests waiting", envelope.id
             )
 
     def _handler_loop(self) -> None:
@@ -362,22 +341,13 @@ class _ControlEndpoint:
             except Exception as exc:
                 self._handler_crashed(identity, message, exc, envelope.id)
 
-    def _handler_crashed(
-        self, identity: bytes | None, message: Message, exc: Exception, request_id: int | None
-    ) -> None:
+    def _handler_crashed(self, identity: bytes | None, message: Message, exc: Exception, request_id: int | None) -> None:
         logger.exception("%s: the handler for %r failed", self.name, message.TYPE)
         with self._stats_lock:
             self._handler_failures += 1
-        self._queue_error(
-            identity,
-            ErrorCode.INTERNAL,
-            f"the handler for {message.TYPE!r} failed: {exc!r}",
-            request_id,
-        )
+        self._queue_error(identity, ErrorCode.INTERNAL, f"the handler for {message.TYPE!r} failed: {exc!r}", request_id)
 
-    def _queue_error(
-        self, identity: bytes | None, code: ErrorCode, text: str, reply_to: int | None
-    ) -> None:
+    def _queue_error(self, identity: bytes | None, code: ErrorCode, text: str, reply_to: int | None) -> None:
         with self._stats_lock:
             self._errors_sent[code.value] += 1
         try:
@@ -460,9 +430,7 @@ class ControlServer(_ControlEndpoint):
             max_message_bytes=max_message_bytes,
             name=name,
         )
-        self._peers: dict[
-            bytes, tuple[Peer, int, bool]
-        ] = {}  # identity -> (peer, last heard, alive)
+        self._peers: dict[bytes, tuple[Peer, int, bool]] = {}  # identity -> (peer, last heard, alive)
         self._peer_lock = threading.Lock()
         self._peer_events: Listeners[PeerEvent] = Listeners(f"{name} peers")
         try:
@@ -480,9 +448,7 @@ class ControlServer(_ControlEndpoint):
         self.curve = keys is not None
         self._start_threads()
 
-    def request(
-        self, peer: Peer | bytes, message: Message, timeout_s: float = DEFAULT_TIMEOUT_S
-    ) -> Message:
+    def request(self, peer: Peer | bytes, message: Message, timeout_s: float = DEFAULT_TIMEOUT_S) -> Message:
         """Send ``message`` to a connected peer and wait for its reply.
 
         Raises :class:`RemoteError` for an error reply, :class:`ControlTimeout` for none."""
@@ -508,10 +474,7 @@ class ControlServer(_ControlEndpoint):
             with self._stats_lock:
                 self._received += 1
             self._send_error(
-                identity,
-                ErrorCode.MALFORMED,
-                f"a message is one frame, got {len(frames) - 1}",
-                None,
+                identity, ErrorCode.MALFORMED, f"a message is one frame, got {len(frames) - 1}", None
             )
             return
         self._on_payload(identity, frames[1], peer)
@@ -623,9 +586,7 @@ class ControlClient(_ControlEndpoint):
         if len(frames) != 1:
             with self._stats_lock:
                 self._received += 1
-            logger.warning(
-                "%s: a %d-frame message from the server was dropped", self.name, len(frames)
-            )
+            logger.warning("%s: a %d-frame message from the server was dropped", self.name, len(frames))
             return
         self._on_payload(None, frames[0], Peer(b"", None))
 

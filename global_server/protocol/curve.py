@@ -67,17 +67,11 @@ def init_keys(folder: str | os.PathLike[str]) -> list[pathlib.Path]:
     """
     require_curve()
     folder = pathlib.Path(folder)
-    targets = [
-        folder / f"{name}{suffix}"
-        for name in (SERVER, CLIENT)
-        for suffix in (PUBLIC_SUFFIX, SECRET_SUFFIX)
-    ]
+    targets = [folder / f"{name}{suffix}" for name in (SERVER, CLIENT) for suffix in (PUBLIC_SUFFIX, SECRET_SUFFIX)]
     targets.append(folder / ALLOWED_CLIENTS / f"{CLIENT}{PUBLIC_SUFFIX}")
     existing = [str(p) for p in targets if p.exists()]
     if existing:
-        raise KeyFileError(
-            f"{folder}: already holds keys ({', '.join(existing)}); refusing to overwrite"
-        )
+        raise KeyFileError(f"{folder}: already holds keys ({', '.join(existing)}); refusing to overwrite")
     folder.mkdir(parents=True, exist_ok=True)
     (folder / ALLOWED_CLIENTS).mkdir(exist_ok=True)
     # Written in a private (0700) scratch folder and chmod-ed there, so a secret is never
@@ -111,11 +105,7 @@ def _load(path: pathlib.Path, *, secret: bool) -> tuple[bytes, bytes | None]:
         public, secret_key = zmq.auth.load_certificate(path)
     except (ValueError, OSError, UnicodeDecodeError):
         public = secret_key = None
-    if (
-        public is None
-        or len(public) != 40
-        or (secret and (secret_key is None or len(secret_key) != 40))
-    ):
+    if public is None or len(public) != 40 or (secret and (secret_key is None or len(secret_key) != 40)):
         raise KeyFileError(f"{path}: not a ZeroMQ CURVE {kind} key file")
     return public, secret_key
 

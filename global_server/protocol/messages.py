@@ -46,9 +46,7 @@ class Message:
 
 @dataclass(frozen=True)
 class PreflightCheck:
-    name: (
-        str  # e.g. "receive_buffer", "mtu", "free_space", "write_bandwidth", "camera", "clock_sync"
-    )
+    name: str  # e.g. "receive_buffer", "mtu", "free_space", "write_bandwidth", "camera", "clock_sync"
     passed: bool
     detail: str  # what was measured
     fix: str = ""  # what the operator should do, where it failed
@@ -318,9 +316,7 @@ class SessionState(Message):
 
     TYPE: ClassVar[str] = "session_state"
     name: str
-    state: (
-        str  # idle, configured, preflight, armed, recording, draining, finalized, failed, aborted
-    )
+    state: str  # idle, configured, preflight, armed, recording, draining, finalized, failed, aborted
     detail: str = ""
 
 
