@@ -48,7 +48,13 @@ import numpy as np
 
 from acquisition.local_server.pulse_timeline import PulseTimeline
 from acquisition.local_server.sync_records import Gap, GapKind
-from acquisition.manifest import HostManifest, ManifestError, software_versions
+from acquisition.manifest import (
+    MANIFEST_FILE,
+    HostManifest,
+    ManifestError,
+    read_manifest,
+    software_versions,
+)
 from acquisition.rig_model import RigFile
 from global_server.protocol import messages as m
 from global_server.protocol.control import (
@@ -744,15 +750,21 @@ class SessionController:
         reports = self._ask_all(hosts, lambda h: m.SessionReportRequest(name))
         manifests = []
         for host, reply in reports.items():
-            if isinstance(reply, m.SessionReport):
-                try:
+            try:
+                if isinstance(reply, m.SessionReport) and reply.manifest:
                     manifests.append(
                         HostManifest.from_dict(dict(reply.manifest), f"{host}'s manifest")
                     )
-                except ManifestError as exc:
-                    problems.append(f"{host}: {exc}")
-            else:
-                problems.append(f"{host}: {reply}")
+                    continue
+                path = self.rig.storage.volume / name / host / MANIFEST_FILE
+                if (
+                    path.is_file()
+                ):  # a host that does not send it: its volume, where this server sees it
+                    manifests.append(read_manifest(path))
+                else:
+                    problems.append(f"{host}: no manifest ({reply}; and none at {path})")
+            except (ManifestError, OSError) as exc:
+                problems.append(f"{host}: {exc}")
         lost = [h.name for h in self.rig.hosts if h.name not in hosts]
         problems += [f"{h}: not connected at stop; its manifest is on its volume" for h in lost]
         with self._lock:
