@@ -39,6 +39,7 @@ COMMAND_MODULES = (
     "global_server.cli.export_cmd",
     "global_server.cli.keys_cmd",
     "global_server.cli.model_cmd",
+    "global_server.cli.local_server_cmd",
     "global_server.cli.global_server_cmd",
     "global_server.cli.sync_check_cmd",
     "global_server.cli.status_cmd",
