@@ -756,7 +756,7 @@ class SessionController:
                         HostManifest.from_dict(dict(reply.manifest), f"{host}'s manifest")
                     )
                     continue
-                path = self.rig.storage.volume / name / host / MANIFEST_FILE
+                path = self.rig.volume_of(host) / name / host / MANIFEST_FILE
                 if (
                     path.is_file()
                 ):  # a host that does not send it: its volume, where this server sees it
