@@ -49,7 +49,7 @@ def test_a_session_over_two_daemon_processes(tmp_path: pathlib.Path) -> None:
                 env=env,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.PIPE,
-            )  # fmt: skip
+            )
             for host in ("local1", "local2")
         ]
         try:
