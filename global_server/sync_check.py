@@ -6,19 +6,18 @@ controller: ``controller.subscribe_records(check.add)``) and :meth:`SyncCheck.ve
 judges each camera:
 
 - every trigger index 0..N-1 delivered once (a missing one names the first index);
-- no frame arriving at the global server later than ``frame_wait_ms`` after its
-  pulse's edge (``late``, naming the index);
+- no frame received by its host later than ``frame_wait_ms`` after its pulse's edge
+  (host receive time less the clock-corrected exposure: ``late``, naming the index);
 - device-timestamp intervals within ``interval_tolerance_us`` of the pulse period
   (naming the first index off), and the device clock's drift against the pulses (a
   least-squares slope over the burst) within ``drift_tolerance_ppm``.
 
-Pure: no sockets; the arrival clock is ``time.monotonic_ns`` (the hosts are synchronised
-to it by chrony or PTP, checked at pre-flight; on the simulated studio it is one clock).
+Pure: no sockets, no clocks. When the records reach the global server does not count: a
+local server may batch them (the daemon sends them once a second).
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -51,7 +50,7 @@ class CameraVerdict:
     received: int
     duplicates: int
     missing: tuple[int, ...]  # trigger indices without a frame
-    late: tuple[int, ...]  # trigger indices whose frame arrived after frame_wait_ms
+    late: tuple[int, ...]  # trigger indices whose frame reached its host after frame_wait_ms
     worst_interval_error_us: float | None
     worst_interval_index: int | None  # the later index of the worst interval
     drift_ppm: float | None
@@ -63,12 +62,9 @@ class CameraVerdict:
 
 
 class SyncCheck:
-    def __init__(
-        self, cameras: Sequence[str], settings: CheckSettings, *, clock=time.monotonic_ns
-    ) -> None:
+    def __init__(self, cameras: Sequence[str], settings: CheckSettings) -> None:
         self.cameras = tuple(cameras)
         self.settings = settings
-        self._clock = clock
         n = settings.pulses
         self._column = {c: i for i, c in enumerate(self.cameras)}
         self._count = np.zeros((len(self.cameras), n), np.int32)
@@ -77,8 +73,7 @@ class SyncCheck:
         self.outside = 0  # records past index N-1 or of unknown cameras
 
     def add(self, batch: m.SyncRecords) -> None:
-        """Every record of a batch; ``arrival`` is now (the batch just came)."""
-        now = self._clock()
+        """Every record of a batch."""
         n = self.settings.pulses
         for r in batch.records:
             c = self._column.get(r.camera)
@@ -87,8 +82,8 @@ class SyncCheck:
                 continue
             k = r.trigger_index
             self._count[c, k] += 1
-            edge = r.corrected_time_ns if r.corrected_time_ns is not None else r.host_time_ns
-            self._lag_ns[c, k] = max(self._lag_ns[c, k], now - edge)
+            if r.corrected_time_ns is not None:  # without one, lateness cannot be told
+                self._lag_ns[c, k] = max(self._lag_ns[c, k], r.host_time_ns - r.corrected_time_ns)
             if r.device_time_ns is not None:
                 self._device[c, k] = r.device_time_ns
 
@@ -116,7 +111,7 @@ class SyncCheck:
                 )
             if late:
                 failures.append(
-                    f"{name}: frame of trigger index {late[0]} arrived {self._lag_ns[c, late[0]] / 1e6:.0f} ms after its pulse "
+                    f"{name}: frame of trigger index {late[0]} reached its host {self._lag_ns[c, late[0]] / 1e6:.0f} ms after its pulse "
                     f"(limit {s.frame_wait_ms:g} ms)"
                     + (f", and {len(late) - 1} more" if len(late) > 1 else "")
                 )

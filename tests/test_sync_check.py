@@ -15,25 +15,18 @@ from global_server.sync_check import CheckSettings, SyncCheck
 PERIOD_NS = 1e9 / 30
 
 
-def _batch(
-    camera: str, indices, *, drift_ppm: float = 0.0, lag_ns: int = 0, now: int = 10**12
-) -> m.SyncRecords:
+def _batch(camera: str, indices, *, drift_ppm: float = 0.0, lag_ns: int = 0) -> m.SyncRecords:
+    """Frames of pulses ``indices``: received 0.3 ms (+ ``lag_ns``) after each edge."""
+    edge = [int(10**12 + k * PERIOD_NS) for k in indices]
     recs = tuple(
-        m.SyncRecord(
-            camera,
-            k,
-            k + 1,
-            now - lag_ns,
-            int(k * PERIOD_NS * (1 + drift_ppm * 1e-6)),
-            now - lag_ns,
-        )
-        for k in indices
+        m.SyncRecord(camera, k, k + 1, e + 300_000 + lag_ns, int(k * PERIOD_NS * (1 + drift_ppm * 1e-6)), e)
+        for k, e in zip(indices, edge, strict=True)
     )
     return m.SyncRecords("h", "s", recs)
 
 
 def _check(**batches) -> dict:
-    check = SyncCheck(list(batches), CheckSettings(30, 30.0), clock=lambda: 10**12)
+    check = SyncCheck(list(batches), CheckSettings(30, 30.0))
     for batch in batches.values():
         check.add(batch)
     return {v.camera: v for v in check.verdicts()}
@@ -54,13 +47,13 @@ def test_late_duplicate_drift_and_interval_faults_are_named() -> None:
     late = _check(cam_1=_batch("cam_1", range(30), lag_ns=900_000_000))["cam_1"]
     assert (
         late.failures[0]
-        == "cam_1: frame of trigger index 0 arrived 900 ms after its pulse (limit 500 ms), and 29 more"
+        == "cam_1: frame of trigger index 0 reached its host 900 ms after its pulse (limit 500 ms), and 29 more"
     )
     drift = _check(cam_2=_batch("cam_2", range(30), drift_ppm=250))["cam_2"]
     assert drift.failures == (
         "cam_2: clock drifts +250.0 ppm against the pulses over trigger indices 0-29 (limit 100 ppm)",
     )
-    check = SyncCheck(["cam_3"], CheckSettings(30, 30.0), clock=lambda: 10**12)
+    check = SyncCheck(["cam_3"], CheckSettings(30, 30.0))
     check.add(_batch("cam_3", range(30)))
     check.add(_batch("cam_3", [5]))
     assert check.verdicts()[0].failures == (

@@ -11,8 +11,8 @@ second. No pixels: it is the control and sync plane of a host, for ``oms sync-ch
 
 Faults (:class:`Fault`) act on one camera at one trigger index, as on a real rig:
 ``drop`` (exposed, lost in transport: the frame id advances), ``miss`` (the camera
-missed the pulse: the frame id does not advance), ``late`` (delivered after the index is
-final), ``drift`` (its clock runs ``index`` ppm fast), ``preflight`` (its camera check
+missed the pulse: the frame id does not advance), ``late`` (reaches its host after the index
+is final), ``drift`` (its clock runs ``index`` ppm fast), ``preflight`` (its camera check
 fails). The host that owns the trigger runs a ``SimulatedTriggerBus`` published on the
 wire. ``python -m acquisition.local_server.sim_local_server --help`` runs one in a
 process of its own.
@@ -21,6 +21,7 @@ process of its own.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import enum
 import logging
@@ -403,8 +404,8 @@ class SimLocalServer:
             timer.start()
 
     def _deliver_late(self, record: m.SyncRecord) -> None:
-        with self._lock:
-            self._records.append(record)
+        with self._lock:  # the frame reaches its host now
+            self._records.append(dataclasses.replace(record, host_time_ns=time.monotonic_ns()))
 
     def _stop(self, msg: m.Stop, peer: object) -> m.Message:
         with self._lock:
