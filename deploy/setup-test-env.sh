@@ -25,8 +25,24 @@ fi
 python=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$python" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
-# train: torch (CPU wheel) and onnx for the pose-model training and export tests
-.venv/bin/python -m pip install -q -e ".[dev,harvesters,aravis,train]"
+# train: torch (CPU wheel) and onnx for the pose-model training and export tests; lsl: the pose stream's LSL outlet
+.venv/bin/python -m pip install -q -e ".[dev,harvesters,aravis,train,lsl]"
+
+# The pose stream's Node.js client (clients/node) and its test: Node.js with npm. Not in
+# test-apt.txt: a NodeSource nodejs already bundles npm and conflicts with Debian's npm.
+if ! command -v npm >/dev/null 2>&1; then
+  if [ "$(id -u)" -eq 0 ]; then
+    echo "setup: installing Debian packages: nodejs npm"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nodejs npm >/dev/null
+  else
+    echo "setup: not root; no npm (the Node.js client test will skip)" >&2
+  fi
+fi
+if command -v npm >/dev/null 2>&1; then
+  # zeromq 6 ships its prebuilt addon inside the npm package: no download at install time
+  (cd clients/node && npm ci --no-audit --no-fund --loglevel=error)
+fi
 
 if [ "$(id -u)" -eq 0 ]; then
   for f in deploy/sysctl/*.conf; do
