@@ -44,6 +44,9 @@ COMMAND_MODULES = (
     "global_server.cli.pose_server_cmd",
     "global_server.cli.pose_cmd",
     "global_server.cli.dataset_cmd",
+    "global_server.cli.global_server_cmd",
+    "global_server.cli.sync_check_cmd",
+    "global_server.cli.status_cmd",
 )
 
 EXIT_USER_ERROR = EXIT_OPERATOR_ERROR  # the name older callers import
