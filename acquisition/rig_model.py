@@ -61,6 +61,7 @@ class RigCamera:
     address: str | None = None  # aravis: the device's IP address, where discovery should not decide
     source: SimSource | None = None  # sim: what it shows (None for other backends)
     scene_seed: int | None = None  # sim: the scene's seed; one seed, one animal in every view
+    scene_frames: int | None = None  # sim, render: scene frames rendered ahead at start, then looped
 
 
 @dataclass(frozen=True)

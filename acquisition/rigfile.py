@@ -109,8 +109,9 @@ BACKEND_ONLY_KEYS = {
     "address": CameraBackendKind.ARAVIS,
     "source": CameraBackendKind.SIM,
     "scene_seed": CameraBackendKind.SIM,
+    "scene_frames": CameraBackendKind.SIM,
 }
-SIM_DEFAULTS = {"source": SimSource.PATTERN, "scene_seed": 0}
+SIM_DEFAULTS = {"source": SimSource.PATTERN, "scene_seed": 0, "scene_frames": 30}
 CAMERA_SCHEMA: dict[str, Field] = {
     "name": Field(str),
     "serial": Field(str),
@@ -121,6 +122,7 @@ CAMERA_SCHEMA: dict[str, Field] = {
     "address": Field(str, None, check=_check_ip),
     "source": Field(SimSource, None),
     "scene_seed": Field(int, None, ge=0),
+    "scene_frames": Field(int, None, ge=1, le=100_000),
 }
 PER_CAMERA_KEYS = ("name", "serial")  # unique to each camera: no default
 DEFAULTS_SCHEMA = {k: v for k, v in CAMERA_SCHEMA.items() if k not in PER_CAMERA_KEYS}

@@ -736,6 +736,8 @@ class SessionController:
         with self._changed:
             if emitted is None and session.timeline is not None:
                 emitted = session.timeline.emitted_by(time.monotonic_ns())
+                if session.request.pulses is not None:  # an estimate; an exact burst emits no more
+                    emitted = min(emitted, session.request.pulses)
             if session.health is not None and emitted is not None:
                 session.health.end_pulses(emitted)
                 # drain: until every camera has the last index (or a gap explains it), or the timeout

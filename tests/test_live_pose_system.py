@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 import zmq
 
+from acquisition.livetap import host_tap_prefix
 from inference.stream import PoseSubscriber
 from tests.live_pose_helpers import small_rig, write_model, write_rig
 
@@ -85,7 +86,7 @@ def test_poses_flow_survive_a_killed_worker_and_a_malformed_message(tmp_path):
     epoch = str(time.time_ns())  # one trigger line: both hosts publish index k together
 
     def tap(host: str) -> Proc:
-        return Proc("-m", "inference.workers.sim_tap", "--calibration", str(calibration), "--prefix", host,
+        return Proc("-m", "inference.workers.sim_tap", "--calibration", str(calibration), "--prefix", host_tap_prefix(host),
                     "--cameras", ",".join(hosts[host]), "--directory", str(tmp_path),
                     "--rate-hz", str(RATE_HZ), "--frames", "6", "--seed", "2", "--epoch-wall-ns", epoch)  # fmt: skip
 

@@ -36,8 +36,11 @@ from dataclasses import dataclass
 import psutil
 
 from acquisition.cameras.protocol import CameraBackend, CameraError
+from acquisition.livetap import host_tap_prefix
 from acquisition.local_server import host_preflight as pf
+from acquisition.local_server.host_manifest import host_manifest, utc_now
 from acquisition.local_server.host_recorder import HostRecorder
+from acquisition.manifest import TriggerRecord
 from acquisition.rig_model import CameraBackendKind, RigFile, TriggerDevice
 from acquisition.rigfile import load_rig_file
 from acquisition.storage import VolumeFull
@@ -100,10 +103,6 @@ def sim_backend_for(rig: RigFile, host: str, pulses) -> CameraBackend:
     from acquisition.cameras.sim_device import SimDeviceModel
 
     cameras = rig.cameras_on(host)
-    rendered = [c.name for c in cameras if c.source is not None and c.source.value != "pattern"]
-    if rendered:
-        raise ValueError(f"{rig.path}: sim camera {rendered[0]!r}: source {cameras[0].source.value!r} is not yet "
-                         "available in the local server; use source = \"pattern\"")
     numbers = []
     for camera in cameras:
         match = re.fullmatch(r"SIM-(\d{4})", camera.serial)
@@ -111,14 +110,58 @@ def sim_backend_for(rig: RigFile, host: str, pulses) -> CameraBackend:
             raise ValueError(f"{rig.path}: sim camera {camera.name!r} has serial {camera.serial!r}; expected 'SIM-NNNN'")
         numbers.append(int(match.group(1)))
     s = cameras[0].settings
-    return SimBackend(max(numbers), bus=pulses, model=SimDeviceModel(sensor_width=s.width, sensor_height=s.height))
+    source = rendered_source_for(rig, host, numbers)
+    return SimBackend(max(numbers), bus=pulses, source=source,
+                      model=SimDeviceModel(sensor_width=s.width, sensor_height=s.height))
+
+
+def rendered_source_for(rig: RigFile, host: str, numbers: list[int]):
+    """The host's views of the seeded scene, rendered ahead (None where the cameras show the pattern).
+
+    Every process that renders one ``scene_seed`` and ``scene_frames`` shows the same animal
+    from its own cameras' viewpoints (the rig's calibration), and the same seed gives the
+    ground truth (``acquisition.studio.simulate_scene``)."""
+    cameras = rig.cameras_on(host)
+    kinds = {c.source.value for c in cameras if c.source is not None}
+    if kinds != {"render"}:
+        if len(kinds) > 1:
+            raise ValueError(f"{rig.path}: host {host!r} mixes sim sources {sorted(kinds)}; one per host")
+        return None
+    scenes = {(c.scene_seed, c.scene_frames) for c in cameras}
+    if len(scenes) != 1:
+        raise ValueError(f"{rig.path}: host {host!r} renders different scenes (scene_seed, scene_frames) "
+                         f"{sorted(scenes)}; one scene per studio")
+    if rig.calibration is None:
+        raise ValueError(f"{rig.path}: sim cameras with source = \"render\" need the rig's calibration "
+                         "(their viewpoints): set 'calibration'")
+    from acquisition.studio import PrerenderedFrameSource, simulate_scene
+    from inference.geometry import Rig
+    from inference.geometry.calibration_file import load_calibration
+
+    calibration = Rig(load_calibration(rig.calibration))
+    missing = [c.name for c in cameras if c.name not in calibration.names]
+    if missing:
+        raise ValueError(f"{rig.path}: sim camera(s) {', '.join(missing)} not in the calibration {rig.calibration}")
+    for c in cameras:
+        size = calibration[c.name].size
+        if (c.settings.width, c.settings.height) != tuple(size):
+            raise ValueError(f"{rig.path}: sim camera {c.name!r} is {c.settings.width}x{c.settings.height} but "
+                             f"its calibration is {size[0]}x{size[1]}: rendered frames need the calibrated size")
+    seed, n_frames = scenes.pop()
+    started = time.monotonic()
+    source = PrerenderedFrameSource(simulate_scene(n_frames, seed=seed), calibration,
+                                    {n - 1: c.name for n, c in zip(numbers, cameras, strict=True)},
+                                    cameras[0].settings.pixel_format)
+    log.info("%s: rendered %d frames of scene %d for %d cameras in %.1f s", host, n_frames, seed,
+             len(cameras), time.monotonic() - started)
+    return source
 
 
 class LocalServer:
     def __init__(self, rig_path: str | os.PathLike[str], host: str, *, keys_dir: str | os.PathLike[str] | None = None,
                  ttl_wire: str | None = None, backend: CameraBackend | None = None,
                  ring_overrides: dict | None = None, heartbeat_interval_s: float = 0.5,
-                 telemetry_interval_s: float = TELEMETRY_INTERVAL_S) -> None:
+                 telemetry_interval_s: float = TELEMETRY_INTERVAL_S, tap_dir: str = "/dev/shm") -> None:
         self.rig_path = pathlib.Path(rig_path)
         self.rig = load_rig_file(self.rig_path)
         names = [h.name for h in self.rig.hosts]
@@ -131,10 +174,13 @@ class LocalServer:
         self.volume = self.rig.volume_of(host)
         self.volume.mkdir(parents=True, exist_ok=True)
         self._ring_overrides = ring_overrides or {}
+        self.tap_dir = tap_dir  # where the live tap's shared memory goes (the pose worker's --tap-dir)
         self._lock = threading.RLock()  # commands vs telemetry
         self.state = DaemonState.IDLE
         self.session: str | None = None
         self.recorder: HostRecorder | None = None
+        self._metadata: dict = {}
+        self._started_utc: str | None = None
         self._done = threading.Event()
         self._registered = False
         self._telemetry_s = telemetry_interval_s
@@ -219,7 +265,8 @@ class LocalServer:
                                   jpeg_quality=rig.storage.jpeg_quality), **self._ring_overrides)
         pulses = self._wire_receiver
         return HostRecorder(rig, self.host, self.backend, folder, pulses=pulses, ring=ring,
-                            live_tap_prefix=f"oms-{self.host}", manifest={"rig": str(self.rig_path)})
+                            live_tap_prefix=host_tap_prefix(self.host), live_tap_directory=self.tap_dir,
+                            manifest={"rig": str(self.rig_path)})
 
     # --- command handlers (the client's handler thread, in arrival order) -------------
     def _require(self, *states: str) -> None:
@@ -245,6 +292,7 @@ class LocalServer:
                 raise CommandFailed(ErrorCode.FAILED, f"configure: {exc}") from exc
             write_json_atomically(self._marker, {"session": message.session, "folder": str(folder)})
             self.recorder, self.session, self.state = recorder, message.session, DaemonState.CONFIGURED
+            self._metadata, self._started_utc = dict(message.metadata), None
             return Ack(self.state, f"{len(recorder.grabbers)} cameras configured; session folder {folder}")
 
     def _preflight(self, message: Preflight, peer) -> PreflightReport:
@@ -282,6 +330,7 @@ class LocalServer:
             self._require(DaemonState.ARMED, DaemonState.RECORDING)
             self._check_session(message.session)
             self.state = DaemonState.RECORDING
+            self._started_utc = self._started_utc or utc_now()
             return Ack(self.state)
 
     def _stop(self, message: Stop, peer) -> Ack:
@@ -296,12 +345,29 @@ class LocalServer:
                 drained = True
             self._flush_sync_records()
             status = self.recorder.status()
+            self._write_manifest(message.session, status, pulses)
             self.recorder.close()
             self.recorder = None
             self._marker.unlink(missing_ok=True)
             self.state = DaemonState.STOPPED
             frames = sum(s.committed for s in status)
             return Ack(self.state, f"{frames} frames committed" + ("" if drained else "; the writers did not drain in 30 s"))
+
+    def _write_manifest(self, session: str, status, pulses: int | None) -> None:
+        """``session-manifest.json`` in the session folder (what the global server's report merges)."""
+        newest = max((s.last_trigger_index for s in status if s.last_trigger_index is not None), default=-1)
+        trigger = None
+        if self.owns_trigger and self.generator is not None:
+            t = self.generator.status()
+            trigger = TriggerRecord(self.rig.trigger.device.value, t.rate_hz or self.rig.trigger.config.rate_hz,
+                                    t.pulses_emitted if t.counts_pulses else None, t.counts_pulses)
+        folder = self._folder(session)
+        try:
+            host_manifest(self.rig, self.host, session, folder, frames_filed={s.camera: s.frames for s in status},
+                          expected=pulses if pulses is not None else newest + 1, started_utc=self._started_utc,
+                          metadata=self._metadata, trigger=trigger).write(folder)
+        except OSError as exc:  # the recording stands without it; the report names the host
+            log.error("%s: session manifest not written: %s", folder, exc)
 
     def _status(self, message: Status, peer) -> HostStatus:
         return HostStatus(self.host, self.state, self.session, self._camera_telemetry(1.0), self._alarms[-32:])

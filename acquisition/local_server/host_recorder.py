@@ -96,6 +96,7 @@ class HostRecorder:
         pulses: EventSource[Pulse] | None = None,
         ring: RingConfig | None = None,
         live_tap_prefix: str | None = None,
+        live_tap_directory: str = "/dev/shm",
         buffers_per_camera: int = 24,
         write_threads: int | None = None,
         queue_alarm_fraction: float = 0.75,
@@ -160,7 +161,8 @@ class HostRecorder:
                     size = 1
                     for n in shape:
                         size *= n
-                    tap = LiveTapWriter(live_tap_prefix, rig_camera.name, slot_bytes=size)
+                    tap = LiveTapWriter(live_tap_prefix, rig_camera.name, slot_bytes=size,
+                                        directory=live_tap_directory)
                     self._taps.append(tap)
                 camera = self._open_camera(rig_camera)
                 floor = self._resume_floor(rig_camera.name)

@@ -5,7 +5,7 @@
 landmarks and visibility per view.
 """
 
-from acquisition.studio.frame_source import RenderedFrameSource
+from acquisition.studio.frame_source import PrerenderedFrameSource, RenderedFrameSource
 from acquisition.studio.ground_truth import landmark_visibility, scene_ground_truth
 from acquisition.studio.poses import ACTION_NAMES, Action
 from acquisition.studio.render import Appearance, StudioRenderer
@@ -15,6 +15,7 @@ __all__ = [
     "ACTION_NAMES",
     "Action",
     "Appearance",
+    "PrerenderedFrameSource",
     "RenderedFrameSource",
     "Scene",
     "StudioRenderer",

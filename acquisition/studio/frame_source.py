@@ -72,3 +72,50 @@ class RenderedFrameSource:
         )
         image.flags.writeable = False
         return image
+
+
+class PrerenderedFrameSource:
+    """Every frame of ``scene`` for some cameras, rendered once at construction.
+
+    ``views`` maps the source's camera index (what a sim camera asks for: its serial's
+    number less one) to the calibration camera of ``rig`` that sees it. Rendering costs
+    ~0.1-1 s a view on a laptop core, far more than a frame period, so a simulated host
+    renders its own cameras' views ahead and the real-time loop only hands out arrays.
+    Exposure ``k`` shows scene frame ``k % scene.n_frames``, as ``RenderedFrameSource``.
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        rig: Rig,
+        views: dict[int, str],
+        pixel_format: PixelFormat | str = PixelFormat.MONO8,
+    ) -> None:
+        if not views:
+            raise ValueError("prerendered frame source needs at least one view, got none")
+        unknown = sorted(set(views.values()) - set(rig.names))
+        if unknown:
+            raise ValueError(
+                f"prerendered frame source views name cameras not in the calibration: {unknown}"
+            )
+        renderer = RenderedFrameSource(scene, rig, pixel_format)
+        self.pixel_format = renderer.pixel_format
+        self.width, self.height = renderer.width, renderer.height
+        self.n_frames = scene.n_frames
+        names = list(rig.names)
+        self._frames: dict[int, list[np.ndarray]] = {}
+        for source_index, name in views.items():
+            position = names.index(name)
+            self._frames[source_index] = [renderer.frame(position, k) for k in range(scene.n_frames)]
+
+    def frame(self, camera_index: int, exposure_index: int) -> np.ndarray:
+        frames = self._frames.get(camera_index)
+        if frames is None:
+            raise ValueError(
+                f"prerendered frame source has no view {camera_index!r}; it rendered {sorted(self._frames)}"
+            )
+        if isinstance(exposure_index, bool) or not isinstance(exposure_index, int | np.integer) or exposure_index < 0:
+            raise ValueError(
+                f"prerendered frame source exposure_index must be an integer >= 0, got {exposure_index!r}"
+            )
+        return frames[int(exposure_index) % self.n_frames]

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 from acquisition.rig_model import RigFile, SimSource, TriggerDevice
 from acquisition.rigfile import load_rig_file
+from acquisition.studio.render import scaled_rig
 from inference.geometry.studio_rig import studio_rig
 
 RIG_NAME = "RIG.toml"
@@ -77,6 +78,9 @@ def sim_rig_toml(
     trigger: TriggerDevice,
     scene_seed: int,
     ports: list[int],
+    rate_hz: float = 30.0,
+    image_size: tuple[int, int] | None = None,
+    scene_frames: int | None = None,
 ) -> str:
     """The text of the rig file (``ports``: control, telemetry, pose stream and maybe the wire)."""
     wire_ipc = f"ipc://{out / WIRE_NAME}"
@@ -100,8 +104,12 @@ def sim_rig_toml(
         'backend = "sim"',
         f"source = {_quoted(source.value)}",
         f"scene_seed = {scene_seed}",
-        "",
     ]
+    if scene_frames is not None:
+        lines.append(f"scene_frames = {scene_frames}")
+    if image_size is not None:
+        lines += [f"width = {image_size[0]}", f"height = {image_size[1]}"]
+    lines.append("")
     for name in names:
         lines += ["[[host]]", f"name = {_quoted(name)}", 'address = "127.0.0.1"', f"volume = {_quoted(str(volume / name))}", ""]
     for name, block in zip(names, camera_blocks(cameras, hosts), strict=True):
@@ -110,7 +118,7 @@ def sim_rig_toml(
     lines += ["[trigger]", f"device = {_quoted(trigger.value)}", f"host = {_quoted(names[0])}"]
     if trigger is not TriggerDevice.SIM:
         lines.append(f"port = {_quoted(str(out / TRIGGER_LINK_NAME))}")
-    lines += [f"wire = {_quoted(wire)}", "rate_hz = 30.0", ""]
+    lines += [f"wire = {_quoted(wire)}", f"rate_hz = {float(rate_hz)!r}", ""]
     lines += ["[storage]", f"volume = {_quoted(str(volume))}", 'encoding = "raw"', ""]
     lines += [
         "[endpoints]",
@@ -131,14 +139,23 @@ def write_sim_rig(
     trigger: TriggerDevice = TriggerDevice.SIM,
     scene_seed: int = 0,
     force: bool = False,
+    rate_hz: float = 30.0,
+    downscale: int = 1,
+    scene_frames: int | None = None,
 ) -> SimRigFiles:
-    """Write ``out/RIG.toml`` and ``out/calibration.toml``, and read the rig back."""
+    """Write ``out/RIG.toml`` and ``out/calibration.toml``, and read the rig back.
+
+    ``downscale`` shrinks the studio's 1280 x 1024 cameras that many times (the calibration
+    and the cameras' ``width``/``height`` together); ``scene_frames`` is how many frames of
+    the scene a rendering host renders ahead."""
     if not isinstance(cameras, int) or cameras < 2:
         raise ValueError(f"cameras must be an integer >= 2, got {cameras!r}")
     if not isinstance(hosts, int) or not 1 <= hosts <= cameras:
         raise ValueError(f"hosts must be an integer from 1 to the number of cameras ({cameras}), got {hosts!r}")
     if scene_seed < 0:
         raise ValueError(f"scene_seed must be >= 0, got {scene_seed!r}")
+    if isinstance(downscale, bool) or not isinstance(downscale, int) or downscale < 1:
+        raise ValueError(f"downscale must be an integer >= 1, got {downscale!r}")
     out = pathlib.Path(out).absolute()
     rig_path, calibration_path = out / RIG_NAME, out / CALIBRATION_NAME
     existing = [str(p) for p in (rig_path, calibration_path) if p.exists()]
@@ -148,10 +165,13 @@ def write_sim_rig(
     out.mkdir(parents=True, exist_ok=True)
     for name in host_names(hosts):
         (out / "volume" / name).mkdir(parents=True, exist_ok=True)
+    calibration = scaled_rig(studio_rig(cameras), downscale)
     text = sim_rig_toml(
-        out, cameras, hosts, source=source, trigger=trigger, scene_seed=scene_seed, ports=free_tcp_ports(4)
+        out, cameras, hosts, source=source, trigger=trigger, scene_seed=scene_seed, ports=free_tcp_ports(4),
+        rate_hz=rate_hz, image_size=None if downscale == 1 else tuple(calibration[0].size),
+        scene_frames=scene_frames,
     )
-    studio_rig(cameras).save(calibration_path)
+    calibration.save(calibration_path)
     rig_path.write_text(text)
     rig = load_rig_file(rig_path)
     link = None if trigger is TriggerDevice.SIM else out / TRIGGER_LINK_NAME

@@ -31,6 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="ring buffer per camera, MiB, preallocated at configure (default 65536: 64 GiB)")
     parser.add_argument("--index-entries", type=_positive, default=1 << 19, metavar="N",
                         help="index entries per camera: trigger indices the ring can address (default 524288: 4.85 h at 30 Hz)")
+    parser.add_argument("--tap-dir", default="/dev/shm", metavar="DIR",
+                        help="folder of the live tap's shared memory (the pose worker's --tap-dir)")
     parser.set_defaults(func=run)
 
 
@@ -52,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         server = LocalServer(args.rig, args.host, keys_dir=args.keys, ttl_wire=args.ttl_wire,
                              ring_overrides={"ring_bytes": args.ring_mb << 20,
-                                             "index_entries": args.index_entries})
+                                             "index_entries": args.index_entries},
+                             tap_dir=args.tap_dir)
     except (KeyFileError, ValueError, FileNotFoundError) as exc:
         raise CommandError(str(exc)) from exc
     for sig in (signal.SIGTERM, signal.SIGINT):

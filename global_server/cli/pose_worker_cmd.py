@@ -46,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="where to read the last pose for tracking (default: the rig's pose_stream endpoint)",
     )
     add("--no-tracking", action="store_true", help="crop from the foreground masks only")
-    add("--tap-prefix", metavar="P", help="live tap name prefix (default: the host name)")
+    add("--tap-prefix", metavar="P", help="live tap name prefix (default: the local server's, oms-HOST)")
     add("--tap-dir", default="/dev/shm", metavar="DIR", help="live tap folder")
     add(
         "--assemble-ms",

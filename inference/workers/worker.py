@@ -29,7 +29,7 @@ import numpy as np
 import zmq
 
 from acquisition.cameras.protocol import PixelFormat
-from acquisition.livetap import LiveTapReader, TapFrame
+from acquisition.livetap import LiveTapReader, TapFrame, host_tap_prefix
 from inference.geometry.camera import Camera
 from inference.live.detections_wire import (
     Detections,
@@ -61,7 +61,7 @@ class WorkerConfig:
     model_path: Path
     detections_endpoint: str  # the pose server's PULL socket (connected here)
     pose_stream_endpoint: str | None = None  # for the last pose (tracking); None: masks only
-    tap_prefix: str | None = None  # default: the host name
+    tap_prefix: str | None = None  # default: the host's local server's (host_tap_prefix)
     tap_directory: str = "/dev/shm"
     threads: int = 1
     providers: tuple[str, ...] = ("CPUExecutionProvider",)
@@ -195,7 +195,7 @@ class PoseWorker:
                 self._last_progress = now
             if self._reader is not None:
                 return True
-        prefix = self.config.tap_prefix or self.config.host
+        prefix = self.config.tap_prefix or host_tap_prefix(self.config.host)
         try:
             self._reader = LiveTapReader(prefix, self.names, directory=self.config.tap_directory)
         except (FileNotFoundError, ValueError) as exc:
