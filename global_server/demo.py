@@ -61,7 +61,7 @@ class DemoError(RuntimeError):
 @dataclass(frozen=True)
 class DemoConfig:
     out: pathlib.Path
-    cameras: int = 4
+    cameras: int = 8
     rate_hz: float = 5.0
     duration_s: float = 10.0
     downscale: int = 2  # of the studio's 1280 x 1024 cameras: 640 x 512
@@ -107,6 +107,7 @@ class _Studio:
         self._threads: list[threading.Thread] = []
         self.wire = None
         self.control: ControlClient | None = None
+        self._last_frames = (0, 0)
 
     # --- the studio ----------------------------------------------------------------------
     def write_rig(self) -> None:
@@ -264,9 +265,9 @@ class _Studio:
                 for camera in host.cameras:
                     frames += camera.frames
                     gaps += camera.gaps
-            self._last_frames = (frames, gaps)
-        else:
-            frames, gaps = getattr(self, "_last_frames", (0, 0))
+        # a stopped host reports no cameras: keep the session's last figures on the line
+        frames, gaps = max((frames, gaps), self._last_frames)
+        self._last_frames = (frames, gaps)
         pulses = len(self.scorer.edges_ns)
         scores = self.scorer.scores
         newest = scores[max(scores)] if scores else None
@@ -340,9 +341,10 @@ class _Studio:
         complete = [k for k, s in scores.items() if np.isfinite(s.errors_m).all()] or list(scores)
         k = min(complete, key=lambda i: abs(i - middle))
         positions = scores[k].positions
-        error = np.nanmedian(scores[k].errors_m) * 1000
+        errors = scores[k].errors_m[np.isfinite(scores[k].errors_m)]
+        here = f"; median 3D error here {np.median(errors) * 1000:.0f} mm" if errors.size else ""
         caption = (f"oms demo: {self.config.cameras} cameras, {self.config.rate_hz:g} Hz; green: published pose "
-                   f"reprojected, red: ground truth; median 3D error here {error:.0f} mm")
+                   f"reprojected, red: ground truth{here}")
         return write_pose_picture(path, self.scene, self.calibration, k, positions, caption=caption)
 
 

@@ -36,7 +36,7 @@ def test_oms_demo_reports_what_it_measured_and_leaves_nothing_running(tmp_path: 
     out, err = demo.communicate(timeout=110)
     assert demo.returncode == 0, err
     report = json.loads((tmp_path / "r.json").read_text())
-    assert KEYS <= set(report)
+    assert set(report) >= KEYS
     assert report["trigger_indices"] == 10  # 2 s at 5 Hz, counted on the TTL wire
     assert report["frames_expected"] == 40  # 4 cameras x 10 pulses, from the hosts' manifests
     assert 0 < report["frames_received"] <= 40

@@ -175,7 +175,7 @@ def test_calibration_name_mismatch(tmp_path: pathlib.Path) -> None:
     ("parts", "message"),
     [
         ({"cam_4": "exposure = 100.0\n"}, "camera[3] 'cam_4': unknown key 'exposure' (did you mean 'exposure_us'?)"),
-        ({"cam_1": "colour = 1\n"}, "camera[0] 'cam_1': unknown key 'colour' (expected one of name, serial, host, backend, width, height, offset_x, offset_y, pixel_format, exposure_us, gain_db, frame_rate_hz, trigger_mode, trigger_source, trigger_activation, n_buffers, packet_size, inter_packet_delay, cti, address, source, scene_seed)"),
+        ({"cam_1": "colour = 1\n"}, "camera[0] 'cam_1': unknown key 'colour' (expected one of name, serial, host, backend, width, height, offset_x, offset_y, pixel_format, exposure_us, gain_db, frame_rate_hz, trigger_mode, trigger_source, trigger_activation, n_buffers, packet_size, inter_packet_delay, cti, address, source, scene_seed, scene_frames)"),
         ({"cam_2": 'width = "1280"\n'}, "camera[1] 'cam_2': key 'width' must be an integer, got the string '1280'"),
         ({"cam_2": "width = 1280.0\n"}, "camera[1] 'cam_2': key 'width' must be an integer, got the number 1280.0"),
         ({"cam_2": "gain_db = true\n"}, "camera[1] 'cam_2': key 'gain_db' must be a number, got the boolean true"),

@@ -24,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     add = parser.add_argument
-    add("--cameras", type=int, default=4, metavar="N", help="simulated cameras (2..62), split over two hosts")
+    add("--cameras", type=int, default=8, metavar="N", help="simulated cameras (2..62), split over two hosts")
     add("--rate", type=float, default=5.0, metavar="HZ", help="trigger rate")
     add("--duration", type=float, default=10.0, metavar="S", help="session length (pulses = S x HZ)")
     add("--out", type=pathlib.Path, default=pathlib.Path("oms-demo"), metavar="DIR",
