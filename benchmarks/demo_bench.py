@@ -20,7 +20,7 @@ import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from global_server.demo import DemoConfig, run_demo  # noqa: E402
+from global_server.demo import DemoConfig, run_demo
 
 SETTINGS = {
     "default": {},

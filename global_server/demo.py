@@ -322,9 +322,11 @@ class _Studio:
             "latency_ms": {**score["latency_ms"], "breakdown": latency_breakdown(self.timings, self.scorer)},
             "real_time_factor": rtf,
             "sync": {
-                "spread_median_ms": sync.get("spread_median_ms"),
+                "spread_p50_ms": sync.get("spread_p50_ms"),
                 "spread_max_ms": sync.get("spread_max_ms"),
-                "alarms": sync.get("alarms"),
+                "late_frames": sum(c.get("late", 0) for c in sync.get("cameras", {}).values()),
+                "missing_frames": sum(c.get("missing", 0) for c in sync.get("cameras", {}).values()),
+                "alarms": {k: v for k, v in (sync.get("alarms") or {}).items() if v},
                 "problems": session.get("problems"),
             },
             "startup_s": round(startup_s, 1),
