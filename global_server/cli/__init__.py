@@ -39,6 +39,7 @@ COMMAND_MODULES = (
     "global_server.cli.export_cmd",
     "global_server.cli.keys_cmd",
     "global_server.cli.model_cmd",
+    "global_server.cli.infer_cmd",
 )
 
 EXIT_USER_ERROR = EXIT_OPERATOR_ERROR  # the name older callers import

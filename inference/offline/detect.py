@@ -1,0 +1,132 @@
+"""The per-trigger-index detection step: crops of every view -> one model batch -> peaks
+in full-frame distorted pixels.
+
+Where the animal is known (:class:`AnimalEstimate`: its 3D centre and size, from the
+previous pose), each view's crop is a square centred on the centre's projection whose
+side is ``crop_scale * focal * extent_m / depth`` (the paper's crop: inversely
+proportional to the animal's distance, so the animal fills the model's input about as
+in training); a camera the animal is behind, or whose crop would lie mostly outside the
+image, gets no crop. Where it is not known (the first index of a chunk, tracking lost),
+:func:`whole_frame_box` gives the coarse pass: the whole frame as one square crop.
+
+Written for ``oms infer``; the live pose worker's crop planning is the same rule
+(``inference/workers/crop_plan.py`` on the workers branch): the two are to be one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from acquisition.cameras.protocol import PixelFormat
+from inference.geometry.camera import Camera
+from inference.geometry.skeleton import MACAQUE
+from inference.model import CropBox, PoseModel, crop_frame
+
+MIN_DEPTH_M = 0.1
+MIN_SIDE_PX = 16
+MIN_EXTENT_M, MAX_EXTENT_M = 0.25, 1.5  # a few stray landmarks must not blow a crop up
+MIN_LANDMARKS_TO_TRACK = 4
+
+
+@dataclass(frozen=True)
+class AnimalEstimate:
+    """Where the animal is for cropping: ``centre`` (3,) metres, ``extent_m`` its size."""
+
+    centre: np.ndarray
+    extent_m: float
+
+
+@dataclass(frozen=True)
+class ViewFrame:
+    """One view's frame of a trigger index: its calibrated camera, pixels and format."""
+
+    camera: Camera
+    pixels: np.ndarray
+    pixel_format: PixelFormat
+    trigger_index: int
+
+
+class Detector(Protocol):
+    """What ``oms infer`` calls per trigger index."""
+
+    def detect(
+        self, views: Sequence[ViewFrame | None], estimate: AnimalEstimate | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(points2d (V, J, 2) full-frame distorted pixels, NaN = none; confidence (V, J))
+        of ``views`` (None: the camera has no frame at this index)."""
+        ...
+
+
+def estimate_from_pose(points3d: np.ndarray) -> AnimalEstimate | None:
+    """The estimate of a pose's (J, 3) landmarks; None with fewer than 4 finite ones."""
+    points3d = np.asarray(points3d, dtype=np.float64).reshape(-1, 3)
+    finite = points3d[np.all(np.isfinite(points3d), axis=-1)]
+    if len(finite) < MIN_LANDMARKS_TO_TRACK:
+        return None
+    lo, hi = finite.min(axis=0), finite.max(axis=0)
+    return AnimalEstimate((lo + hi) / 2.0, float(np.clip(np.max(hi - lo), MIN_EXTENT_M, MAX_EXTENT_M)))
+
+
+def crop_window(camera: Camera, estimate: AnimalEstimate, crop_scale: float) -> CropBox | None:
+    """The crop of ``camera`` for the animal, or None where the camera cannot see it."""
+    depth = float(camera.world_to_camera(estimate.centre[None])[0][2])
+    if not depth > MIN_DEPTH_M:
+        return None
+    u, v = camera.project(estimate.centre[None])[0]
+    if not (np.isfinite(u) and np.isfinite(v)):
+        return None
+    side = max(MIN_SIDE_PX, round(crop_scale * camera.focal * estimate.extent_m / depth))
+    width, height = camera.size
+    margin = side / 4.0  # at least a quarter of the crop's width and height must be on the image
+    if not (-side / 2.0 + margin <= u <= width - 1 + side / 2.0 - margin):
+        return None
+    if not (-side / 2.0 + margin <= v <= height - 1 + side / 2.0 - margin):
+        return None
+    return CropBox(int(np.floor(u + 0.5 - side / 2.0)), int(np.floor(v + 0.5 - side / 2.0)), int(side))
+
+
+def whole_frame_box(width: int, height: int) -> CropBox:
+    """The square around the whole frame (centred; the margins are black)."""
+    side = max(width, height)
+    return CropBox((width - side) // 2, (height - side) // 2, side)
+
+
+class ModelDetector:
+    """:class:`Detector` of an ONNX pose model: every crop of an index in one batch."""
+
+    def __init__(self, model: PoseModel) -> None:
+        self.model = model
+        self.views_run = 0
+
+    def detect(
+        self, views: Sequence[ViewFrame | None], estimate: AnimalEstimate | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        n_landmarks = MACAQUE.n_landmarks
+        points = np.full((len(views), n_landmarks, 2), np.nan)
+        confidence = np.zeros((len(views), n_landmarks))
+        size = self.model.input_size
+        crops, boxes, used = [], [], []
+        for v, view in enumerate(views):
+            if view is None:
+                continue
+            if estimate is None:
+                height, width = view.pixels.shape[:2]
+                box = whole_frame_box(width, height)
+            else:
+                box = crop_window(view.camera, estimate, self.model.contract.crop_scale)
+            if box is None:
+                continue
+            crops.append(crop_frame(view.pixels, view.pixel_format, box, size))
+            boxes.append(box)
+            used.append(v)
+        if crops:
+            crop_points, crop_confidence = self.model.predict_crops(np.stack(crops))
+            for v, box, p, c in zip(used, boxes, crop_points, crop_confidence, strict=True):
+                points[v] = box.to_frame(p, size)
+                confidence[v] = c
+            self.views_run += len(crops)
+        return points, confidence

@@ -1,0 +1,155 @@
+"""One ``oms infer`` run: a shard's chunks of a session -> detections -> poses.
+
+Per trigger index: the frames of every view; the detector's crops around the animal's
+previous pose (or, at a chunk's first index and whenever tracking is lost, a coarse pass
+over whole frames whose triangulated pose places the crops); RANSAC triangulation with
+the MACAQUE left/right resolution. With ``refine``, each chunk is then refined as one
+sequence (limb lengths and temporal smoothness, ``refine_sequence``). Chunks are read one
+index ahead on an I/O thread, and each finished chunk goes to the checkpoint.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from types import SimpleNamespace
+
+import numpy as np
+
+from inference.geometry import MACAQUE, triangulate
+from inference.geometry.triangulation import DEFAULT_MIN_INLIERS, DEFAULT_THRESHOLD_MRAD, MODES
+from inference.offline.checkpoint import Checkpoint
+from inference.offline.detect import Detector, estimate_from_pose
+from inference.offline.poses import PoseTable, concatenate
+from inference.offline.session_frames import SessionFrames
+from inference.offline.shards import (
+    DEFAULT_CHUNK_SIZE,
+    WHOLE,
+    Shard,
+    check_chunk_size,
+    chunks_of,
+    shard_chunks,
+)
+
+
+@dataclass(frozen=True)
+class InferSettings:
+    chunk_size: int = DEFAULT_CHUNK_SIZE
+    refine: bool = False
+    mode: str = "robust"
+    threshold_mrad: float = DEFAULT_THRESHOLD_MRAD
+    min_inliers: int = DEFAULT_MIN_INLIERS
+
+    def __post_init__(self) -> None:
+        check_chunk_size(self.chunk_size)
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+
+
+@dataclass(frozen=True)
+class InferPlan:
+    """What a shard covers: the session's whole range and this shard's chunks."""
+
+    first: int | None
+    last: int | None
+    shard: Shard
+    chunks: tuple[tuple[int, int], ...]
+
+    @property
+    def n_indices(self) -> int:
+        return sum(stop - start for start, stop in self.chunks)
+
+    def info(self) -> dict:
+        return {"session_first_index": self.first, "session_last_index": self.last, "shard": str(self.shard),
+                "shard_first_index": self.chunks[0][0] if self.chunks else None,
+                "shard_last_index": self.chunks[-1][1] - 1 if self.chunks else None}  # fmt: skip
+
+
+def plan(frames: SessionFrames, shard: Shard = WHOLE, chunk_size: int = DEFAULT_CHUNK_SIZE) -> InferPlan:
+    bounds = frames.trigger_range()
+    if bounds is None:
+        return InferPlan(None, None, shard, ())
+    chunks = shard_chunks(chunks_of(*bounds, chunk_size), shard)
+    return InferPlan(bounds[0], bounds[1], shard, tuple(chunks))
+
+
+def run_identity(frames: SessionFrames, plan_: InferPlan, settings: InferSettings, sources: dict) -> dict:
+    """What makes two runs' outputs the same: recorded in every output and checkpoint."""
+    return {"session_id": frames.session_id, "cameras": frames.camera_names, "n_animals": 1,
+            **sources, **asdict(settings), **plan_.info()}  # fmt: skip
+
+
+def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int, settings: InferSettings,
+                info: dict) -> PoseTable:  # fmt: skip
+    """Poses of trigger indices ``start..stop-1``, tracking started afresh at ``start``."""
+    rig, n_views, n_landmarks = frames.rig, len(frames.rig), MACAQUE.n_landmarks
+    n = stop - start
+    points2d = np.full((n, n_views, n_landmarks, 2), np.nan)
+    confidence2d = np.zeros((n, n_views, n_landmarks))
+    points3d = np.full((n, n_landmarks, 3), np.nan)
+    inliers = np.zeros((n, n_views, n_landmarks), bool)
+    swapped = np.zeros((n, n_views, n_landmarks), bool)
+    n_inliers = np.zeros((n, n_landmarks), np.int16)
+    error = np.full((n, n_landmarks), np.nan)
+    score = np.full((n, n_landmarks), np.nan)
+
+    def fit(points, conf):
+        return triangulate(points, rig, conf, skeleton=MACAQUE, mode=settings.mode,
+                           threshold_mrad=settings.threshold_mrad, min_inliers=settings.min_inliers)  # fmt: skip
+
+    estimate = None
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="oms-infer-read") as pool:
+        ahead = pool.submit(frames.views, start)
+        for i, k in enumerate(range(start, stop)):
+            views = ahead.result()
+            if k + 1 < stop:
+                ahead = pool.submit(frames.views, k + 1)
+            if not any(v is not None for v in views):
+                estimate = None
+                continue
+            if estimate is None:  # the coarse pass places the crops
+                points, conf = detector.detect(views, None)
+                estimate = estimate_from_pose(fit(points, conf).points3d)
+            if estimate is not None:
+                points, conf = detector.detect(views, estimate)
+            result = fit(points, conf)
+            points2d[i], confidence2d[i] = points, conf
+            points3d[i], inliers[i], swapped[i] = result.points3d, result.inliers, result.swapped
+            n_inliers[i] = np.where(result.valid, result.n_inliers, 0)
+            error[i] = result.reprojection_error_inliers
+            fitted_conf = result.relabel(conf)
+            with np.errstate(invalid="ignore"):
+                score[i] = np.where(result.valid, np.min(np.where(result.inliers, fitted_conf, np.inf), axis=0), np.nan)
+            estimate = estimate_from_pose(result.points3d)
+    if settings.refine and np.isfinite(points3d).any():
+        from inference.geometry import refine_sequence
+
+        initial = SimpleNamespace(points3d=points3d, inliers=inliers, swapped=swapped, camera_names=tuple(rig.names))
+        refined = refine_sequence(points2d, rig, initial, confidence2d, skeleton=MACAQUE)
+        points3d = refined.points3d
+        n_inliers = np.where(np.isfinite(points3d).all(axis=-1), refined.n_views, 0).astype(np.int16)
+        error = np.where(n_inliers > 0, refined.reprojection_error, np.nan)
+        score = np.where(n_inliers > 0, score, np.nan)
+    return PoseTable(
+        np.arange(start, stop, dtype=np.int64), points3d[:, None], n_inliers[:, None], score[:, None],
+        error[:, None], MACAQUE.landmarks, tuple(rig.names), info,
+    )  # fmt: skip
+
+
+def run(frames: SessionFrames, detector: Detector, plan_: InferPlan, settings: InferSettings,
+        checkpoint: Checkpoint, on_indices: Callable[[int], None] = lambda n: None) -> PoseTable:  # fmt: skip
+    """Every chunk of the plan (those in the checkpoint are read back, not recomputed)."""
+    info = checkpoint.identity
+    checkpoint.open()
+    tables = []
+    for start, stop in plan_.chunks:
+        table = checkpoint.load(start)
+        if table is None:
+            table = infer_chunk(frames, detector, start, stop, settings, info)
+            checkpoint.save(start, table)
+        tables.append(table)
+        on_indices(stop - start)
+    if not tables:
+        return PoseTable.empty(1, MACAQUE.landmarks, frames.camera_names, info)
+    return concatenate(tables, info)
