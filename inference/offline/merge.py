@@ -20,7 +20,8 @@ def merge_shards(paths: Sequence[pathlib.Path]) -> PoseTable:
     if not paths:
         raise MergeError("merge needs the shard files of one run, got none")
     tables = [load_npz(p) for p in paths]
-    shards = {}
+    shards: dict[int, pathlib.Path] = {}
+    count = None
     reference = {k: v for k, v in tables[0].info.items() if k not in SHARD_KEYS}
     for path, table in zip(paths, tables, strict=True):
         if "shard" not in table.info:
@@ -30,6 +31,8 @@ def merge_shards(paths: Sequence[pathlib.Path]) -> PoseTable:
         differ = sorted(k for k in set(rest) | set(reference) if rest.get(k) != reference.get(k))
         if differ:
             raise MergeError(f"{path}: of another run than {paths[0]} (differs in {', '.join(differ)})")
+        if count is not None and shard.count != count:
+            raise MergeError(f"{path}: shard {shard} is not one of {count} like {paths[0]}")
         if shard.index in shards:
             raise MergeError(f"{path}: shard {shard} is also {shards[shard.index]}")
         shards[shard.index] = path
