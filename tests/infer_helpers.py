@@ -67,18 +67,28 @@ def tiny_model(path: pathlib.Path, *, size: int = 32, output_name: str = "heatma
     weights = np.random.default_rng(seed).normal(0, 1, (N_MAPS, 3, 1, 1)).astype(np.float32)
     graph = helper.make_graph(
         [
-            helper.make_node("AveragePool", ["image"], ["pooled"], kernel_shape=[8, 8], strides=[8, 8]),
+            helper.make_node(
+                "AveragePool", ["image"], ["pooled"], kernel_shape=[8, 8], strides=[8, 8]
+            ),
             helper.make_node("Conv", ["pooled", "w"], ["logits"]),
             helper.make_node("Sigmoid", ["logits"], [output_name]),
         ],
         "tiny_pose",
         [helper.make_tensor_value_info("image", TensorProto.FLOAT, ["N", 3, size, size])],
-        [helper.make_tensor_value_info(output_name, TensorProto.FLOAT, ["N", N_MAPS, size // 8, size // 8])],
+        [
+            helper.make_tensor_value_info(
+                output_name, TensorProto.FLOAT, ["N", N_MAPS, size // 8, size // 8]
+            )
+        ],
         [numpy_helper.from_array(weights, "w")],
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
-    props = contract_metadata(mean=(0.5, 0.5, 0.5), std=(0.25, 0.25, 0.25)) if metadata is None else metadata
+    props = (
+        contract_metadata(mean=(0.5, 0.5, 0.5), std=(0.25, 0.25, 0.25))
+        if metadata is None
+        else metadata
+    )
     helper.set_model_props(model, props)
     onnx.save(model, str(path))
     return path

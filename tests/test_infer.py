@@ -22,7 +22,14 @@ from inference.offline import (
     run,
     run_identity,
 )
-from tests.infer_helpers import GAP, N_CAMERAS, N_FRAMES, GroundTruthDetector, record_session, tiny_model
+from tests.infer_helpers import (
+    GAP,
+    N_CAMERAS,
+    N_FRAMES,
+    GroundTruthDetector,
+    record_session,
+    tiny_model,
+)
 
 CHUNK = 4  # 12 trigger indices: 3 chunks
 
@@ -72,7 +79,9 @@ def test_infer_writes_poses_with_an_animal_axis_and_the_anipose_csv(recorded, tm
     for r, row in enumerate(rows[1:]):
         values = dict(zip(header, row, strict=True))
         assert int(values["fnum"]) == r
-        assert [float(values[f"M_{i}{j}"]) for i in range(3) for j in range(3)] == list(np.eye(3).ravel())
+        assert [float(values[f"M_{i}{j}"]) for i in range(3) for j in range(3)] == list(
+            np.eye(3).ravel()
+        )
         assert [float(values[f"center_{i}"]) for i in range(3)] == [0.0, 0.0, 0.0]
         for j, name in enumerate(poses.landmarks):
             if fitted[r, 0, j]:
@@ -129,18 +138,39 @@ def test_a_killed_run_resumes_from_its_finished_chunks(recorded, tmp_path) -> No
 
         first = GroundTruthDetector(session.scene)
         with pytest.raises(Killed):
-            run(frames, first, the_plan, settings, Checkpoint(checkpoint_folder(out), identity), kill_after_first_chunk)
+            run(
+                frames,
+                first,
+                the_plan,
+                settings,
+                Checkpoint(checkpoint_folder(out), identity),
+                kill_after_first_chunk,
+            )
         assert len(list(checkpoint_folder(out).glob("chunk-*.npz"))) == 1
         resumed_detector = GroundTruthDetector(session.scene)
-        resumed = run(frames, resumed_detector, the_plan, settings, Checkpoint(checkpoint_folder(out), identity))
+        resumed = run(
+            frames,
+            resumed_detector,
+            the_plan,
+            settings,
+            Checkpoint(checkpoint_folder(out), identity),
+        )
         clean_detector = GroundTruthDetector(session.scene)
-        clean = run(frames, clean_detector, the_plan, settings, Checkpoint(tmp_path / "clean.partial", identity))
+        clean = run(
+            frames,
+            clean_detector,
+            the_plan,
+            settings,
+            Checkpoint(tmp_path / "clean.partial", identity),
+        )
     assert_same_poses(resumed, clean)
     assert 0 < resumed_detector.calls < clean_detector.calls  # the finished chunk was not redone
     # Another run onto the same checkpoint is refused, naming what differs.
     with SessionFrames(session.folder, Rig.load(session.calibration)) as frames:
         other = run_identity(frames, the_plan, settings, {"model_sha256": "another"})
-    with pytest.raises(ValueError, match=r"is the checkpoint of another run \(it differs in model_sha256\)"):
+    with pytest.raises(
+        ValueError, match=r"is the checkpoint of another run \(it differs in model_sha256\)"
+    ):
         Checkpoint(checkpoint_folder(out), other).open()
 
 
@@ -152,7 +182,9 @@ def test_the_pipeline_recovers_the_true_pose_from_true_detections(recorded) -> N
         views = frames.views(GAP[1])
         assert views[frames.camera_names.index(GAP[0])] is None  # the missed pulse is no view
         the_plan = plan(frames, parse_shard("1/1"), CHUNK)
-        checkpoint = Checkpoint(pathlib.Path(session.folder.parent / "truth.partial"), {"model_sha256": "truth"})
+        checkpoint = Checkpoint(
+            pathlib.Path(session.folder.parent / "truth.partial"), {"model_sha256": "truth"}
+        )
         poses = run(frames, GroundTruthDetector(session.scene), the_plan, settings, checkpoint)
     truth = session.scene.points3d
     seen = poses.n_views >= 2
@@ -205,4 +237,7 @@ def test_a_session_without_a_recorded_calibration_needs_one(recorded, tmp_path, 
     session, model = recorded
     args = ["infer", str(session.folder), "--model", str(model), "-o", str(tmp_path / "p.npz")]
     assert cli.main(args) == 2
-    assert "no calibration recorded in session-manifest.json; pass --calibration CAL.toml" in capsys.readouterr().err
+    assert (
+        "no calibration recorded in session-manifest.json; pass --calibration CAL.toml"
+        in capsys.readouterr().err
+    )

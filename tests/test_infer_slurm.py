@@ -22,20 +22,28 @@ ROOT = SCRIPT.parents[2]
 def test_the_array_job_script_is_shellcheck_clean() -> None:
     shellcheck = shutil.which("shellcheck")
     assert shellcheck is not None, "shellcheck is missing: deploy/packages/test-apt.txt installs it"
-    result = subprocess.run([shellcheck, "--shell=bash", str(SCRIPT)], capture_output=True, text=True, check=False)
+    result = subprocess.run(
+        [shellcheck, "--shell=bash", str(SCRIPT)], capture_output=True, text=True, check=False
+    )
     assert result.returncode == 0, result.stdout + result.stderr
 
 
 def _fake_tools(bin_dir: pathlib.Path, calls: pathlib.Path) -> None:
     bin_dir.mkdir()
-    (bin_dir / "sbatch").write_text(f'#!/usr/bin/env bash\necho "$*" >> {calls}\necho $((4000 + $(wc -l < {calls})))\n')
-    (bin_dir / "oms").write_text(f'#!/usr/bin/env bash\nexec {sys.executable} -m global_server.cli "$@"\n')
+    (bin_dir / "sbatch").write_text(
+        f'#!/usr/bin/env bash\necho "$*" >> {calls}\necho $((4000 + $(wc -l < {calls})))\n'
+    )
+    (bin_dir / "oms").write_text(
+        f'#!/usr/bin/env bash\nexec {sys.executable} -m global_server.cli "$@"\n'
+    )
     for tool in ("sbatch", "oms"):
         (bin_dir / tool).chmod(0o755)
 
 
 @pytest.mark.system
-def test_the_array_job_submits_shards_then_a_dependent_merge_whose_output_equals_one_run(tmp_path) -> None:
+def test_the_array_job_submits_shards_then_a_dependent_merge_whose_output_equals_one_run(
+    tmp_path,
+) -> None:
     session = record_session(tmp_path)
     model = tiny_model(tmp_path / "tiny.onnx")
     calls = tmp_path / "sbatch-calls.txt"
@@ -73,6 +81,11 @@ def test_the_array_job_submits_shards_then_a_dependent_merge_whose_output_equals
 
 def test_the_array_job_names_a_missing_setting(tmp_path) -> None:
     env = {k: v for k, v in os.environ.items() if k not in ("SESSION", "MODEL", "OUT")}
-    result = subprocess.run(["bash", str(SCRIPT)], env=env, capture_output=True, text=True, check=False, timeout=30)
+    result = subprocess.run(
+        ["bash", str(SCRIPT)], env=env, capture_output=True, text=True, check=False, timeout=30
+    )
     assert result.returncode == 2
-    assert result.stderr.strip() == "oms-infer-array: set SESSION (see the comment at the top of this script)"
+    assert (
+        result.stderr.strip()
+        == "oms-infer-array: set SESSION (see the comment at the top of this script)"
+    )

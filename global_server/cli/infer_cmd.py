@@ -61,12 +61,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the poses file to write (never over an existing file)")  # fmt: skip
     parser.add_argument("--csv", type=pathlib.Path, metavar="POSES.csv",
                         help="also write anipose's pose-3d CSV (one per animal)")  # fmt: skip
-    parser.add_argument("--model", type=pathlib.Path, metavar="M.onnx", help="the pose model (ONNX contract)")
+    parser.add_argument(
+        "--model", type=pathlib.Path, metavar="M.onnx", help="the pose model (ONNX contract)"
+    )
     parser.add_argument("--calibration", type=pathlib.Path, metavar="CAL.toml",
                         help="calibration (default: the one the session's session-manifest.json names, "
                              "if its sha256 still matches)")  # fmt: skip
-    parser.add_argument("--shard", metavar="I/N", help="do only shard I of N (a trigger-index range)")
-    parser.add_argument("--refine", action="store_true", help="refine each chunk as a sequence (limbs, smoothness)")
+    parser.add_argument(
+        "--shard", metavar="I/N", help="do only shard I of N (a trigger-index range)"
+    )
+    parser.add_argument(
+        "--refine", action="store_true", help="refine each chunk as a sequence (limbs, smoothness)"
+    )
     parser.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, metavar="N",
                         help="trigger indices a chunk (the unit of resuming and sharding; tracking restarts per chunk)")  # fmt: skip
     parser.add_argument("--threads", type=int, default=1, help="ONNX Runtime intra-op threads")
@@ -78,7 +84,9 @@ def main(args: argparse.Namespace) -> int:
     if args.paths[0] == MERGE_WORD:
         return merge_main(args)
     if len(args.paths) != 1:
-        raise CommandError(f"infer takes one SESSION_DIR, got {len(args.paths)}: {' '.join(args.paths)}")
+        raise CommandError(
+            f"infer takes one SESSION_DIR, got {len(args.paths)}: {' '.join(args.paths)}"
+        )
     if args.model is None:
         raise CommandError("infer needs --model M.onnx")
     _check_outputs(args)
@@ -98,12 +106,17 @@ def main(args: argparse.Namespace) -> int:
     try:
         with SessionFrames(session, rig) as frames:
             the_plan = plan(frames, shard, settings.chunk_size)
-            sources = {"model_sha256": _sha256(args.model), "calibration_sha256": _sha256(calibration_path)}
+            sources = {
+                "model_sha256": _sha256(args.model),
+                "calibration_sha256": _sha256(calibration_path),
+            }
             identity = run_identity(frames, the_plan, settings, sources)
             checkpoint = Checkpoint(checkpoint_folder(args.output), identity)
             with progress_bar(the_plan.n_indices, f"infer {session.name} {shard}", unit="index",
                               quiet=args.quiet) as bar:  # fmt: skip
-                table = run(frames, ModelDetector(model), the_plan, settings, checkpoint, bar.update)
+                table = run(
+                    frames, ModelDetector(model), the_plan, settings, checkpoint, bar.update
+                )
     except InferInputError as exc:
         raise CommandError(str(exc)) from exc
     _write(table, args)
@@ -116,7 +129,9 @@ def merge_main(args: argparse.Namespace) -> int:
         if getattr(args, option) is not None:
             raise CommandError(f"infer merge takes no --{option} (it joins finished shard outputs)")
     if len(args.paths) < 2:
-        raise CommandError("infer merge needs the shard outputs: oms infer merge SHARD.npz... -o POSES.npz")
+        raise CommandError(
+            "infer merge needs the shard outputs: oms infer merge SHARD.npz... -o POSES.npz"
+        )
     _check_outputs(args)
     try:
         table = merge_shards([pathlib.Path(p) for p in args.paths[1:]])
@@ -155,10 +170,14 @@ def _recorded_calibration(session: pathlib.Path) -> pathlib.Path:
     except (OSError, ValueError):
         recorded = None
     if not recorded:
-        raise CommandError(f"{session}: no calibration recorded in {MANIFEST_FILE}; pass --calibration CAL.toml")
+        raise CommandError(
+            f"{session}: no calibration recorded in {MANIFEST_FILE}; pass --calibration CAL.toml"
+        )
     path = pathlib.Path(recorded["path"])
     if not path.is_file():
-        raise CommandError(f"{session}: the recorded calibration {path} does not exist; pass --calibration CAL.toml")
+        raise CommandError(
+            f"{session}: the recorded calibration {path} does not exist; pass --calibration CAL.toml"
+        )
     if _sha256(path) != recorded.get("sha256"):
         raise CommandError(
             f"{session}: the calibration {path} has changed since the session was recorded (sha256 differs); "

@@ -42,7 +42,9 @@ class Checkpoint:
                     f"{self.folder} exists but is not a checkpoint of oms infer (no readable {RUN_FILE}); remove it"
                 ) from None
             if held != self.identity:
-                differ = sorted(k for k in set(held) | set(self.identity) if held.get(k) != self.identity.get(k))
+                differ = sorted(
+                    k for k in set(held) | set(self.identity) if held.get(k) != self.identity.get(k)
+                )
                 raise InferInputError(
                     f"{self.folder} is the checkpoint of another run (it differs in {', '.join(differ)}); "
                     "remove it or choose another output"

@@ -68,7 +68,9 @@ def estimate_from_pose(points3d: np.ndarray) -> AnimalEstimate | None:
     if len(finite) < MIN_LANDMARKS_TO_TRACK:
         return None
     lo, hi = finite.min(axis=0), finite.max(axis=0)
-    return AnimalEstimate((lo + hi) / 2.0, float(np.clip(np.max(hi - lo), MIN_EXTENT_M, MAX_EXTENT_M)))
+    return AnimalEstimate(
+        (lo + hi) / 2.0, float(np.clip(np.max(hi - lo), MIN_EXTENT_M, MAX_EXTENT_M))
+    )
 
 
 def crop_window(camera: Camera, estimate: AnimalEstimate, crop_scale: float) -> CropBox | None:
@@ -86,7 +88,9 @@ def crop_window(camera: Camera, estimate: AnimalEstimate, crop_scale: float) -> 
         return None
     if not (-side / 2.0 + margin <= v <= height - 1 + side / 2.0 - margin):
         return None
-    return CropBox(int(np.floor(u + 0.5 - side / 2.0)), int(np.floor(v + 0.5 - side / 2.0)), int(side))
+    return CropBox(
+        int(np.floor(u + 0.5 - side / 2.0)), int(np.floor(v + 0.5 - side / 2.0)), int(side)
+    )
 
 
 def whole_frame_box(width: int, height: int) -> CropBox:

@@ -50,7 +50,9 @@ class PoseTable:
         return int(self.points3d.shape[1])
 
     @classmethod
-    def empty(cls, n_animals: int, landmarks: Sequence[str], camera_names: Sequence[str], info: dict) -> PoseTable:
+    def empty(
+        cls, n_animals: int, landmarks: Sequence[str], camera_names: Sequence[str], info: dict
+    ) -> PoseTable:
         j = len(landmarks)
         return cls(
             np.zeros(0, np.int64), np.zeros((0, n_animals, j, 3)), np.zeros((0, n_animals, j), np.int16),
@@ -69,7 +71,9 @@ def concatenate(tables: Sequence[PoseTable], info: dict) -> PoseTable:
     if len(np.unique(index)) != len(index):
         raise ValueError("pose tables overlap: a trigger index appears in more than one")
     joined = {key: np.concatenate([getattr(t, key) for t in tables])[order] for key in ARRAY_KEYS}
-    return PoseTable(**joined, landmarks=first.landmarks, camera_names=first.camera_names, info=dict(info))
+    return PoseTable(
+        **joined, landmarks=first.landmarks, camera_names=first.camera_names, info=dict(info)
+    )
 
 
 def save_npz(table: PoseTable, path: pathlib.Path) -> None:
@@ -87,7 +91,11 @@ def load_npz(path: pathlib.Path) -> PoseTable:
     path = pathlib.Path(path)
     try:
         with np.load(path, allow_pickle=False) as data:
-            missing = [k for k in (*ARRAY_KEYS, "info", "landmark_names", "camera_names") if k not in data.files]
+            missing = [
+                k
+                for k in (*ARRAY_KEYS, "info", "landmark_names", "camera_names")
+                if k not in data.files
+            ]
             if missing:
                 raise PosesFileError(f"{path}: not an oms poses file (no {', '.join(missing)})")
             info = json.loads(str(data["info"]))
@@ -114,7 +122,14 @@ def anipose_columns(landmarks: Sequence[str]) -> list[str]:
     """The columns of anipose's ``triangulate`` output, in its order."""
     columns = []
     for name in landmarks:
-        columns += [f"{name}_x", f"{name}_y", f"{name}_z", f"{name}_error", f"{name}_ncams", f"{name}_score"]
+        columns += [
+            f"{name}_x",
+            f"{name}_y",
+            f"{name}_z",
+            f"{name}_error",
+            f"{name}_ncams",
+            f"{name}_score",
+        ]
     columns += [f"M_{i}{j}" for i in range(3) for j in range(3)]
     columns += [f"center_{i}" for i in range(3)]
     return [*columns, "fnum"]
@@ -125,7 +140,9 @@ def csv_paths(path: pathlib.Path, n_animals: int) -> list[pathlib.Path]:
     path = pathlib.Path(path)
     if n_animals == 1:
         return [path]
-    return [path.with_name(f"{path.stem}.animal{a}{path.suffix or '.csv'}") for a in range(n_animals)]
+    return [
+        path.with_name(f"{path.stem}.animal{a}{path.suffix or '.csv'}") for a in range(n_animals)
+    ]
 
 
 def _cell(value: float) -> str:
@@ -154,8 +171,14 @@ def write_anipose_csv(table: PoseTable, path: pathlib.Path) -> list[pathlib.Path
                 for j in range(len(table.landmarks)):
                     if seen[row, j]:
                         x, y, z = table.points3d[row, a, j]
-                        cells += [_cell(x), _cell(y), _cell(z), _cell(table.reprojection_error[row, a, j]),
-                                  repr(float(table.n_views[row, a, j])), _cell(table.confidence[row, a, j])]
+                        cells += [
+                            _cell(x),
+                            _cell(y),
+                            _cell(z),
+                            _cell(table.reprojection_error[row, a, j]),
+                            repr(float(table.n_views[row, a, j])),
+                            _cell(table.confidence[row, a, j]),
+                        ]
                     else:
                         cells += [""] * 6
                 writer.writerow([*cells, *alignment, str(int(table.trigger_index[row]))])

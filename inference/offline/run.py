@@ -66,7 +66,9 @@ class InferPlan:
                 "shard_last_index": self.chunks[-1][1] - 1 if self.chunks else None}  # fmt: skip
 
 
-def plan(frames: SessionFrames, shard: Shard = WHOLE, chunk_size: int = DEFAULT_CHUNK_SIZE) -> InferPlan:
+def plan(
+    frames: SessionFrames, shard: Shard = WHOLE, chunk_size: int = DEFAULT_CHUNK_SIZE
+) -> InferPlan:
     bounds = frames.trigger_range()
     if bounds is None:
         return InferPlan(None, None, shard, ())
@@ -74,7 +76,9 @@ def plan(frames: SessionFrames, shard: Shard = WHOLE, chunk_size: int = DEFAULT_
     return InferPlan(bounds[0], bounds[1], shard, tuple(chunks))
 
 
-def run_identity(frames: SessionFrames, plan_: InferPlan, settings: InferSettings, sources: dict) -> dict:
+def run_identity(
+    frames: SessionFrames, plan_: InferPlan, settings: InferSettings, sources: dict
+) -> dict:
     """What makes two runs' outputs the same: recorded in every output and checkpoint."""
     return {"session_id": frames.session_id, "cameras": frames.camera_names, "n_animals": 1,
             **sources, **asdict(settings), **plan_.info()}  # fmt: skip
@@ -99,7 +103,9 @@ def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int
                            threshold_mrad=settings.threshold_mrad, min_inliers=settings.min_inliers)  # fmt: skip
 
     estimate = None
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="oms-infer-read") as pool:
+    with concurrent.futures.ThreadPoolExecutor(
+        max_workers=1, thread_name_prefix="oms-infer-read"
+    ) as pool:
         ahead = pool.submit(frames.views, start)
         for i, k in enumerate(range(start, stop)):
             views = ahead.result()
@@ -120,15 +126,23 @@ def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int
             error[i] = result.reprojection_error_inliers
             fitted_conf = result.relabel(conf)
             with np.errstate(invalid="ignore"):
-                score[i] = np.where(result.valid, np.min(np.where(result.inliers, fitted_conf, np.inf), axis=0), np.nan)
+                score[i] = np.where(
+                    result.valid,
+                    np.min(np.where(result.inliers, fitted_conf, np.inf), axis=0),
+                    np.nan,
+                )
             estimate = estimate_from_pose(result.points3d)
     if settings.refine and np.isfinite(points3d).any():
         from inference.geometry import refine_sequence
 
-        initial = SimpleNamespace(points3d=points3d, inliers=inliers, swapped=swapped, camera_names=tuple(rig.names))
+        initial = SimpleNamespace(
+            points3d=points3d, inliers=inliers, swapped=swapped, camera_names=tuple(rig.names)
+        )
         refined = refine_sequence(points2d, rig, initial, confidence2d, skeleton=MACAQUE)
         points3d = refined.points3d
-        n_inliers = np.where(np.isfinite(points3d).all(axis=-1), refined.n_views, 0).astype(np.int16)
+        n_inliers = np.where(np.isfinite(points3d).all(axis=-1), refined.n_views, 0).astype(
+            np.int16
+        )
         error = np.where(n_inliers > 0, refined.reprojection_error, np.nan)
         score = np.where(n_inliers > 0, score, np.nan)
     return PoseTable(

@@ -11,7 +11,9 @@ from acquisition.storage import RecordKind, SessionReader
 from inference.geometry.rig import Rig
 from inference.offline.detect import ViewFrame
 
-DETECTABLE_FORMATS = {f.value: f for f in (PixelFormat.MONO8, PixelFormat.BAYER_RG8, PixelFormat.RGB8)}
+DETECTABLE_FORMATS = {
+    f.value: f for f in (PixelFormat.MONO8, PixelFormat.BAYER_RG8, PixelFormat.RGB8)
+}
 
 
 class InferInputError(ValueError):
