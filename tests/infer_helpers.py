@@ -4,14 +4,11 @@ tiny ONNX pose models (one that keeps the contract, ones that break it)."""
 from __future__ import annotations
 
 import pathlib
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from acquisition.rig_model import Encoding, StorageMode
-from acquisition.storage import FrameMeta, GapKind, RingConfig, SessionWriter
-from acquisition.studio.frame_source import RenderedFrameSource
+from acquisition.studio.recorded_session import record_simulated_session
 from acquisition.studio.render import scaled_rig
 from acquisition.studio.scene import Scene, simulate_scene
 from inference.geometry import Rig, studio_rig
@@ -34,24 +31,7 @@ class RecordedSession:
 def record_session(root: pathlib.Path, *, seed: int = 3) -> RecordedSession:
     rig = scaled_rig(studio_rig(N_CAMERAS), DOWNSCALE)
     scene = simulate_scene(N_FRAMES, seed=seed)
-    source = RenderedFrameSource(scene, rig)
-    config = RingConfig(mode=StorageMode.RING, encoding=Encoding.LOSSLESS, ring_bytes=4 << 20, index_entries=256,
-                        block=256, sync_interval_s=60.0, direct_io=False)  # fmt: skip
-    folder = root / "session"
-    writer = SessionWriter.create(folder, rig.names, config)
-    try:
-        for k in range(N_FRAMES):
-            for c, camera in enumerate(rig):
-                if (camera.name, k) == GAP:
-                    writer.write_gap(camera.name, k, GapKind.MISSED_PULSE, time.time_ns())
-                    continue
-                pixels = np.ascontiguousarray(source.frame(c, k))
-                height, width = pixels.shape
-                meta = FrameMeta(camera.name, k, k + 1, k * 33_333_333, time.time_ns(), width, height,
-                                 "Mono8", width, "complete")  # fmt: skip
-                writer.write_frame(meta, pixels)
-    finally:
-        writer.close()
+    folder = record_simulated_session(root / "session", scene, rig, gaps={GAP})
     calibration = root / "calibration.toml"
     rig.save(calibration)
     return RecordedSession(folder, calibration, rig, scene)

@@ -114,12 +114,16 @@ def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int
             if not any(v is not None for v in views):
                 estimate = None
                 continue
-            if estimate is None:  # the coarse pass places the crops
+            if estimate is None:  # the coarse pass over whole frames places the crops
                 points, conf = detector.detect(views, None)
-                estimate = estimate_from_pose(fit(points, conf).points3d)
-            if estimate is not None:
+                result = fit(points, conf)
+                estimate = estimate_from_pose(result.points3d)
+                if estimate is not None:
+                    points, conf = detector.detect(views, estimate)
+                    result = fit(points, conf)
+            else:
                 points, conf = detector.detect(views, estimate)
-            result = fit(points, conf)
+                result = fit(points, conf)
             points2d[i], confidence2d[i] = points, conf
             points3d[i], inliers[i], swapped[i] = result.points3d, result.inliers, result.swapped
             n_inliers[i] = np.where(result.valid, result.n_inliers, 0)

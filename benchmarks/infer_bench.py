@@ -1,0 +1,112 @@
+"""``oms infer`` throughput vs a bare ONNX Runtime loop on the same model.
+
+A session of the simulated studio (fixed seed) is recorded to a temporary folder
+(``--cameras`` cameras of the paper's rig, frames downscaled by ``--downscale``, lossless
+encoding), then timed twice on the same model with the same thread count:
+
+* ``oms infer`` as the operator runs it (``global_server.cli.main``: model load, reading
+  and decoding every frame, crops, the coarse pass at each chunk's start, triangulation,
+  the checkpoint, the NPZ and the anipose CSV);
+* the baseline: a bare loop of ``InferenceSession.run`` over the same number of crops,
+  one batch of ``--cameras`` crops per trigger index, already preprocessed in memory.
+
+Frames/s = camera frames (trigger indices x cameras) per second of wall time; the ratio
+is ``oms infer`` over the bare loop. The model is the shipped demo model when it is
+there, else the demo architecture exported with random weights (the same cost).
+
+    .venv/bin/python benchmarks/infer_bench.py [--cameras 8] [--frames 32] [--downscale 2] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import tempfile
+import time
+
+import numpy as np
+
+from acquisition.studio.recorded_session import record_simulated_session
+from acquisition.studio.render import scaled_rig
+from acquisition.studio.scene import simulate_scene
+from global_server import cli
+from inference.geometry import studio_rig
+from inference.model import DEMO_MODEL_PATH, PoseModel
+from inference.offline import load_npz
+
+SEED = 2020
+
+
+def demo_model(folder: pathlib.Path) -> pathlib.Path:
+    if DEMO_MODEL_PATH.is_file():
+        return DEMO_MODEL_PATH
+    import torch
+
+    from inference.model.export import export_onnx
+    from inference.model.networks import PoseMachine, demo_config
+
+    torch.manual_seed(SEED)
+    path = folder / "demo-architecture-random.onnx"
+    export_onnx(PoseMachine(demo_config()), path, crop_scale=1.3)
+    return path
+
+
+def bare_loop(model_path: pathlib.Path, n_batches: int, batch: int, threads: int) -> float:
+    """Seconds for ``n_batches`` runs of ``batch`` preprocessed crops."""
+    model = PoseModel.load(model_path, threads=threads)
+    s = model.input_size
+    rng = np.random.default_rng(SEED)
+    inputs = [
+        model.preprocess(rng.integers(0, 256, (batch, s, s, 3), dtype=np.uint8)) for _ in range(4)
+    ]
+    model.session.run(
+        None, {"image": inputs[0]}
+    )  # warm-up, as infer's first batch is part of its time
+    t0 = time.perf_counter()
+    for i in range(n_batches):
+        model.session.run(None, {"image": inputs[i % 4]})
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cameras", type=int, default=8)
+    parser.add_argument("--frames", type=int, default=32)
+    parser.add_argument("--downscale", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--chunk-size", type=int, default=256)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="oms-infer-bench-") as tmp:
+        root = pathlib.Path(tmp)
+        rig = scaled_rig(studio_rig(args.cameras), args.downscale)
+        t0 = time.perf_counter()
+        session = record_simulated_session(
+            root / "session", simulate_scene(args.frames, seed=SEED), rig
+        )
+        print(f"recorded {args.frames} trigger indices x {args.cameras} cameras "
+              f"({rig[0].size[0]}x{rig[0].size[1]}) in {time.perf_counter() - t0:.1f} s")  # fmt: skip
+        rig.save(root / "calibration.toml")
+        model = demo_model(root)
+        print(f"model: {model.name}, {args.threads} thread(s)")
+        out = root / "poses.npz"
+        t0 = time.perf_counter()
+        status = cli.main(["infer", str(session), "--model", str(model), "--calibration", str(root / "calibration.toml"),
+                           "-o", str(out), "--csv", str(root / "poses.csv"), "--threads", str(args.threads),
+                           "--chunk-size", str(args.chunk_size), "--quiet"])  # fmt: skip
+        infer_s = time.perf_counter() - t0
+        if status != 0:
+            raise SystemExit(f"oms infer failed with status {status}")
+        poses = load_npz(out)
+        bare_s = bare_loop(model, args.frames, args.cameras, args.threads)
+    frames = args.frames * args.cameras
+    infer_fps, bare_fps = frames / infer_s, frames / bare_s
+    fitted = float(np.isfinite(poses.points3d).all(axis=-1).mean())
+    print(
+        f"oms infer:      {infer_fps:8.1f} frames/s ({infer_s:.2f} s; {fitted:.0%} of landmarks fitted)"
+    )
+    print(f"bare ORT loop:  {bare_fps:8.1f} frames/s ({bare_s:.2f} s)")
+    print(f"ratio oms infer / bare loop: {infer_fps / bare_fps:.2f}")
+
+
+if __name__ == "__main__":
+    main()
