@@ -11,7 +11,13 @@ encoding), then timed twice on the same model with the same thread count:
   one batch of ``--cameras`` crops per trigger index, already preprocessed in memory.
 
 Frames/s = camera frames (trigger indices x cameras) per second of wall time; the ratio
-is ``oms infer`` over the bare loop. The model is the shipped demo model when it is
+is ``oms infer`` over the bare loop. The batches ``oms infer`` ran are counted (the coarse
+pass over whole frames, at a chunk's start and wherever tracking is lost, is a second
+batch for that index), and a second bare loop runs exactly those batch sizes: its share
+of ``oms infer``'s time is the model's, the rest is everything else. The batches ``oms infer`` ran are counted (the coarse
+pass over whole frames at a chunk's start, and wherever tracking is lost, is a second
+batch for that index), and a second bare loop runs exactly those batch sizes: the ratio
+against it is the overhead of everything but the model. The model is the shipped demo model when it is
 there, else the demo architecture exported with random weights (the same cost).
 
     .venv/bin/python benchmarks/infer_bench.py [--cameras 8] [--frames 32] [--downscale 2] [--threads 1]
@@ -51,21 +57,28 @@ def demo_model(folder: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def bare_loop(model_path: pathlib.Path, n_batches: int, batch: int, threads: int) -> float:
-    """Seconds for ``n_batches`` runs of ``batch`` preprocessed crops."""
+def bare_loop(model_path: pathlib.Path, batches: list[int], threads: int) -> float:
+    """Seconds for one run per entry of ``batches`` (its batch size) of preprocessed crops."""
     model = PoseModel.load(model_path, threads=threads)
     s = model.input_size
     rng = np.random.default_rng(SEED)
-    inputs = [
-        model.preprocess(rng.integers(0, 256, (batch, s, s, 3), dtype=np.uint8)) for _ in range(4)
-    ]
-    model.session.run(
-        None, {"image": inputs[0]}
-    )  # warm-up, as infer's first batch is part of its time
+    crops = model.preprocess(rng.integers(0, 256, (max(batches), s, s, 3), dtype=np.uint8))
+    model.session.run(None, {"image": crops[: batches[0]]})  # warm-up
     t0 = time.perf_counter()
-    for i in range(n_batches):
-        model.session.run(None, {"image": inputs[i % 4]})
+    for n in batches:
+        model.session.run(None, {"image": crops[:n]})
     return time.perf_counter() - t0
+
+
+def count_batches(batches: list[int]) -> None:
+    """Record the batch size of every model run (instrumentation of this benchmark only)."""
+    original = PoseModel.heatmaps
+
+    def heatmaps(self, crops):
+        batches.append(len(crops))
+        return original(self, crops)
+
+    PoseModel.heatmaps = heatmaps
 
 
 def main() -> None:
@@ -89,6 +102,8 @@ def main() -> None:
         model = demo_model(root)
         print(f"model: {model.name}, {args.threads} thread(s)")
         out = root / "poses.npz"
+        batches: list[int] = []
+        count_batches(batches)
         t0 = time.perf_counter()
         status = cli.main(["infer", str(session), "--model", str(model), "--calibration", str(root / "calibration.toml"),
                            "-o", str(out), "--csv", str(root / "poses.csv"), "--threads", str(args.threads),
@@ -97,15 +112,19 @@ def main() -> None:
         if status != 0:
             raise SystemExit(f"oms infer failed with status {status}")
         poses = load_npz(out)
-        bare_s = bare_loop(model, args.frames, args.cameras, args.threads)
+        bare_s = bare_loop(model, [args.cameras] * args.frames, args.threads)
+        same_work_s = bare_loop(model, batches, args.threads)
     frames = args.frames * args.cameras
     infer_fps, bare_fps = frames / infer_s, frames / bare_s
     fitted = float(np.isfinite(poses.points3d).all(axis=-1).mean())
+    print(f"oms infer:      {infer_fps:8.1f} frames/s ({infer_s:.2f} s; {fitted:.0%} of landmarks fitted; "
+          f"{len(batches)} batches, {sum(batches)} crops)")  # fmt: skip
     print(
-        f"oms infer:      {infer_fps:8.1f} frames/s ({infer_s:.2f} s; {fitted:.0%} of landmarks fitted)"
+        f"bare ORT loop:  {bare_fps:8.1f} frames/s ({bare_s:.2f} s; {args.frames} batches of {args.cameras})"
     )
-    print(f"bare ORT loop:  {bare_fps:8.1f} frames/s ({bare_s:.2f} s)")
     print(f"ratio oms infer / bare loop: {infer_fps / bare_fps:.2f}")
+    print(f"bare ORT loop over oms infer's own batches: {same_work_s:.2f} s, "
+          f"{same_work_s / infer_s:.2f} of oms infer's time (the rest is reading, crops, triangulation, start-up)")  # fmt: skip
 
 
 if __name__ == "__main__":
