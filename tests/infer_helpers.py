@@ -28,9 +28,10 @@ class RecordedSession:
     scene: Scene
 
 
-def record_session(root: pathlib.Path, *, seed: int = 3) -> RecordedSession:
-    rig = scaled_rig(studio_rig(N_CAMERAS), DOWNSCALE)
-    scene = simulate_scene(N_FRAMES, seed=seed)
+def record_session(root: pathlib.Path, *, seed: int = 3, downscale: int = DOWNSCALE,
+                   n_frames: int = N_FRAMES) -> RecordedSession:  # fmt: skip
+    rig = scaled_rig(studio_rig(N_CAMERAS), downscale)
+    scene = simulate_scene(n_frames, seed=seed)
     folder = record_simulated_session(root / "session", scene, rig, gaps={GAP})
     calibration = root / "calibration.toml"
     rig.save(calibration)

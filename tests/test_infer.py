@@ -241,3 +241,21 @@ def test_a_session_without_a_recorded_calibration_needs_one(recorded, tmp_path, 
         "no calibration recorded in session-manifest.json; pass --calibration CAL.toml"
         in capsys.readouterr().err
     )
+
+
+def test_the_shipped_demo_model_finds_the_simulated_macaque(tmp_path) -> None:
+    """The whole command with the demo model on 640 x 512 views (what it was trained at):
+    locking on (foreground; the tiled coarse pass where the resting animal is in the
+    background), tracking, triangulation."""
+    from inference.model import DEMO_MODEL_PATH
+
+    session = record_session(tmp_path, downscale=2, n_frames=8)
+    out = tmp_path / "poses.npz"
+    args = ["infer", str(session.folder), "--model", str(DEMO_MODEL_PATH), "--calibration",
+            str(session.calibration), "-o", str(out), "--chunk-size", "4"]  # fmt: skip
+    assert cli.main(args) == 0
+    poses = load_npz(out)
+    error_m = np.linalg.norm(poses.points3d - session.scene.points3d, axis=-1)
+    assert np.isfinite(error_m).mean() > 0.9
+    assert np.nanmedian(error_m) < 0.06  # measured 0.045 m (the model card: 1-2 cm at full size)
+    assert np.all(np.nanmedian(error_m[:, 0], axis=1) < 0.15)  # every index, both chunks locked on

@@ -30,6 +30,10 @@ MIN_DEPTH_M = 0.1
 MIN_SIDE_PX = 16
 MIN_EXTENT_M, MAX_EXTENT_M = 0.25, 1.5  # a few stray landmarks must not blow a crop up
 MIN_LANDMARKS_TO_TRACK = 4
+SEARCH_EXTENT_M = 0.7  # a macaque's larger extent, for the coarse pass's tiles
+MAX_BATCH = (
+    256  # crops a model run, so that a 62-camera coarse pass does not take GPU memory at once
+)
 
 
 @dataclass(frozen=True)
@@ -99,6 +103,29 @@ def whole_frame_box(width: int, height: int) -> CropBox:
     return CropBox((width - side) // 2, (height - side) // 2, side)
 
 
+def search_tiles(camera: Camera, studio_centre: np.ndarray, crop_scale: float,
+                 extent_m: float = SEARCH_EXTENT_M) -> list[CropBox]:  # fmt: skip
+    """Half-overlapping square crops covering ``camera``'s image, each of the side an animal
+    of ``extent_m`` would need at the depth of ``studio_centre`` (the whole frame where that
+    depth is unknown or the tile would be larger than the frame)."""
+    width, height = camera.size
+    depth = float(camera.world_to_camera(np.asarray(studio_centre, dtype=np.float64)[None])[0][2])
+    if not depth > MIN_DEPTH_M:
+        return [whole_frame_box(width, height)]
+    side = max(MIN_SIDE_PX, round(crop_scale * camera.focal * extent_m / depth))
+    if side >= max(width, height):
+        return [whole_frame_box(width, height)]
+    step = max(1, side // 2)
+
+    def starts(length: int) -> list[int]:
+        if side >= length:
+            return [(length - side) // 2]
+        last = length - side
+        return sorted({*range(0, last, step), last})
+
+    return [CropBox(x0, y0, side) for y0 in starts(height) for x0 in starts(width)]
+
+
 class ModelDetector:
     """:class:`Detector` of an ONNX pose model: every crop of an index in one batch."""
 
@@ -112,25 +139,38 @@ class ModelDetector:
         n_landmarks = MACAQUE.n_landmarks
         points = np.full((len(views), n_landmarks, 2), np.nan)
         confidence = np.zeros((len(views), n_landmarks))
-        size = self.model.input_size
-        crops, boxes, used = [], [], []
+        size, crop_scale = self.model.input_size, self.model.contract.crop_scale
+        present = [v for v in views if v is not None]
+        if not present:
+            return points, confidence
+        studio_centre = np.mean([v.camera.center for v in present], axis=0)
+        crops, boxes, owners = [], [], []
         for v, view in enumerate(views):
             if view is None:
                 continue
             if estimate is None:
-                height, width = view.pixels.shape[:2]
-                box = whole_frame_box(width, height)
+                view_boxes = search_tiles(view.camera, studio_centre, crop_scale)
             else:
-                box = crop_window(view.camera, estimate, self.model.contract.crop_scale)
-            if box is None:
-                continue
-            crops.append(crop_frame(view.pixels, view.pixel_format, box, size))
-            boxes.append(box)
-            used.append(v)
-        if crops:
-            crop_points, crop_confidence = self.model.predict_crops(np.stack(crops))
-            for v, box, p, c in zip(used, boxes, crop_points, crop_confidence, strict=True):
+                box = crop_window(view.camera, estimate, crop_scale)
+                view_boxes = [] if box is None else [box]
+            for box in view_boxes:
+                crops.append(crop_frame(view.pixels, view.pixel_format, box, size))
+                boxes.append(box)
+                owners.append(v)
+        if not crops:
+            return points, confidence
+        crop_points, crop_confidence = [], []
+        for lo in range(0, len(crops), MAX_BATCH):
+            p, c = self.model.predict_crops(np.stack(crops[lo : lo + MAX_BATCH]))
+            crop_points.append(p)
+            crop_confidence.append(c)
+        all_points, all_confidence = np.concatenate(crop_points), np.concatenate(crop_confidence)
+        self.views_run += len(crops)
+        best = np.full(len(views), -1.0)
+        for box, v, p, c in zip(boxes, owners, all_points, all_confidence, strict=True):
+            score = float(np.mean(c))  # a tile's score: how sure the model is of its landmarks
+            if score > best[v]:
+                best[v] = score
                 points[v] = box.to_frame(p, size)
                 confidence[v] = c
-            self.views_run += len(crops)
         return points, confidence

@@ -1,9 +1,10 @@
 """One ``oms infer`` run: a shard's chunks of a session -> detections -> poses.
 
 Per trigger index: the frames of every view; the detector's crops around the animal's
-previous pose (or, at a chunk's first index and whenever tracking is lost, a coarse pass
-over whole frames whose triangulated pose places the crops); RANSAC triangulation with
-the MACAQUE left/right resolution. With ``refine``, each chunk is then refined as one
+previous pose, or, at a chunk's first index and whenever tracking is lost, around the
+point where the views' foreground (against the session's median background) meets, then
+once more around the pose that gives (a coarse pass over whole frames where no
+foreground is found); RANSAC triangulation with the MACAQUE left/right resolution. With ``refine``, each chunk is then refined as one
 sequence (limb lengths and temporal smoothness, ``refine_sequence``). Chunks are read one
 index ahead on an I/O thread, and each finished chunk goes to the checkpoint.
 """
@@ -21,6 +22,7 @@ from inference.geometry import MACAQUE, triangulate
 from inference.geometry.triangulation import DEFAULT_MIN_INLIERS, DEFAULT_THRESHOLD_MRAD, MODES
 from inference.offline.checkpoint import Checkpoint
 from inference.offline.detect import Detector, estimate_from_pose
+from inference.offline.locate import DEFAULT_SAMPLES, SessionBackground
 from inference.offline.poses import PoseTable, concatenate
 from inference.offline.session_frames import SessionFrames
 from inference.offline.shards import (
@@ -32,6 +34,8 @@ from inference.offline.shards import (
     shard_chunks,
 )
 
+LOCK_ON_PASSES = 2  # crops placed by the foreground (or a coarse pass), then by that pose
+
 
 @dataclass(frozen=True)
 class InferSettings:
@@ -40,9 +44,18 @@ class InferSettings:
     mode: str = "robust"
     threshold_mrad: float = DEFAULT_THRESHOLD_MRAD
     min_inliers: int = DEFAULT_MIN_INLIERS
+    background_samples: int = DEFAULT_SAMPLES  # 0: no foreground locating, coarse passes only
 
     def __post_init__(self) -> None:
         check_chunk_size(self.chunk_size)
+        if (
+            isinstance(self.background_samples, bool)
+            or not isinstance(self.background_samples, int)
+            or self.background_samples < 0
+        ):
+            raise ValueError(
+                f"background samples must be an integer >= 0, got {self.background_samples!r}"
+            )
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
 
@@ -85,7 +98,7 @@ def run_identity(
 
 
 def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int, settings: InferSettings,
-                info: dict) -> PoseTable:  # fmt: skip
+                info: dict, locator: SessionBackground | None = None) -> PoseTable:  # fmt: skip
     """Poses of trigger indices ``start..stop-1``, tracking started afresh at ``start``."""
     rig, n_views, n_landmarks = frames.rig, len(frames.rig), MACAQUE.n_landmarks
     n = stop - start
@@ -102,6 +115,26 @@ def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int
         return triangulate(points, rig, conf, skeleton=MACAQUE, mode=settings.mode,
                            threshold_mrad=settings.threshold_mrad, min_inliers=settings.min_inliers)  # fmt: skip
 
+    def pose_of(views, estimate):
+        """(points2d, confidence, result) of one index; ``estimate`` from the previous pose."""
+        passes = 1
+        if estimate is None:  # locking on: the foreground, else a coarse pass over whole frames
+            passes = LOCK_ON_PASSES
+            estimate = locator.locate(views) if locator is not None else None
+            if estimate is None:
+                points, conf = detector.detect(views, None)
+                result = fit(points, conf)
+                estimate = estimate_from_pose(result.points3d)
+                if estimate is None:
+                    return points, conf, result
+        for _ in range(passes):
+            points, conf = detector.detect(views, estimate)
+            result = fit(points, conf)
+            estimate = estimate_from_pose(result.points3d)
+            if estimate is None:
+                break
+        return points, conf, result
+
     estimate = None
     with concurrent.futures.ThreadPoolExecutor(
         max_workers=1, thread_name_prefix="oms-infer-read"
@@ -114,16 +147,7 @@ def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int
             if not any(v is not None for v in views):
                 estimate = None
                 continue
-            if estimate is None:  # the coarse pass over whole frames places the crops
-                points, conf = detector.detect(views, None)
-                result = fit(points, conf)
-                estimate = estimate_from_pose(result.points3d)
-                if estimate is not None:
-                    points, conf = detector.detect(views, estimate)
-                    result = fit(points, conf)
-            else:
-                points, conf = detector.detect(views, estimate)
-                result = fit(points, conf)
+            points, conf, result = pose_of(views, estimate)
             points2d[i], confidence2d[i] = points, conf
             points3d[i], inliers[i], swapped[i] = result.points3d, result.inliers, result.swapped
             n_inliers[i] = np.where(result.valid, result.n_inliers, 0)
@@ -161,10 +185,16 @@ def run(frames: SessionFrames, detector: Detector, plan_: InferPlan, settings: I
     info = checkpoint.identity
     checkpoint.open()
     tables = []
+    locator = None
     for start, stop in plan_.chunks:
         table = checkpoint.load(start)
         if table is None:
-            table = infer_chunk(frames, detector, start, stop, settings, info)
+            if locator is None and settings.background_samples > 0:
+                # Sampled over the session's whole range: the same for every shard.
+                locator = SessionBackground.of_session(
+                    frames, plan_.first, plan_.last, settings.background_samples
+                )
+            table = infer_chunk(frames, detector, start, stop, settings, info, locator)
             checkpoint.save(start, table)
         tables.append(table)
         on_indices(stop - start)
