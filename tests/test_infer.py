@@ -259,3 +259,22 @@ def test_the_shipped_demo_model_finds_the_simulated_macaque(tmp_path) -> None:
     assert np.isfinite(error_m).mean() > 0.9
     assert np.nanmedian(error_m) < 0.06  # measured 0.045 m (the model card: 1-2 cm at full size)
     assert np.all(np.nanmedian(error_m[:, 0], axis=1) < 0.15)  # every index, both chunks locked on
+
+
+def test_a_mono_crop_is_the_runtime_crop_of_the_model() -> None:
+    from acquisition.cameras.protocol import PixelFormat
+    from inference.geometry import studio_rig
+    from inference.model import CropBox, crop_frame
+    from inference.offline.detect import ViewFrame, crop_view
+
+    frame = np.random.default_rng(0).integers(0, 256, (512, 640), dtype=np.uint8)
+    view = ViewFrame(studio_rig(2)[0], frame, PixelFormat.MONO8, 0)
+    for box in (
+        CropBox(-30, -20, 200),
+        CropBox(100, 50, 64),
+        CropBox(500, 400, 300),
+        CropBox(10, 10, 128),
+    ):
+        np.testing.assert_array_equal(
+            crop_view(view, box, 128), crop_frame(frame, PixelFormat.MONO8, box, 128)
+        )

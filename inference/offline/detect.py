@@ -25,6 +25,7 @@ from acquisition.cameras.protocol import PixelFormat
 from inference.geometry.camera import Camera
 from inference.geometry.skeleton import MACAQUE
 from inference.model import CropBox, PoseModel, crop_frame
+from inference.model.crops import crop_image
 
 MIN_DEPTH_M = 0.1
 MIN_SIDE_PX = 16
@@ -126,6 +127,15 @@ def search_tiles(camera: Camera, studio_centre: np.ndarray, crop_scale: float,
     return [CropBox(x0, y0, side) for y0 in starts(height) for x0 in starts(width)]
 
 
+def crop_view(view: ViewFrame, box: CropBox, size: int) -> np.ndarray:
+    """(size, size, 3) uint8 RGB crop of a view, as ``crop_frame`` makes it; a Mono8 frame
+    is cropped first and replicated after (the same pixels, without a 3-channel copy of
+    the whole frame per crop)."""
+    if view.pixel_format is PixelFormat.MONO8:
+        return np.repeat(crop_image(view.pixels, box, size)[..., None], 3, axis=-1)
+    return crop_frame(view.pixels, view.pixel_format, box, size)
+
+
 class ModelDetector:
     """:class:`Detector` of an ONNX pose model: every crop of an index in one batch."""
 
@@ -154,7 +164,7 @@ class ModelDetector:
                 box = crop_window(view.camera, estimate, crop_scale)
                 view_boxes = [] if box is None else [box]
             for box in view_boxes:
-                crops.append(crop_frame(view.pixels, view.pixel_format, box, size))
+                crops.append(crop_view(view, box, size))
                 boxes.append(box)
                 owners.append(v)
         if not crops:

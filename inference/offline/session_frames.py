@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import concurrent.futures
+import os
 import pathlib
 
 import numpy as np
@@ -28,7 +30,15 @@ class SessionFrames:
     ignored otherwise).
     """
 
-    def __init__(self, folder: pathlib.Path, calibration: Rig) -> None:
+    def __init__(
+        self, folder: pathlib.Path, calibration: Rig, *, read_threads: int | None = None
+    ) -> None:
+        # Decoding dominates reading (zstd and the row sums release the GIL): one thread a
+        # few views, so that 62 views decode in the time the model takes for their crops.
+        threads = read_threads or max(1, min(8, (os.cpu_count() or 1)))
+        self._pool = concurrent.futures.ThreadPoolExecutor(
+            max_workers=threads, thread_name_prefix="oms-infer-decode"
+        )
         self.reader = SessionReader(pathlib.Path(folder))
         try:
             recorded = list(self.reader.cameras)
@@ -42,6 +52,7 @@ class SessionFrames:
             self.session_id = str(self.reader.manifest.session_id)
         except BaseException:
             self.reader.close()
+            self._pool.shutdown()
             raise
 
     @property
@@ -60,27 +71,27 @@ class SessionFrames:
 
     def views(self, trigger_index: int) -> list[ViewFrame | None]:
         """Every view's frame at ``trigger_index`` (None: a gap, not written, overwritten or corrupt)."""
-        views: list[ViewFrame | None] = []
-        for camera in self.rig:
-            record = self.reader.read(camera.name, trigger_index)
-            if record.kind is not RecordKind.FRAME:
-                views.append(None)
-                continue
-            pixel_format = DETECTABLE_FORMATS.get(record.pixel_format)
-            if pixel_format is None:
-                raise InferInputError(
-                    f"camera {camera.name} trigger index {trigger_index}: pixel format {record.pixel_format} "
-                    f"cannot be detected on (expected one of {', '.join(DETECTABLE_FORMATS)})"
-                )
-            if (record.width, record.height) != tuple(camera.size):
-                raise InferInputError(
-                    f"camera {camera.name} trigger index {trigger_index}: frames are {record.width}x{record.height}, "
-                    f"the calibration says {camera.size[0]}x{camera.size[1]}"
-                )
-            views.append(ViewFrame(camera, np.asarray(record.image()), pixel_format, trigger_index))
-        return views
+        return list(self._pool.map(lambda camera: self._view(camera, trigger_index), self.rig))
+
+    def _view(self, camera, trigger_index: int) -> ViewFrame | None:
+        record = self.reader.read(camera.name, trigger_index)
+        if record.kind is not RecordKind.FRAME:
+            return None
+        pixel_format = DETECTABLE_FORMATS.get(record.pixel_format)
+        if pixel_format is None:
+            raise InferInputError(
+                f"camera {camera.name} trigger index {trigger_index}: pixel format {record.pixel_format} "
+                f"cannot be detected on (expected one of {', '.join(DETECTABLE_FORMATS)})"
+            )
+        if (record.width, record.height) != tuple(camera.size):
+            raise InferInputError(
+                f"camera {camera.name} trigger index {trigger_index}: frames are {record.width}x{record.height}, "
+                f"the calibration says {camera.size[0]}x{camera.size[1]}"
+            )
+        return ViewFrame(camera, np.asarray(record.image()), pixel_format, trigger_index)
 
     def close(self) -> None:
+        self._pool.shutdown()
         self.reader.close()
 
     def __enter__(self) -> SessionFrames:
