@@ -133,8 +133,12 @@ def test_a_killed_run_resumes_from_its_finished_chunks(recorded, tmp_path) -> No
         class Killed(Exception):
             pass
 
-        def kill_after_first_chunk(n: int) -> None:
-            raise Killed
+        done = []
+
+        def kill_after_first_chunk(n: int) -> None:  # killed inside the second chunk
+            done.append(n)
+            if sum(done) > CHUNK + 1:
+                raise Killed
 
         first = GroundTruthDetector(session.scene)
         with pytest.raises(Killed):
@@ -148,12 +152,14 @@ def test_a_killed_run_resumes_from_its_finished_chunks(recorded, tmp_path) -> No
             )
         assert len(list(checkpoint_folder(out).glob("chunk-*.npz"))) == 1
         resumed_detector = GroundTruthDetector(session.scene)
+        resumed_progress: list[int] = []
         resumed = run(
             frames,
             resumed_detector,
             the_plan,
             settings,
             Checkpoint(checkpoint_folder(out), identity),
+            resumed_progress.append,
         )
         clean_detector = GroundTruthDetector(session.scene)
         clean = run(
@@ -165,6 +171,9 @@ def test_a_killed_run_resumes_from_its_finished_chunks(recorded, tmp_path) -> No
         )
     assert_same_poses(resumed, clean)
     assert 0 < resumed_detector.calls < clean_detector.calls  # the finished chunk was not redone
+    assert resumed_progress == [CHUNK] + [1] * (
+        N_FRAMES - CHUNK
+    )  # the bar: the kept chunk, then each index
     # Another run onto the same checkpoint is refused, naming what differs.
     with SessionFrames(session.folder, Rig.load(session.calibration)) as frames:
         other = run_identity(frames, the_plan, settings, {"model_sha256": "another"})

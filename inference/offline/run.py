@@ -98,8 +98,10 @@ def run_identity(
 
 
 def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int, settings: InferSettings,
-                info: dict, locator: SessionBackground | None = None) -> PoseTable:  # fmt: skip
-    """Poses of trigger indices ``start..stop-1``, tracking started afresh at ``start``."""
+                info: dict, locator: SessionBackground | None = None,
+                on_index: Callable[[], None] = lambda: None) -> PoseTable:  # fmt: skip
+    """Poses of trigger indices ``start..stop-1``, tracking started afresh at ``start``;
+    ``on_index`` is called after each index (the progress bar)."""
     rig, n_views, n_landmarks = frames.rig, len(frames.rig), MACAQUE.n_landmarks
     n = stop - start
     points2d = np.full((n, n_views, n_landmarks, 2), np.nan)
@@ -146,6 +148,7 @@ def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int
                 ahead = pool.submit(frames.views, k + 1)
             if not any(v is not None for v in views):
                 estimate = None
+                on_index()
                 continue
             points, conf, result = pose_of(views, estimate)
             points2d[i], confidence2d[i] = points, conf
@@ -160,6 +163,7 @@ def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int
                     np.nan,
                 )
             estimate = estimate_from_pose(result.points3d)
+            on_index()
     if settings.refine and np.isfinite(points3d).any():
         from inference.geometry import refine_sequence
 
@@ -194,10 +198,13 @@ def run(frames: SessionFrames, detector: Detector, plan_: InferPlan, settings: I
                 locator = SessionBackground.of_session(
                     frames, plan_.first, plan_.last, settings.background_samples
                 )
-            table = infer_chunk(frames, detector, start, stop, settings, info, locator)
+            table = infer_chunk(
+                frames, detector, start, stop, settings, info, locator, lambda: on_indices(1)
+            )
             checkpoint.save(start, table)
+        else:
+            on_indices(stop - start)
         tables.append(table)
-        on_indices(stop - start)
     if not tables:
         return PoseTable.empty(1, MACAQUE.landmarks, frames.camera_names, info)
     return concatenate(tables, info)
