@@ -266,7 +266,7 @@ def test_the_shipped_demo_model_finds_the_simulated_macaque(tmp_path) -> None:
     poses = load_npz(out)
     error_m = np.linalg.norm(poses.points3d - session.scene.points3d, axis=-1)
     assert np.isfinite(error_m).mean() > 0.9
-    assert np.nanmedian(error_m) < 0.06  # measured 0.045 m (the model card: 1-2 cm at full size)
+    assert np.nanmedian(error_m) < 0.06  # measured 0.031 m (the model card: 1-2 cm at full size)
     assert np.all(np.nanmedian(error_m[:, 0], axis=1) < 0.15)  # every index, both chunks locked on
 
 

@@ -13,7 +13,6 @@ from inference.offline.detect import (
     ModelDetector,
     ViewFrame,
     crop_window,
-    estimate_from_pose,
 )
 from inference.offline.merge import MergeError, merge_shards
 from inference.offline.poses import (
@@ -47,7 +46,6 @@ __all__ = [
     "checkpoint_folder",
     "chunks_of",
     "crop_window",
-    "estimate_from_pose",
     "infer_chunk",
     "load_npz",
     "merge_shards",

@@ -1,16 +1,14 @@
 """The per-trigger-index detection step: crops of every view -> one model batch -> peaks
 in full-frame distorted pixels.
 
-Where the animal is known (:class:`AnimalEstimate`: its 3D centre and size, from the
-previous pose), each view's crop is a square centred on the centre's projection whose
-side is ``crop_scale * focal * extent_m / depth`` (the paper's crop: inversely
-proportional to the animal's distance, so the animal fills the model's input about as
-in training); a camera the animal is behind, or whose crop would lie mostly outside the
-image, gets no crop. Where it is not known (the first index of a chunk, tracking lost),
-:func:`whole_frame_box` gives the coarse pass: the whole frame as one square crop.
-
-Written for ``oms infer``; the live pose worker's crop planning is the same rule
-(``inference/workers/crop_plan.py`` on the workers branch): the two are to be one.
+Where the animal is known (an ``AnimalEstimate`` from the previous pose, or from the
+foreground of :mod:`.locate`), each view's crop is the live pose worker's
+(``inference.workers.crop_plan.crop_window``: the paper's crop, inversely proportional
+to the animal's distance, or the model's training crop around the projected landmarks);
+a camera that cannot see the animal gets no crop. Where it is not known and the
+foreground found nothing, the coarse pass tiles each frame with half-overlapping crops of
+the size the animal would have at the studio's centre (:func:`search_tiles`) and keeps,
+per view, the tile whose landmarks are most confident.
 """
 
 from __future__ import annotations
@@ -26,23 +24,22 @@ from inference.geometry.camera import Camera
 from inference.geometry.skeleton import MACAQUE
 from inference.model import CropBox, PoseModel, crop_frame
 from inference.model.crops import crop_image
+from inference.workers.crop_plan import MIN_DEPTH_M, MIN_SIDE_PX, AnimalEstimate, crop_window
 
-MIN_DEPTH_M = 0.1
-MIN_SIDE_PX = 16
-MIN_EXTENT_M, MAX_EXTENT_M = 0.25, 1.5  # a few stray landmarks must not blow a crop up
-MIN_LANDMARKS_TO_TRACK = 4
+__all__ = [
+    "AnimalEstimate",
+    "Detector",
+    "ModelDetector",
+    "ViewFrame",
+    "crop_view",
+    "crop_window",
+    "search_tiles",
+]
+
 SEARCH_EXTENT_M = 0.7  # a macaque's larger extent, for the coarse pass's tiles
 MAX_BATCH = (
     256  # crops a model run, so that a 62-camera coarse pass does not take GPU memory at once
 )
-
-
-@dataclass(frozen=True)
-class AnimalEstimate:
-    """Where the animal is for cropping: ``centre`` (3,) metres, ``extent_m`` its size."""
-
-    centre: np.ndarray
-    extent_m: float
 
 
 @dataclass(frozen=True)
@@ -64,38 +61,6 @@ class Detector(Protocol):
         """(points2d (V, J, 2) full-frame distorted pixels, NaN = none; confidence (V, J))
         of ``views`` (None: the camera has no frame at this index)."""
         ...
-
-
-def estimate_from_pose(points3d: np.ndarray) -> AnimalEstimate | None:
-    """The estimate of a pose's (J, 3) landmarks; None with fewer than 4 finite ones."""
-    points3d = np.asarray(points3d, dtype=np.float64).reshape(-1, 3)
-    finite = points3d[np.all(np.isfinite(points3d), axis=-1)]
-    if len(finite) < MIN_LANDMARKS_TO_TRACK:
-        return None
-    lo, hi = finite.min(axis=0), finite.max(axis=0)
-    return AnimalEstimate(
-        (lo + hi) / 2.0, float(np.clip(np.max(hi - lo), MIN_EXTENT_M, MAX_EXTENT_M))
-    )
-
-
-def crop_window(camera: Camera, estimate: AnimalEstimate, crop_scale: float) -> CropBox | None:
-    """The crop of ``camera`` for the animal, or None where the camera cannot see it."""
-    depth = float(camera.world_to_camera(estimate.centre[None])[0][2])
-    if not depth > MIN_DEPTH_M:
-        return None
-    u, v = camera.project(estimate.centre[None])[0]
-    if not (np.isfinite(u) and np.isfinite(v)):
-        return None
-    side = max(MIN_SIDE_PX, round(crop_scale * camera.focal * estimate.extent_m / depth))
-    width, height = camera.size
-    margin = side / 4.0  # at least a quarter of the crop's width and height must be on the image
-    if not (-side / 2.0 + margin <= u <= width - 1 + side / 2.0 - margin):
-        return None
-    if not (-side / 2.0 + margin <= v <= height - 1 + side / 2.0 - margin):
-        return None
-    return CropBox(
-        int(np.floor(u + 0.5 - side / 2.0)), int(np.floor(v + 0.5 - side / 2.0)), int(side)
-    )
 
 
 def whole_frame_box(width: int, height: int) -> CropBox:

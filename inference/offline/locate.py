@@ -19,12 +19,12 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from inference.offline.detect import AnimalEstimate, ViewFrame
+from inference.offline.detect import ViewFrame
+from inference.workers.crop_plan import DEFAULT_EXTENT_M, AnimalEstimate
 
 DEFAULT_SAMPLES = 31
 DEFAULT_SCALE = 8
 DEFAULT_THRESHOLD = 25.0  # grey levels out of 255
-DEFAULT_EXTENT_M = 0.7  # a macaque's larger extent when only its centroid is known
 MIN_FOREGROUND_FRACTION = 0.0005  # of a view's downscaled pixels, below which it is noise
 
 
@@ -87,14 +87,14 @@ class SessionBackground:
 
     def locate(self, views: Sequence[ViewFrame | None]) -> AnimalEstimate | None:
         """The 3D point nearest the foreground rays of >= 2 views, or None."""
-        projectors, origins = [], []
+        projectors, origins, index = [], [], None
         for view in views:
             if view is None:
                 continue
             pixel = self.centroid(view)
             if pixel is None:
                 continue
-            camera = view.camera
+            camera, index = view.camera, view.trigger_index
             normalised = camera.undistort(pixel[None])[0]
             direction = camera.rotation.T @ np.array([normalised[0], normalised[1], 1.0])
             direction /= np.linalg.norm(direction)
@@ -106,4 +106,4 @@ class SessionBackground:
         if np.linalg.cond(a) > 1e8:
             return None  # parallel rays: no intersection to speak of
         b = np.sum([p @ o for p, o in zip(projectors, origins, strict=True)], axis=0)
-        return AnimalEstimate(np.linalg.solve(a, b), DEFAULT_EXTENT_M)
+        return AnimalEstimate(np.linalg.solve(a, b), DEFAULT_EXTENT_M, "masks", int(index))

@@ -21,7 +21,7 @@ import numpy as np
 from inference.geometry import MACAQUE, triangulate
 from inference.geometry.triangulation import DEFAULT_MIN_INLIERS, DEFAULT_THRESHOLD_MRAD, MODES
 from inference.offline.checkpoint import Checkpoint
-from inference.offline.detect import Detector, estimate_from_pose
+from inference.offline.detect import Detector
 from inference.offline.locate import DEFAULT_SAMPLES, SessionBackground
 from inference.offline.poses import PoseTable, concatenate
 from inference.offline.session_frames import SessionFrames
@@ -33,6 +33,7 @@ from inference.offline.shards import (
     chunks_of,
     shard_chunks,
 )
+from inference.workers.crop_plan import estimate_from_pose
 
 LOCK_ON_PASSES = 2  # crops placed by the foreground (or a coarse pass), then by that pose
 
@@ -126,13 +127,13 @@ def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int
             if estimate is None:
                 points, conf = detector.detect(views, None)
                 result = fit(points, conf)
-                estimate = estimate_from_pose(result.points3d)
+                estimate = estimate_from_pose(result.points3d, k)
                 if estimate is None:
                     return points, conf, result
         for _ in range(passes):
             points, conf = detector.detect(views, estimate)
             result = fit(points, conf)
-            estimate = estimate_from_pose(result.points3d)
+            estimate = estimate_from_pose(result.points3d, k)
             if estimate is None:
                 break
         return points, conf, result
@@ -162,7 +163,7 @@ def infer_chunk(frames: SessionFrames, detector: Detector, start: int, stop: int
                     np.min(np.where(result.inliers, fitted_conf, np.inf), axis=0),
                     np.nan,
                 )
-            estimate = estimate_from_pose(result.points3d)
+            estimate = estimate_from_pose(result.points3d, k)
             on_index()
     if settings.refine and np.isfinite(points3d).any():
         from inference.geometry import refine_sequence
