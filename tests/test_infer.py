@@ -287,3 +287,40 @@ def test_a_mono_crop_is_the_runtime_crop_of_the_model() -> None:
         np.testing.assert_array_equal(
             crop_view(view, box, 128), crop_frame(frame, PixelFormat.MONO8, box, 128)
         )
+
+
+def test_the_calibration_the_session_recorded_is_used_unless_it_changed(
+    recorded, tmp_path, capsys
+) -> None:
+    import hashlib
+    import json
+    import shutil
+
+    session, model = recorded
+    folder = tmp_path / "session"
+    shutil.copytree(session.folder, folder)
+    calibration = tmp_path / "calibration.toml"
+    shutil.copy(session.calibration, calibration)
+    digest = hashlib.sha256(calibration.read_bytes()).hexdigest()
+    (folder / "session-manifest.json").write_text(
+        json.dumps({"calibration": {"path": str(calibration), "sha256": digest}})
+    )
+    args = [
+        "infer",
+        str(folder),
+        "--model",
+        str(model),
+        "-o",
+        str(tmp_path / "p.npz"),
+        "--chunk-size",
+        str(CHUNK),
+    ]
+    assert cli.main(args) == 0
+    assert load_npz(tmp_path / "p.npz").info["calibration_sha256"] == digest
+    calibration.write_text(calibration.read_text() + "\n# recalibrated\n")
+    args[args.index("-o") + 1] = str(tmp_path / "q.npz")
+    assert cli.main(args) == 2
+    assert (
+        f"{folder}: the calibration {calibration} has changed since the session was recorded"
+        in capsys.readouterr().err
+    )
