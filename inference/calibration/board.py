@@ -79,7 +79,9 @@ class Board:
     def spec(self) -> str:
         if self.kind is BoardKind.CHECKERBOARD:
             return f"checkerboard:{self.cols}x{self.rows}:{self.square_m:g}"
-        return f"charuco:{self.cols}x{self.rows}:{self.square_m:g}:{self.marker_m:g}:{self.dictionary}"
+        return (
+            f"charuco:{self.cols}x{self.rows}:{self.square_m:g}:{self.marker_m:g}:{self.dictionary}"
+        )
 
     @property
     def inner_corners(self) -> tuple[int, int]:
@@ -118,31 +120,43 @@ class Board:
         return self._detect_checkerboard(grey)
 
     def _detect_checkerboard(self, grey: np.ndarray) -> Detection | None:
-        patterns = (((self.cols, self.rows), False), ((self.rows, self.cols), True))
         scale = min(1.0, DETECTION_MAX_SIDE_PX / max(grey.shape))
-        small = cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else grey
+        small = (
+            cv2.resize(grey, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            if scale < 1
+            else grey
+        )
         flags = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
-        corners = None
-        for pattern, transposed in patterns:
-            found, corners = cv2.findChessboardCorners(small, pattern, flags=flags)
-            if found:
-                corners = corners.reshape(-1, 1, 2).astype(np.float32) / np.float32(scale)
-                window = tuple(max(2, round(w / scale)) for w in SUBPIX_WINDOW)
-                cv2.cornerSubPix(grey, corners, window, (-1, -1), SUBPIX_CRITERIA)
-                break
+        found = self._find_either_way(lambda p: cv2.findChessboardCorners(small, p, flags=flags))
+        if found is not None:
+            corners, transposed = found
+            corners = corners.reshape(-1, 1, 2).astype(np.float32) / np.float32(scale)
+            window = tuple(max(2, round(w / scale)) for w in SUBPIX_WINDOW)
+            cv2.cornerSubPix(grey, corners, window, (-1, -1), SUBPIX_CRITERIA)
         else:
             # The sector-based detector finds boards the classic one misses (blur, glare)
             # and is sub-pixel accurate by itself.
-            for pattern, transposed in patterns:
-                found, corners = cv2.findChessboardCornersSB(grey, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
-                if found:
-                    break
-            else:
+            found = self._find_either_way(
+                lambda p: cv2.findChessboardCornersSB(grey, p, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+            )
+            if found is None:
                 return None
+            corners, transposed = found
         corners = corners.reshape(-1, 2).astype(np.float64)
         if transposed:  # found as rows x cols: reorder into this board's id order
             corners = corners.reshape(self.cols, self.rows, 2).transpose(1, 0, 2).reshape(-1, 2)
         return Detection(np.arange(corners.shape[0]), corners)
+
+    def _find_either_way(self, find) -> tuple[np.ndarray, bool] | None:
+        """(corners, transposed) from ``find(pattern)`` tried as cols x rows, then rows x cols."""
+        for pattern, transposed in (
+            ((self.cols, self.rows), False),
+            ((self.rows, self.cols), True),
+        ):
+            ok, corners = find(pattern)
+            if ok:
+                return corners, transposed
+        return None
 
     def _detect_charuco(self, grey: np.ndarray) -> Detection | None:
         detector = cv2.aruco.CharucoDetector(self._charuco)
@@ -190,7 +204,9 @@ def _positive_metres(text: str, what: str, spec: str) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise ValueError(f"board spec {spec!r}: {what} must be a number of metres, got {text!r}") from None
+        raise ValueError(
+            f"board spec {spec!r}: {what} must be a number of metres, got {text!r}"
+        ) from None
     if not (value > 0 and np.isfinite(value)):
         raise ValueError(f"board spec {spec!r}: {what} must be > 0 metres, got {text!r}")
     if value > 1.0:
@@ -207,18 +223,26 @@ def parse_board(spec: str) -> Board:
     try:
         kind = BoardKind(parts[0].strip().lower())
     except ValueError:
-        raise ValueError(f"board spec {spec!r}: unknown board kind {parts[0]!r} (expected {kinds}); forms: {SPEC_FORMS}") from None
+        raise ValueError(
+            f"board spec {spec!r}: unknown board kind {parts[0]!r} (expected {kinds}); forms: {SPEC_FORMS}"
+        ) from None
     expected_parts = 3 if kind is BoardKind.CHECKERBOARD else 5
     if len(parts) != expected_parts:
-        raise ValueError(f"board spec {spec!r}: {kind.value} takes {expected_parts} fields, got {len(parts)}; forms: {SPEC_FORMS}")
+        raise ValueError(
+            f"board spec {spec!r}: {kind.value} takes {expected_parts} fields, got {len(parts)}; forms: {SPEC_FORMS}"
+        )
     match = _DIMS.match(parts[1].strip())
     if not match:
-        raise ValueError(f"board spec {spec!r}: size must be COLSxROWS such as 4x7, got {parts[1]!r}")
+        raise ValueError(
+            f"board spec {spec!r}: size must be COLSxROWS such as 4x7, got {parts[1]!r}"
+        )
     cols, rows = int(match.group(1)), int(match.group(2))
     square = _positive_metres(parts[2], "square size", spec)
     if kind is BoardKind.CHECKERBOARD:
         if min(cols, rows) < 2:
-            raise ValueError(f"board spec {spec!r}: a checkerboard needs at least 2x2 inner corners, got {cols}x{rows}")
+            raise ValueError(
+                f"board spec {spec!r}: a checkerboard needs at least 2x2 inner corners, got {cols}x{rows}"
+            )
         if cols == rows:
             raise ValueError(
                 f"board spec {spec!r}: a square {cols}x{rows} checkerboard has no orientation; "
@@ -226,16 +250,26 @@ def parse_board(spec: str) -> Board:
             )
         return Board(kind, cols, rows, square)
     if min(cols, rows) < 3:
-        raise ValueError(f"board spec {spec!r}: a ChArUco board needs at least 3x3 squares, got {cols}x{rows}")
+        raise ValueError(
+            f"board spec {spec!r}: a ChArUco board needs at least 3x3 squares, got {cols}x{rows}"
+        )
     marker = _positive_metres(parts[3], "marker size", spec)
     if marker >= square:
-        raise ValueError(f"board spec {spec!r}: marker size {parts[3]} must be smaller than the square size {parts[2]}")
+        raise ValueError(
+            f"board spec {spec!r}: marker size {parts[3]} must be smaller than the square size {parts[2]}"
+        )
     dictionary = parts[4].strip().upper()
     known = aruco_dictionary_names()
     if dictionary not in known:
-        raise ValueError(f"board spec {spec!r}: unknown ArUco dictionary {parts[4]!r} (expected one of {', '.join(known)})")
+        raise ValueError(
+            f"board spec {spec!r}: unknown ArUco dictionary {parts[4]!r} (expected one of {', '.join(known)})"
+        )
     markers_needed = (cols * rows) // 2
-    capacity = int(dictionary.rsplit("_", 1)[1]) if dictionary.rsplit("_", 1)[1].isdigit() else markers_needed
+    capacity = (
+        int(dictionary.rsplit("_", 1)[1])
+        if dictionary.rsplit("_", 1)[1].isdigit()
+        else markers_needed
+    )
     if capacity < markers_needed:
         raise ValueError(
             f"board spec {spec!r}: a {cols}x{rows} ChArUco board needs {markers_needed} markers, "

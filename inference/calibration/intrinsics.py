@@ -52,7 +52,9 @@ class IntrinsicsResult:
     coverage: float
     tilt_deg: tuple[float, float, float]  # min, median, max over used views
     warnings: tuple[str, ...]
-    board_poses: tuple[tuple[np.ndarray, np.ndarray], ...]  # board-to-camera (rvec, tvec) of used views
+    board_poses: tuple[
+        tuple[np.ndarray, np.ndarray], ...
+    ]  # board-to-camera (rvec, tvec) of used views
 
     def summary(self) -> str:
         model = "fisheye" if self.camera.fisheye else "pinhole"
@@ -109,24 +111,44 @@ def _calibrate(
     f0 = 0.8 * max(width, height)
     guess = np.array([[f0, 0.0, (width - 1) / 2.0], [0.0, f0, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
     if fisheye:
-        flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
+        flags = (
+            cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC
+            | cv2.fisheye.CALIB_FIX_SKEW
+            | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
+        )
         _, k, d, rvecs, tvecs = cv2.fisheye.calibrate(
             [o.reshape(-1, 1, 3) for o in objs],
             [i.reshape(-1, 1, 2) for i in imgs],
-            size, guess, np.zeros(4), flags=flags, criteria=CALIBRATION_CRITERIA,
+            size,
+            guess,
+            np.zeros(4),
+            flags=flags,
+            criteria=CALIBRATION_CRITERIA,
         )
         return k, d.reshape(-1), list(rvecs), list(tvecs)
     flags = 0 if k3 else cv2.CALIB_FIX_K3
     objs32 = [o.astype(np.float32) for o in objs]
     imgs32 = [i.astype(np.float32) for i in imgs]
-    _, k, d, rvecs, tvecs = cv2.calibrateCamera(objs32, imgs32, size, None, None, flags=flags, criteria=CALIBRATION_CRITERIA)
+    _, k, d, rvecs, tvecs = cv2.calibrateCamera(
+        objs32, imgs32, size, None, None, flags=flags, criteria=CALIBRATION_CRITERIA
+    )
     d = d.reshape(-1)
     return k, d[:5] if k3 else d[:4], list(rvecs), list(tvecs)
 
 
-def _view_rms(board: Board, camera: Camera, detection: Detection, rvec: np.ndarray, tvec: np.ndarray) -> float:
+def _view_rms(
+    board: Board, camera: Camera, detection: Detection, rvec: np.ndarray, tvec: np.ndarray
+) -> float:
     obj, img = _view_arrays(board, detection)
-    posed = Camera(camera.name, camera.size, camera.matrix, camera.distortion, rvec.reshape(3), tvec.reshape(3), camera.fisheye)
+    posed = Camera(
+        camera.name,
+        camera.size,
+        camera.matrix,
+        camera.distortion,
+        rvec.reshape(3),
+        tvec.reshape(3),
+        camera.fisheye,
+    )
     residual = posed.project(obj) - img
     return float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
 
@@ -171,16 +193,23 @@ def calibrate_intrinsics(
     for _ in range(OUTLIER_ROUNDS):
         k, d, rvecs, tvecs = _calibrate(board, [v.detection for v in kept], size, fisheye, k3)
         camera = Camera(name, size, k, d, np.zeros(3), np.zeros(3), fisheye)
-        rms = [_view_rms(board, camera, v.detection, r, t) for v, r, t in zip(kept, rvecs, tvecs, strict=True)]
+        rms = [
+            _view_rms(board, camera, v.detection, r, t)
+            for v, r, t in zip(kept, rvecs, tvecs, strict=True)
+        ]
         limit = max(OUTLIER_FACTOR * float(np.median(rms)), OUTLIER_FLOOR_PX)
         outliers = [i for i, e in enumerate(rms) if e > limit]
         if not outliers or len(kept) - len(outliers) < MIN_VIEWS:
             break
-        rejected += [(kept[i].name, f"outlier: rms {rms[i]:.2f} px > {limit:.2f} px") for i in outliers]
+        rejected += [
+            (kept[i].name, f"outlier: rms {rms[i]:.2f} px > {limit:.2f} px") for i in outliers
+        ]
         kept = [v for i, v in enumerate(kept) if i not in set(outliers)]
     detections = [v.detection for v in kept]
     n_points = sum(det.ids.size for det in detections)
-    total_rms = float(np.sqrt(sum(e**2 * det.ids.size for e, det in zip(rms, detections, strict=True)) / n_points))
+    total_rms = float(
+        np.sqrt(sum(e**2 * det.ids.size for e, det in zip(rms, detections, strict=True)) / n_points)
+    )
     coverage = _coverage(detections, size)
     tilts = [_tilt_deg(r) for r in rvecs]
     warnings = []
@@ -203,5 +232,8 @@ def calibrate_intrinsics(
         coverage=coverage,
         tilt_deg=(min(tilts), float(np.median(tilts)), max(tilts)),
         warnings=tuple(warnings),
-        board_poses=tuple((np.asarray(r).reshape(3), np.asarray(t).reshape(3)) for r, t in zip(rvecs, tvecs, strict=True)),
+        board_poses=tuple(
+            (np.asarray(r).reshape(3), np.asarray(t).reshape(3))
+            for r, t in zip(rvecs, tvecs, strict=True)
+        ),
     )

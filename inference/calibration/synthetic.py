@@ -63,7 +63,7 @@ def _rays(camera: Camera, supersample: int, box: tuple[int, int, int, int]) -> n
     top = grid[iv][:, iu] * (1 - fu) + grid[iv][:, iu + 1] * fu
     bottom = grid[iv + 1][:, iu] * (1 - fu) + grid[iv + 1][:, iu + 1] * fu
     xy = top * (1 - fv) + bottom * fv
-    return np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
+    return np.concatenate([xy, np.ones((*xy.shape[:-1], 1))], axis=-1)
 
 
 def _outline_pixels(camera: Camera, pose: Pose, polygon: np.ndarray) -> np.ndarray:
@@ -75,7 +75,15 @@ def _outline_pixels(camera: Camera, pose: Pose, polygon: np.ndarray) -> np.ndarr
         edges.append(a + s * (b - a))
     plane = np.concatenate(edges)
     cam = np.hstack([plane, np.zeros((plane.shape[0], 1))]) @ r.T + t
-    world_free = Camera(camera.name, camera.size, camera.matrix, camera.distortion, np.zeros(3), np.zeros(3), camera.fisheye)
+    world_free = Camera(
+        camera.name,
+        camera.size,
+        camera.matrix,
+        camera.distortion,
+        np.zeros(3),
+        np.zeros(3),
+        camera.fisheye,
+    )
     return world_free.project(cam)
 
 
@@ -101,7 +109,9 @@ def render_plane(
     polygon = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
     pixels = _outline_pixels(camera, pose, polygon)
     if not np.all(np.isfinite(pixels)):
-        raise ValueError(f"camera {camera.name!r}: the plane crosses the camera's image plane; pick a pose in front of it")
+        raise ValueError(
+            f"camera {camera.name!r}: the plane crosses the camera's image plane; pick a pose in front of it"
+        )
     lo = np.floor(pixels.min(axis=0)).astype(int) - 2
     hi = np.ceil(pixels.max(axis=0)).astype(int) + 3
     box = (max(lo[0], 0), max(lo[1], 0), min(hi[0], width), min(hi[1], height))
@@ -126,7 +136,9 @@ def render_plane(
     return image
 
 
-def render_board(camera: Camera, board: Board, pose: Pose, *, rng: np.random.Generator | None = None) -> np.ndarray:
+def render_board(
+    camera: Camera, board: Board, pose: Pose, *, rng: np.random.Generator | None = None
+) -> np.ndarray:
     """A grey image of ``board`` at board-to-camera ``pose``, with sensor noise when ``rng`` is given."""
     x0, y0, x1, y1 = board.outline_m
     s = board.square_m
@@ -141,7 +153,12 @@ def render_board(camera: Camera, board: Board, pose: Pose, *, rng: np.random.Gen
 
 
 def project_board(
-    camera: Camera, board: Board, pose: Pose, *, noise_px: float = 0.0, rng: np.random.Generator | None = None
+    camera: Camera,
+    board: Board,
+    pose: Pose,
+    *,
+    noise_px: float = 0.0,
+    rng: np.random.Generator | None = None,
 ) -> Detection | None:
     """The corners a detector would report for ``board`` at board-to-camera ``pose``.
 
@@ -156,7 +173,15 @@ def project_board(
     cos_angle = float(normal @ centre) / float(np.linalg.norm(centre))
     if cos_angle < np.cos(np.radians(MAX_VIEW_ANGLE_DEG)) or np.any(points[:, 2] <= 0.05):
         return None
-    free = Camera(camera.name, camera.size, camera.matrix, camera.distortion, np.zeros(3), np.zeros(3), camera.fisheye)
+    free = Camera(
+        camera.name,
+        camera.size,
+        camera.matrix,
+        camera.distortion,
+        np.zeros(3),
+        np.zeros(3),
+        camera.fisheye,
+    )
     pixels = free.project(points)
     width, height = camera.size
     margin = 10.0
@@ -196,10 +221,20 @@ def _rotation_facing(normal_toward: np.ndarray, spin: float) -> np.ndarray:
     return base @ rodrigues_to_matrix(np.array([0.0, 0.0, spin]))
 
 
-def intrinsic_views(camera: Camera, board: Board, n_views: int, rng: np.random.Generator) -> list[Pose]:
+def intrinsic_views(
+    camera: Camera, board: Board, n_views: int, rng: np.random.Generator
+) -> list[Pose]:
     """Board-to-camera poses of a board waved in front of one camera: spread over the image,
     at 0.5-1.6 m, tilted up to 45 degrees, every corner in view."""
-    free = Camera(camera.name, camera.size, camera.matrix, camera.distortion, np.zeros(3), np.zeros(3), camera.fisheye)
+    free = Camera(
+        camera.name,
+        camera.size,
+        camera.matrix,
+        camera.distortion,
+        np.zeros(3),
+        np.zeros(3),
+        camera.fisheye,
+    )
     width, height = camera.size
     centre_offset = board.object_points.mean(axis=0)
     poses: list[Pose] = []
@@ -226,7 +261,9 @@ def intrinsic_views(camera: Camera, board: Board, n_views: int, rng: np.random.G
     return poses
 
 
-def studio_board_poses(rig: Rig, board: Board, n_poses: int, rng: np.random.Generator, *, min_cameras: int = 2) -> list[Pose]:
+def studio_board_poses(
+    rig: Rig, board: Board, n_poses: int, rng: np.random.Generator, *, min_cameras: int = 2
+) -> list[Pose]:
     """Board-to-world poses of a board carried through the studio volume, each facing a
     random camera roughly, and seen by at least ``min_cameras`` cameras."""
     centres = rig.centers
@@ -236,7 +273,9 @@ def studio_board_poses(rig: Rig, board: Board, n_poses: int, rng: np.random.Gene
     while len(poses) < n_poses:
         attempts += 1
         if attempts > 200 * n_poses:
-            raise RuntimeError(f"could not place {n_poses} board poses seen by {min_cameras} cameras")
+            raise RuntimeError(
+                f"could not place {n_poses} board poses seen by {min_cameras} cameras"
+            )
         position = np.array([rng.uniform(-0.7, 0.7), rng.uniform(-0.7, 0.7), rng.uniform(0.4, 1.9)])
         toward = centres[rng.integers(len(rig))] - position
         toward = toward / np.linalg.norm(toward) + rng.normal(0.0, 0.25, 3)
@@ -261,6 +300,11 @@ def perturb_camera(camera: Camera, *, shift_m: np.ndarray, turn_rvec: np.ndarray
     rotation = rodrigues_to_matrix(turn_rvec) @ camera.rotation
     centre = camera.center + np.asarray(shift_m, dtype=np.float64)
     return Camera(
-        camera.name, camera.size, camera.matrix, camera.distortion,
-        matrix_to_rodrigues(rotation), -rotation @ centre, camera.fisheye,
+        camera.name,
+        camera.size,
+        camera.matrix,
+        camera.distortion,
+        matrix_to_rodrigues(rotation),
+        -rotation @ centre,
+        camera.fisheye,
     )
