@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "global_server.cli.sim_cmd",
     "global_server.cli.cameras_cmd",
     "global_server.cli.trigger_cmd",
+    "global_server.cli.calibrate_cmd",
 )
 
 EXIT_USER_ERROR = 2

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from inference.calibration.board import Board, Detection
+from inference.calibration.views import VIDEO_SUFFIXES, video_frames
 from inference.geometry import Camera
 
 MIN_VIEWS = 3
@@ -74,26 +75,37 @@ def read_grey(path: str | os.PathLike[str]) -> np.ndarray:
     return image
 
 
+def _frames(path: str | os.PathLike[str], video_step: int) -> list[tuple[str, np.ndarray]]:
+    """(name, grey image) of an image file, or of every ``video_step``-th frame of a video."""
+    if os.path.splitext(os.fspath(path))[1].lower() in VIDEO_SUFFIXES:
+        return video_frames(path, video_step)
+    return [(os.path.basename(os.fspath(path)), read_grey(path))]
+
+
 def detect_views(
-    camera_name: str, paths: Sequence[str | os.PathLike[str]], board: Board
+    camera_name: str,
+    paths: Sequence[str | os.PathLike[str]],
+    board: Board,
+    *,
+    video_step: int = 10,
 ) -> tuple[tuple[int, int], list[View]]:
-    """((width, height), views) of one camera's image files; every image must be one size."""
+    """((width, height), views) of one camera's image (or video) files; all one size."""
     if not paths:
         raise ValueError(f"camera {camera_name!r}: no images given")
     size: tuple[int, int] | None = None
     first = ""
     views: list[View] = []
     for path in paths:
-        image = read_grey(path)
-        this = (image.shape[1], image.shape[0])
-        if size is None:
-            size, first = this, os.fspath(path)
-        elif this != size:
-            raise ValueError(
-                f"{os.fspath(path)}: image is {this[0]}x{this[1]}, expected {size[0]}x{size[1]} "
-                f"like {first} (every image of camera {camera_name!r} must be one size)"
-            )
-        views.append(View(os.path.basename(os.fspath(path)), board.detect(image)))
+        for name, image in _frames(path, video_step):
+            this = (image.shape[1], image.shape[0])
+            if size is None:
+                size, first = this, name
+            elif this != size:
+                raise ValueError(
+                    f"{os.fspath(path)}: image is {this[0]}x{this[1]}, expected {size[0]}x{size[1]} "
+                    f"like {first} (every image of camera {camera_name!r} must be one size)"
+                )
+            views.append(View(name, board.detect(image)))
     assert size is not None
     return size, views
 

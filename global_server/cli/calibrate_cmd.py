@@ -1,0 +1,281 @@
+"""``oms calibrate``: calibrate the rig's cameras and check a calibration before a session.
+
+    oms calibrate intrinsics --board SPEC --camera NAME IMAGES... -o CAL.toml [--fisheye]
+    oms calibrate extrinsics --rig RIG.toml --board SPEC --views DIR -o CAL.toml
+    oms calibrate check CAL.toml --views DIR [--board SPEC]
+
+``intrinsics`` adds (or replaces) one camera's table in CAL.toml, keeping the others, so
+running it once per camera builds the rig's intrinsics file. ``extrinsics`` starts from
+those intrinsics (``--intrinsics``, else the rig file's ``calibration``). Exit status: 0
+when every camera passes the operator's thresholds, 1 when one fails (the file is still
+written, and the report names it), 2 for bad input. See docs/calibration.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import pathlib
+import sys
+import tomllib
+
+import numpy as np
+
+from acquisition.rigfile import load_rig_file
+from global_server.cli.errors import CommandError
+from inference.calibration import (
+    BoardKind,
+    CheckThresholds,
+    Verdict,
+    calibrate_extrinsics,
+    calibrate_intrinsics,
+    check_calibration,
+    detect_views,
+    load_view_folder,
+    parse_board,
+)
+from inference.calibration.board import SPEC_FORMS
+from inference.calibration.report import format_rig_report, rig_report_rows, save_rig_picture
+from inference.calibration.studio_frame import (
+    frame_from_floor_board,
+    frame_from_points,
+    transform_cameras,
+    triangulate_marks,
+)
+from inference.calibration.views import IMAGE_SUFFIXES, VIDEO_SUFFIXES
+from inference.geometry import Camera
+from inference.geometry.calibration_file import load_calibration_with_metadata, save_calibration
+
+DEFAULT_MAX_RMS_PX = 1.0
+MARK_TABLES = ("origin", "x_axis", "xy_plane")
+EXIT_FAIL = 1
+
+
+def _board_argument(parser: argparse.ArgumentParser, required: bool = True) -> None:
+    parser.add_argument("--board", metavar="SPEC", required=required, help=f"the board: {SPEC_FORMS}")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "calibrate",
+        help="calibrate the cameras (intrinsics, extrinsics) and check a calibration",
+        description="Calibrate the rig's cameras from board views and check a calibration.",
+    )
+    actions = parser.add_subparsers(dest="calibrate_command", metavar="ACTION")
+    actions.required = True
+
+    intr = actions.add_parser(
+        "intrinsics",
+        help="one camera's lens from images (or videos) of a board",
+        description="Fit one camera's intrinsics from board images or videos and add them to CAL.toml "
+        "(other cameras in the file are kept).",
+    )
+    _board_argument(intr)
+    intr.add_argument("--camera", required=True, metavar="NAME", help="the camera's name in the calibration")
+    intr.add_argument("images", nargs="+", type=pathlib.Path, metavar="IMAGES", help="image or video files, or folders of images")
+    intr.add_argument("-o", "--output", required=True, type=pathlib.Path, metavar="CAL.toml")
+    intr.add_argument("--fisheye", action="store_true", help="fit the fisheye model (k1..k4) instead of pinhole")
+    intr.add_argument("--k3", action="store_true", help="pinhole: fit k3 too (default k1 k2 p1 p2)")
+    intr.add_argument("--video-step", type=int, default=10, metavar="N", help="use every N-th video frame (default 10)")
+    intr.add_argument("--max-rms-px", type=float, default=DEFAULT_MAX_RMS_PX, metavar="X", help=f"FAIL above this RMS (default {DEFAULT_MAX_RMS_PX:g} px)")
+    intr.set_defaults(func=run_intrinsics)
+
+    ext = actions.add_parser(
+        "extrinsics",
+        help="every camera's pose from board views seen by several cameras",
+        description="Bundle-adjust every camera's pose from board views (one folder per camera, "
+        "same file stem = same instant) and write the rig's calibration.",
+    )
+    ext.add_argument("--rig", required=True, type=pathlib.Path, metavar="RIG.toml", help="the rig file (camera names)")
+    _board_argument(ext)
+    ext.add_argument("--views", required=True, type=pathlib.Path, metavar="DIR", help="DIR/<camera>/<view>.png")
+    ext.add_argument("-o", "--output", required=True, type=pathlib.Path, metavar="CAL.toml")
+    ext.add_argument("--intrinsics", type=pathlib.Path, metavar="CAL.toml", help="per-camera intrinsics (default: the rig file's calibration)")
+    frame = ext.add_mutually_exclusive_group()
+    frame.add_argument("--floor-view", metavar="VIEW", help="the view (file stem) where the board lies on the floor: it sets the studio frame")
+    frame.add_argument("--points", type=pathlib.Path, metavar="MARKS.toml", help="three marked floor points ([origin], [x_axis], [xy_plane] tables of camera = [u, v])")
+    ext.add_argument("--refine-intrinsics", action="store_true", help="refine focal length, principal point and distortion too")
+    ext.add_argument("--max-rms-px", type=float, default=DEFAULT_MAX_RMS_PX, metavar="X", help=f"FAIL a camera above this RMS (default {DEFAULT_MAX_RMS_PX:g} px)")
+    ext.add_argument("--report-png", type=pathlib.Path, metavar="PNG", help="draw the rig from above and from the side")
+    ext.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    ext.set_defaults(func=run_extrinsics)
+
+    chk = actions.add_parser(
+        "check",
+        help="re-test a calibration on fresh board views; name bumped cameras",
+        description="Re-test CAL.toml on fresh board views and name every camera that moved. "
+        "Exit status 0 when all pass, 1 when a camera fails, 2 for bad input.",
+    )
+    chk.add_argument("calibration", type=pathlib.Path, metavar="CAL.toml")
+    chk.add_argument("--views", required=True, type=pathlib.Path, metavar="DIR", help="DIR/<camera>/<view>.png")
+    _board_argument(chk, required=False)
+    defaults = CheckThresholds()
+    chk.add_argument("--max-move-mm", type=float, default=defaults.max_move_mm, metavar="X", help=f"default {defaults.max_move_mm:g}")
+    chk.add_argument("--max-turn-deg", type=float, default=defaults.max_turn_deg, metavar="X", help=f"default {defaults.max_turn_deg:g}")
+    chk.add_argument("--max-rms-px", type=float, default=defaults.max_rms_px, metavar="X", help=f"default {defaults.max_rms_px:g}")
+    chk.add_argument("--report-png", type=pathlib.Path, metavar="PNG", help="draw the rig, failed cameras in red")
+    chk.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    chk.set_defaults(func=run_check)
+
+
+# -- intrinsics ------------------------------------------------------------------------------
+
+
+def _expand_images(paths: list[pathlib.Path]) -> list[pathlib.Path]:
+    out: list[pathlib.Path] = []
+    for p in paths:
+        if p.is_dir():
+            found = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES + VIDEO_SUFFIXES)
+            if not found:
+                raise CommandError(f"{p}: folder holds no images or videos ({', '.join(IMAGE_SUFFIXES + VIDEO_SUFFIXES)})")
+            out += found
+        elif not p.exists():
+            raise CommandError(f"{p}: no such image file")
+        else:
+            out.append(p)
+    return out
+
+
+def _existing(path: pathlib.Path) -> tuple[list[Camera], dict]:
+    if not path.exists():
+        return [], {}
+    return load_calibration_with_metadata(path)
+
+
+def run_intrinsics(args: argparse.Namespace) -> int:
+    board = parse_board(args.board)
+    paths = _expand_images(args.images)
+    size, views = detect_views(args.camera, paths, board, video_step=args.video_step)
+    result = calibrate_intrinsics(args.camera, views, board, size, fisheye=args.fisheye, k3=args.k3)
+    cameras, metadata = _existing(args.output)
+    replaced = [c.name for c in cameras].index(args.camera) if args.camera in [c.name for c in cameras] else None
+    if replaced is None:
+        cameras.append(result.camera)
+    else:
+        old = cameras[replaced]
+        # Keep a pose the file already had: only the lens is recalibrated here.
+        cameras[replaced] = Camera(old.name, result.camera.size, result.camera.matrix, result.camera.distortion, old.rvec, old.tvec, result.camera.fisheye)
+    metadata = dict(metadata)
+    metadata[f"intrinsics_rms_px_{args.camera}"] = round(result.rms_px, 4)
+    save_calibration(cameras, args.output, metadata)
+    print(result.summary())
+    for name, reason in result.rejected:
+        print(f"  rejected {name}: {reason}")
+    for warning in result.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    passed = result.rms_px <= args.max_rms_px
+    print(f"{'PASS' if passed else 'FAIL'}: rms {result.rms_px:.3f} px (threshold {args.max_rms_px:g} px); wrote {args.output}")
+    return 0 if passed else EXIT_FAIL
+
+
+# -- extrinsics ------------------------------------------------------------------------------
+
+
+def _rig_intrinsics(rig_path: pathlib.Path, intrinsics: pathlib.Path | None) -> list[Camera]:
+    rig = load_rig_file(rig_path)
+    names = [c.name for c in rig.cameras]
+    source = intrinsics or rig.calibration
+    if source is None:
+        raise CommandError(f"{rig_path}: has no 'calibration' key; give the intrinsics with --intrinsics CAL.toml")
+    cameras, _ = load_calibration_with_metadata(source)
+    by_name = {c.name: c for c in cameras}
+    missing = [n for n in names if n not in by_name]
+    if missing:
+        raise CommandError(
+            f"{source}: no intrinsics for camera(s) {', '.join(map(repr, missing))} of {rig_path}; "
+            "run 'oms calibrate intrinsics' for each of them first"
+        )
+    return [by_name[n] for n in names]
+
+
+def _marks(path: pathlib.Path) -> dict[str, dict[str, np.ndarray]]:
+    try:
+        with open(path, "rb") as f:
+            document = tomllib.load(f)
+    except FileNotFoundError:
+        raise CommandError(f"{path}: no such marks file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CommandError(f"{path}: not a valid TOML file: {exc}") from None
+    unknown = sorted(set(document) - set(MARK_TABLES))
+    if unknown:
+        raise CommandError(f"{path}: unknown table(s) {', '.join(map(repr, unknown))}; expected {', '.join(MARK_TABLES)}")
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for table in MARK_TABLES:
+        if table not in document or not isinstance(document[table], dict):
+            raise CommandError(f"{path}: missing table [{table}] (camera = [u, v] pixels in two or more cameras)")
+        pixels = {}
+        for cam, uv in document[table].items():
+            if not (isinstance(uv, list) and len(uv) == 2 and all(isinstance(v, int | float) and not isinstance(v, bool) for v in uv)):
+                raise CommandError(f"{path}: [{table}] {cam} must be [u, v] pixels, got {uv!r}")
+            pixels[cam] = np.array(uv, dtype=np.float64)
+        out[table] = pixels
+    return out
+
+
+def run_extrinsics(args: argparse.Namespace) -> int:
+    board = parse_board(args.board)
+    if board.kind is not BoardKind.CHARUCO:
+        raise CommandError(
+            f"extrinsics need a ChArUco board (got {board.spec}): a checkerboard's corner order "
+            "flips between cameras that see it from opposite sides"
+        )
+    cameras = _rig_intrinsics(args.rig, args.intrinsics)
+    observations = load_view_folder(args.views, cameras, board, progress=not args.quiet)
+    result = calibrate_extrinsics(cameras, board, observations, refine_intrinsics=args.refine_intrinsics)
+    calibrated = list(result.cameras)
+    frame = f"camera {calibrated[0].name!r} (no floor board or marks given)"
+    if args.floor_view is not None:
+        rotation, translation = frame_from_floor_board(*result.board_pose(args.floor_view))
+        calibrated = transform_cameras(calibrated, rotation, translation)
+        frame = f"studio: the floor board of view {args.floor_view!r}"
+    elif args.points is not None:
+        marks = _marks(args.points)
+        points = [triangulate_marks(calibrated, marks[t]) for t in MARK_TABLES]
+        rotation, translation = frame_from_points(*points)
+        calibrated = transform_cameras(calibrated, rotation, translation)
+        frame = f"studio: the marks of {args.points.name}"
+    rows = rig_report_rows(list(observations.camera_names), result.camera_views, result.camera_rms_px, result.shared_views, max_rms_px=args.max_rms_px)
+    print(format_rig_report(rows, result.shared_views, observations.camera_names))
+    print(f"bundle adjustment: {len(observations.view_names)} views, rms {result.rms_px:.3f} px, {result.iterations} evaluations, {result.seconds:.1f} s; frame: {frame}")
+    for cam, view, reason in result.dropped:
+        print(f"  dropped {cam} view {view}: {reason}")
+    metadata = {
+        "error": round(result.rms_px, 4),
+        "board": board.spec,
+        "frame": frame,
+        "views": len(observations.view_names),
+        "calibrated": datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat(),
+    }
+    save_calibration(calibrated, args.output, metadata)
+    failed = [r.name for r in rows if not r.passed]
+    if args.report_png is not None:
+        save_rig_picture(args.report_png, calibrated, failed)
+    print(f"wrote {args.output}")
+    return EXIT_FAIL if failed else 0
+
+
+# -- check -----------------------------------------------------------------------------------
+
+
+def run_check(args: argparse.Namespace) -> int:
+    cameras, metadata = load_calibration_with_metadata(args.calibration)
+    spec = args.board or metadata.get("board")
+    if not spec:
+        raise CommandError(f"{args.calibration}: names no board in [metadata]; give it with --board SPEC")
+    board = parse_board(str(spec))
+    thresholds = CheckThresholds(args.max_rms_px, args.max_move_mm, args.max_turn_deg)
+    observations = load_view_folder(args.views, cameras, board, progress=not args.quiet)
+    result = check_calibration(cameras, board, observations, thresholds)
+    width = max(6, *(len(c.name) for c in result.cameras))
+    print(f"{'camera':<{width}}  views  rms_px  move_mm  turn_deg  verdict")
+    for c in result.cameras:
+        verdict = c.verdict.value + (f" ({'; '.join(c.reasons)})" if c.reasons else "")
+        print(f"{c.name:<{width}}  {c.views:5d}  {c.rms_px:6.3f}  {c.move_mm:7.2f}  {c.turn_deg:8.3f}  {verdict}")
+    failed = [c.name for c in result.cameras if c.verdict is Verdict.FAIL]
+    if args.report_png is not None:
+        save_rig_picture(args.report_png, cameras, failed)
+    if failed:
+        print(f"FAIL: {len(failed)} camera(s) moved or fit badly: {', '.join(failed)}; recalibrate them")
+        return EXIT_FAIL
+    print(f"PASS: all {len(result.cameras)} cameras within {thresholds.max_move_mm:g} mm, {thresholds.max_turn_deg:g} deg, {thresholds.max_rms_px:g} px")
+    return 0
