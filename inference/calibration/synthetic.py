@@ -27,13 +27,13 @@ MAX_VIEW_ANGLE_DEG = 65.0
 
 
 # Rays are interpolated bilinearly from an undistortion grid this many pixels apart; the
-# lens field is smooth, so the error is ~1e-4 px at 4 px (checked in the tests).
+# lens field is smooth: the error is ~1e-3 px, 0.004 px in the fisheye corners (tested).
 RAY_GRID_STEP_PX = 4
 _ray_grids: dict[tuple, np.ndarray] = {}
 
 
 def _ray_grid(camera: Camera) -> np.ndarray:
-    """(H/step + 2, W/step + 2, 2) undistorted normalised coordinates on a coarse pixel grid."""
+    """(H/step + 3, W/step + 3, 3) unit ray directions on a coarse pixel grid."""
     key = (camera.size, camera.matrix.tobytes(), camera.distortion.tobytes(), camera.fisheye)
     grid = _ray_grids.get(key)
     if grid is None:
@@ -42,7 +42,11 @@ def _ray_grid(camera: Camera) -> np.ndarray:
         us = np.arange(-step, width + 2 * step, step, dtype=np.float64)
         vs = np.arange(-step, height + 2 * step, step, dtype=np.float64)
         uu, vv = np.meshgrid(us, vs)
-        grid = camera.undistort(np.stack([uu, vv], axis=-1))
+        xy = camera.undistort(np.stack([uu, vv], axis=-1))
+        # Unit directions, not normalised x/z, y/z: those blow up toward 90 degrees off
+        # axis (fisheye corners), where linear interpolation of them is poor.
+        grid = np.concatenate([xy, np.ones((*xy.shape[:-1], 1))], axis=-1)
+        grid /= np.linalg.norm(grid, axis=-1, keepdims=True)
         if len(_ray_grids) > 64:
             _ray_grids.clear()
         _ray_grids[key] = grid
@@ -50,7 +54,7 @@ def _ray_grid(camera: Camera) -> np.ndarray:
 
 
 def _rays(camera: Camera, supersample: int, box: tuple[int, int, int, int]) -> np.ndarray:
-    """(h*s, w*s, 3) unit-depth rays of the sub-pixel samples of ``box`` = (x0, y0, x1, y1)."""
+    """(h*s, w*s, 3) ray directions of the sub-pixel samples of ``box`` = (x0, y0, x1, y1)."""
     x0, y0, x1, y1 = box
     offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
     us = (np.arange(x0, x1)[:, None] + offsets[None, :]).ravel()
@@ -62,8 +66,7 @@ def _rays(camera: Camera, supersample: int, box: tuple[int, int, int, int]) -> n
     fu, fv = (gu - iu)[None, :, None], (gv - iv)[:, None, None]
     top = grid[iv][:, iu] * (1 - fu) + grid[iv][:, iu + 1] * fu
     bottom = grid[iv + 1][:, iu] * (1 - fu) + grid[iv + 1][:, iu + 1] * fu
-    xy = top * (1 - fv) + bottom * fv
-    return np.concatenate([xy, np.ones((*xy.shape[:-1], 1))], axis=-1)
+    return top * (1 - fv) + bottom * fv
 
 
 def _outline_pixels(camera: Camera, pose: Pose, polygon: np.ndarray) -> np.ndarray:
