@@ -128,20 +128,17 @@ class Board:
         )
         flags = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
         found = self._find_either_way(lambda p: cv2.findChessboardCorners(small, p, flags=flags))
-        if found is not None:
-            corners, transposed = found
-            corners = corners.reshape(-1, 1, 2).astype(np.float32) / np.float32(scale)
-            window = tuple(max(2, round(w / scale)) for w in SUBPIX_WINDOW)
-            cv2.cornerSubPix(grey, corners, window, (-1, -1), SUBPIX_CRITERIA)
-        else:
-            # The sector-based detector finds boards the classic one misses (blur, glare)
-            # and is sub-pixel accurate by itself.
+        if found is None:
+            # The sector-based detector finds boards the classic one misses (blur, glare).
             found = self._find_either_way(
-                lambda p: cv2.findChessboardCornersSB(grey, p, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+                lambda p: cv2.findChessboardCornersSB(small, p, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
             )
-            if found is None:
-                return None
-            corners, transposed = found
+        if found is None:
+            return None
+        corners, transposed = found
+        corners = corners.reshape(-1, 1, 2).astype(np.float32) / np.float32(scale)
+        window = tuple(max(2, round(w / scale)) for w in SUBPIX_WINDOW)
+        cv2.cornerSubPix(grey, corners, window, (-1, -1), SUBPIX_CRITERIA)
         corners = corners.reshape(-1, 2).astype(np.float64)
         if transposed:  # found as rows x cols: reorder into this board's id order
             corners = corners.reshape(self.cols, self.rows, 2).transpose(1, 0, 2).reshape(-1, 2)

@@ -123,11 +123,9 @@ def _calibrate(
     f0 = 0.8 * max(width, height)
     guess = np.array([[f0, 0.0, (width - 1) / 2.0], [0.0, f0, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
     if fisheye:
-        flags = (
-            cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC
-            | cv2.fisheye.CALIB_FIX_SKEW
-            | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
-        )
+        # No intrinsic guess: OpenCV's own start (f from the image size) converges where
+        # a guess with zero distortion can leave no corner undistortable.
+        flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
         _, k, d, rvecs, tvecs = cv2.fisheye.calibrate(
             [o.reshape(-1, 1, 3) for o in objs],
             [i.reshape(-1, 1, 2) for i in imgs],
@@ -203,7 +201,15 @@ def calibrate_intrinsics(
             f"{board.cols}x{board.rows} counts {'inner corners' if board.kind.value == 'checkerboard' else 'squares'})"
         )
     for _ in range(OUTLIER_ROUNDS):
-        k, d, rvecs, tvecs = _calibrate(board, [v.detection for v in kept], size, fisheye, k3)
+        try:
+            k, d, rvecs, tvecs = _calibrate(board, [v.detection for v in kept], size, fisheye, k3)
+        except cv2.error as exc:
+            model = "fisheye" if fisheye else "pinhole"
+            reason = str(exc).strip().splitlines()[-1].strip("> ")
+            raise ValueError(
+                f"camera {name!r}: the {model} fit failed on {len(kept)} views ({reason}); "
+                "add views that tilt the board and reach the image corners"
+            ) from None
         camera = Camera(name, size, k, d, np.zeros(3), np.zeros(3), fisheye)
         rms = [
             _view_rms(board, camera, v.detection, r, t)
