@@ -9,7 +9,12 @@ import cv2
 import numpy as np
 
 from inference.calibration import ObservationSet, parse_board
-from inference.calibration.synthetic import camera_from_world, project_board, render_board, studio_board_poses
+from inference.calibration.synthetic import (
+    camera_from_world,
+    project_board,
+    render_board,
+    studio_board_poses,
+)
 from inference.geometry import Camera, Rig, studio_rig
 
 STUDIO_BOARD = "charuco:7x10:0.06:0.045:DICT_5X5_100"
@@ -29,7 +34,13 @@ def small_rig(n_cameras: int = 6, *, fisheye: bool = False, factor: float = 1.0)
 
 
 def projected_observations(
-    cameras: Sequence[Camera], board_spec: str, n_poses: int, seed: int, *, noise_px: float = DETECTION_NOISE_PX, poses=None  # noqa: ANN001
+    cameras: Sequence[Camera],
+    board_spec: str,
+    n_poses: int,
+    seed: int,
+    *,
+    noise_px: float = DETECTION_NOISE_PX,
+    poses=None,
 ) -> tuple[ObservationSet, list]:
     """(observations, board-to-world poses) of a board carried through the studio."""
     board = parse_board(board_spec)
@@ -37,13 +48,18 @@ def projected_observations(
     if poses is None:
         poses = studio_board_poses(Rig(cameras), board, n_poses, rng)
     detections = {
-        c.name: {f"{k:04d}": project_board(c, board, camera_from_world(c, p), noise_px=noise_px, rng=rng) for k, p in enumerate(poses)}
+        c.name: {
+            f"{k:04d}": project_board(c, board, camera_from_world(c, p), noise_px=noise_px, rng=rng)
+            for k, p in enumerate(poses)
+        }
         for c in cameras
     }
     return ObservationSet.from_mapping([c.name for c in cameras], detections), poses
 
 
-def write_view_folder(folder: pathlib.Path, cameras: Sequence[Camera], board_spec: str, poses, seed: int) -> None:  # noqa: ANN001
+def write_view_folder(
+    folder: pathlib.Path, cameras: Sequence[Camera], board_spec: str, poses, seed: int
+) -> None:
     """Render every camera's image of every board pose into folder/<camera>/<view>.png
     (views a camera cannot see are left out, as a lab would delete empty frames)."""
     board = parse_board(board_spec)
@@ -54,7 +70,10 @@ def write_view_folder(folder: pathlib.Path, cameras: Sequence[Camera], board_spe
             local = camera_from_world(c, pose)
             if project_board(c, board, local) is None:
                 continue
-            cv2.imwrite(str(folder / c.name / f"{k:04d}.png"), render_board(c, board, local, rng=rng))
+            cv2.imwrite(
+                str(folder / c.name / f"{k:04d}.png"),
+                render_board(c, board, local, rng=rng, supersample=2),
+            )
 
 
 def floor_pose(board_spec: str) -> tuple[np.ndarray, np.ndarray]:
@@ -64,7 +83,9 @@ def floor_pose(board_spec: str) -> tuple[np.ndarray, np.ndarray]:
     return np.diag([1.0, -1.0, -1.0]), np.zeros(3)
 
 
-def write_rig_file(path: pathlib.Path, names: Sequence[str], calibration: str | None = None) -> pathlib.Path:
+def write_rig_file(
+    path: pathlib.Path, names: Sequence[str], calibration: str | None = None
+) -> pathlib.Path:
     lines = []
     if calibration is not None:
         lines.append(f'calibration = "{calibration}"')
@@ -75,6 +96,8 @@ def write_rig_file(path: pathlib.Path, names: Sequence[str], calibration: str | 
         '[[host]]\nname = "local1"\naddress = "127.0.0.1"\n',
     ]
     for i, n in enumerate(names):
-        lines.append(f'[[camera]]\nname = "{n}"\nserial = "S{i:04d}"\nhost = "local1"\nbackend = "sim"\n')
+        lines.append(
+            f'[[camera]]\nname = "{n}"\nserial = "S{i:04d}"\nhost = "local1"\nbackend = "sim"\n'
+        )
     path.write_text("\n".join(lines))
     return path

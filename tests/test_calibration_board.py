@@ -12,11 +12,20 @@ from inference.geometry import studio_rig
 
 def test_parse_checkerboard_and_charuco() -> None:
     board = parse_board("checkerboard:4x7:0.06")
-    assert (board.kind, board.cols, board.rows, board.square_m) == (BoardKind.CHECKERBOARD, 4, 7, 0.06)
+    assert (board.kind, board.cols, board.rows, board.square_m) == (
+        BoardKind.CHECKERBOARD,
+        4,
+        7,
+        0.06,
+    )
     assert board.object_points.shape == (28, 3)
     assert np.allclose(board.object_points[5], [0.06, 0.06, 0.0])  # row-major, x along columns
     charuco = parse_board("charuco:5x7:0.04:0.03:dict_4x4_50")
-    assert (charuco.kind, charuco.inner_corners, charuco.dictionary) == (BoardKind.CHARUCO, (4, 6), "DICT_4X4_50")
+    assert (charuco.kind, charuco.inner_corners, charuco.dictionary) == (
+        BoardKind.CHARUCO,
+        (4, 6),
+        "DICT_4X4_50",
+    )
     assert charuco.object_points.shape == (24, 3)
     assert parse_board(charuco.spec) == charuco
 
@@ -24,18 +33,48 @@ def test_parse_checkerboard_and_charuco() -> None:
 @pytest.mark.parametrize(
     ("spec", "message"),
     [
-        ("chessboard:4x7:0.06", r"^board spec 'chessboard:4x7:0.06': unknown board kind 'chessboard' \(expected 'checkerboard', 'charuco'\)"),
+        (
+            "chessboard:4x7:0.06",
+            r"^board spec 'chessboard:4x7:0.06': unknown board kind 'chessboard' \(expected 'checkerboard', 'charuco'\)",
+        ),
         ("checkerboard:4x7", r"^board spec 'checkerboard:4x7': checkerboard takes 3 fields, got 2"),
-        ("checkerboard:4by7:0.06", r"^board spec 'checkerboard:4by7:0.06': size must be COLSxROWS such as 4x7, got '4by7'$"),
-        ("checkerboard:4x7:60", r"^board spec 'checkerboard:4x7:60': square size 60 m is over 1 m; sizes are metres \(60 mm is 0.06\)$"),
-        ("checkerboard:4x7:-0.06", r"^board spec 'checkerboard:4x7:-0.06': square size must be > 0 metres, got '-0.06'$"),
-        ("checkerboard:4x7:abc", r"^board spec 'checkerboard:4x7:abc': square size must be a number of metres, got 'abc'$"),
-        ("checkerboard:5x5:0.06", r"^board spec 'checkerboard:5x5:0.06': a square 5x5 checkerboard has no orientation"),
+        (
+            "checkerboard:4by7:0.06",
+            r"^board spec 'checkerboard:4by7:0.06': size must be COLSxROWS such as 4x7, got '4by7'$",
+        ),
+        (
+            "checkerboard:4x7:60",
+            r"^board spec 'checkerboard:4x7:60': square size 60 m is over 1 m; sizes are metres \(60 mm is 0.06\)$",
+        ),
+        (
+            "checkerboard:4x7:-0.06",
+            r"^board spec 'checkerboard:4x7:-0.06': square size must be > 0 metres, got '-0.06'$",
+        ),
+        (
+            "checkerboard:4x7:abc",
+            r"^board spec 'checkerboard:4x7:abc': square size must be a number of metres, got 'abc'$",
+        ),
+        (
+            "checkerboard:5x5:0.06",
+            r"^board spec 'checkerboard:5x5:0.06': a square 5x5 checkerboard has no orientation",
+        ),
         ("checkerboard:1x7:0.06", r"at least 2x2 inner corners, got 1x7$"),
-        ("charuco:5x7:0.04:0.03", r"^board spec 'charuco:5x7:0.04:0.03': charuco takes 5 fields, got 4"),
-        ("charuco:5x7:0.04:0.05:DICT_4X4_50", r"marker size 0.05 must be smaller than the square size 0.04$"),
-        ("charuco:5x7:0.04:0.03:DICT_9X9_50", r"unknown ArUco dictionary 'DICT_9X9_50' \(expected one of DICT_4X4_100, "),
-        ("charuco:12x12:0.04:0.03:DICT_4X4_50", r"a 12x12 ChArUco board needs 72 markers, DICT_4X4_50 has 50$"),
+        (
+            "charuco:5x7:0.04:0.03",
+            r"^board spec 'charuco:5x7:0.04:0.03': charuco takes 5 fields, got 4",
+        ),
+        (
+            "charuco:5x7:0.04:0.05:DICT_4X4_50",
+            r"marker size 0.05 must be smaller than the square size 0.04$",
+        ),
+        (
+            "charuco:5x7:0.04:0.03:DICT_9X9_50",
+            r"unknown ArUco dictionary 'DICT_9X9_50' \(expected one of DICT_4X4_100, ",
+        ),
+        (
+            "charuco:12x12:0.04:0.03:DICT_4X4_50",
+            r"a 12x12 ChArUco board needs 72 markers, DICT_4X4_50 has 50$",
+        ),
     ],
 )
 def test_bad_board_specs_name_the_part(spec: str, message: str) -> None:
@@ -43,7 +82,7 @@ def test_bad_board_specs_name_the_part(spec: str, message: str) -> None:
         parse_board(spec)
 
 
-def _detection_error(camera, board, pose, rng) -> tuple[int, float]:  # noqa: ANN001
+def _detection_error(camera, board, pose, rng) -> tuple[int, float]:
     found = board.detect(render_board(camera, board, pose, rng=rng))
     assert found is not None
     truth = project_board(camera, board, pose)
@@ -52,7 +91,10 @@ def _detection_error(camera, board, pose, rng) -> tuple[int, float]:  # noqa: AN
     return found.ids.size, float(np.max(np.linalg.norm(found.corners - exact, axis=1)))
 
 
-@pytest.mark.parametrize("spec", ["checkerboard:9x6:0.05", "checkerboard:6x9:0.05", "charuco:7x10:0.06:0.045:DICT_5X5_100"])
+@pytest.mark.parametrize(
+    "spec",
+    ["checkerboard:9x6:0.05", "checkerboard:6x9:0.05", "charuco:7x10:0.06:0.045:DICT_5X5_100"],
+)
 @pytest.mark.parametrize("fisheye", [False, True])
 def test_rendered_boards_are_found_where_the_lens_model_puts_them(spec: str, fisheye: bool) -> None:
     """Corners found in a rendered image sit within a pixel of their projection, with ids

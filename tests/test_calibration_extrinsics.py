@@ -6,18 +6,34 @@ import numpy as np
 import pytest
 from calibration_helpers import STUDIO_BOARD, floor_pose, projected_observations, small_rig
 
-from inference.calibration import DisconnectedCamerasError, ObservationSet, calibrate_extrinsics, check_calibration, parse_board
+from inference.calibration import (
+    DisconnectedCamerasError,
+    ObservationSet,
+    calibrate_extrinsics,
+    check_calibration,
+    parse_board,
+)
 from inference.calibration.camera_graph import average_rotations, rotation_angle_deg, spanning_tree
 from inference.calibration.projection import pack_intrinsics, project_rows
-from inference.calibration.studio_frame import frame_from_floor_board, frame_from_points, transform_cameras, triangulate_marks
+from inference.calibration.studio_frame import (
+    frame_from_floor_board,
+    frame_from_points,
+    transform_cameras,
+    triangulate_marks,
+)
 from inference.calibration.synthetic import perturb_camera
 from inference.geometry import Camera, rodrigues_to_matrix, studio_rig
 
 
-def _errors(estimated, truth) -> tuple[float, float]:  # noqa: ANN001
+def _errors(estimated, truth) -> tuple[float, float]:
     """(worst centre error mm, worst rotation error deg)."""
-    centre = max(np.linalg.norm(a.center - b.center) * 1000 for a, b in zip(estimated, truth, strict=True))
-    turn = max(float(rotation_angle_deg(a.rotation @ b.rotation.T)) for a, b in zip(estimated, truth, strict=True))
+    centre = max(
+        np.linalg.norm(a.center - b.center) * 1000 for a, b in zip(estimated, truth, strict=True)
+    )
+    turn = max(
+        float(rotation_angle_deg(a.rotation @ b.rotation.T))
+        for a, b in zip(estimated, truth, strict=True)
+    )
     return centre, turn
 
 
@@ -27,8 +43,11 @@ def test_batched_projection_is_the_camera_model() -> None:
         points = rng.uniform(-0.8, 0.8, (50, 3)) + [0, 0, 1.2]
         n = points.shape[0]
         rows = project_rows(
-            np.tile(cam.rvec, (n, 1)), np.tile(cam.tvec, (n, 1)), np.tile(pack_intrinsics(cam), (n, 1)),
-            np.full(n, cam.fisheye), points,
+            np.tile(cam.rvec, (n, 1)),
+            np.tile(cam.tvec, (n, 1)),
+            np.tile(pack_intrinsics(cam), (n, 1)),
+            np.full(n, cam.fisheye),
+            points,
         )
         expected = cam.project(points)
         ok = np.isfinite(expected).all(axis=1)
@@ -44,7 +63,10 @@ def test_spanning_tree_takes_the_strongest_links() -> None:
 
 def test_rotation_average_ignores_nothing_it_should_not() -> None:
     r = rodrigues_to_matrix(np.array([0.1, -0.4, 0.2]))
-    jitter = [rodrigues_to_matrix(np.array(v) * 1e-3) @ r for v in ([1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0])]
+    jitter = [
+        rodrigues_to_matrix(np.array(v) * 1e-3) @ r
+        for v in ([1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0])
+    ]
     assert float(rotation_angle_deg(average_rotations(np.array(jitter)) @ r.T)) < 1e-4
 
 
@@ -70,13 +92,17 @@ def test_a_floor_board_sets_the_studio_frame() -> None:
     observations, poses = projected_observations(list(rig), STUDIO_BOARD, 30, seed=2)
     # One more view: the board lying on the floor at the studio origin.
     floor = floor_pose(STUDIO_BOARD)
-    observations, _ = projected_observations(list(rig), STUDIO_BOARD, 0, seed=3, poses=[*poses, floor])
+    observations, _ = projected_observations(
+        list(rig), STUDIO_BOARD, 0, seed=3, poses=[*poses, floor]
+    )
     result = calibrate_extrinsics(list(rig), board, observations)
     rotation, translation = frame_from_floor_board(*result.board_pose(f"{len(poses):04d}"))
     studio = transform_cameras(result.cameras, rotation, translation)
     centre_mm, turn_deg = _errors(studio, list(rig))
     assert centre_mm < 5.0 and turn_deg < 0.1
-    with pytest.raises(ValueError, match=r"^no board view named 'floor'; the views are '0000', '0001'"):
+    with pytest.raises(
+        ValueError, match=r"^no board view named 'floor'; the views are '0000', '0001'"
+    ):
         result.board_pose("floor")
 
 
@@ -99,14 +125,20 @@ def test_three_marked_points_set_the_studio_frame() -> None:
     assert centre_mm < 1e-3 and turn_deg < 1e-4
     with pytest.raises(ValueError, match=r"^studio frame: the three points are in one line"):
         frame_from_points(marks[0], marks[1], np.array([2.0, 0.0, 0.0]))
-    with pytest.raises(ValueError, match=r"^a marked point needs pixels in at least 2 cameras, got 1$"):
+    with pytest.raises(
+        ValueError, match=r"^a marked point needs pixels in at least 2 cameras, got 1$"
+    ):
         triangulate_marks(moved, {moved[0].name: np.array([1.0, 2.0])})
 
 
 def test_a_camera_no_board_view_connects_is_named() -> None:
     rig = small_rig(6)
     observations, _ = projected_observations(list(rig), STUDIO_BOARD, 20, seed=4)
-    alone = ObservationSet(observations.camera_names, observations.view_names, tuple(o for o in observations.observations if o.camera != 2))
+    alone = ObservationSet(
+        observations.camera_names,
+        observations.view_names,
+        tuple(o for o in observations.observations if o.camera != 2),
+    )
     with pytest.raises(
         DisconnectedCamerasError,
         match=r"^camera\(s\) 'cam_3' share no board view, directly or through other cameras, with 'cam_1'; 'cam_3' saw no board at all; expected every camera connected",
@@ -118,7 +150,9 @@ def test_the_check_names_a_camera_moved_1cm_and_one_turned_half_a_degree() -> No
     rig = list(small_rig(10))
     actual = list(rig)
     actual[3] = perturb_camera(actual[3], shift_m=np.array([0.0, 0.0, 0.01]), turn_rvec=np.zeros(3))
-    actual[6] = perturb_camera(actual[6], shift_m=np.zeros(3), turn_rvec=np.radians(0.5) * np.array([1.0, 0.0, 0.0]))
+    actual[6] = perturb_camera(
+        actual[6], shift_m=np.zeros(3), turn_rvec=np.radians(0.5) * np.array([1.0, 0.0, 0.0])
+    )
     observations, _ = projected_observations(actual, STUDIO_BOARD, 40, seed=5)
     result = check_calibration(rig, parse_board(STUDIO_BOARD), observations)
     failed = {c.name: c for c in result.failed}
@@ -137,6 +171,12 @@ def test_the_check_names_a_camera_moved_1cm_and_one_turned_half_a_degree() -> No
 def test_intrinsics_must_match_the_observed_cameras() -> None:
     rig = small_rig(3)
     observations, _ = projected_observations(list(rig), STUDIO_BOARD, 5, seed=7)
-    wrong = [Camera("other", c.size, c.matrix, c.distortion, c.rvec, c.tvec) if i == 0 else c for i, c in enumerate(rig)]
-    with pytest.raises(ValueError, match=r"^intrinsics are for cameras \['other', 'cam_2', 'cam_3'\], the observations for"):
+    wrong = [
+        Camera("other", c.size, c.matrix, c.distortion, c.rvec, c.tvec) if i == 0 else c
+        for i, c in enumerate(rig)
+    ]
+    with pytest.raises(
+        ValueError,
+        match=r"^intrinsics are for cameras \['other', 'cam_2', 'cam_3'\], the observations for",
+    ):
         calibrate_extrinsics(wrong, parse_board(STUDIO_BOARD), observations)

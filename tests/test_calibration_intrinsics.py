@@ -18,8 +18,18 @@ REFERENCE = pathlib.Path(__file__).parent / "data" / "reference"
 PHOTOS = REFERENCE / "pose2sim_intrinsics"
 # The published calibration computed from these photographs (Pose2Sim's Calib_scene.toml).
 PUBLISHED = {
-    "cam01": {"fx": 1671.5012042021037, "fy": 1671.3866928599075, "cx": 564.6403499852015, "cy": 933.0074897877159},
-    "cam02": {"fx": 1675.7080607483433, "fy": 1675.4079150009259, "cx": 555.7798754387691, "cy": 937.7259328417255},
+    "cam01": {
+        "fx": 1671.5012042021037,
+        "fy": 1671.3866928599075,
+        "cx": 564.6403499852015,
+        "cy": 933.0074897877159,
+    },
+    "cam02": {
+        "fx": 1675.7080607483433,
+        "fy": 1675.4079150009259,
+        "cx": 555.7798754387691,
+        "cy": 937.7259328417255,
+    },
 }
 
 
@@ -46,14 +56,19 @@ def test_real_photographs_reproduce_the_published_intrinsics(cam: str) -> None:
 def _projected_views(camera, board, n, seed, noise_px=0.2) -> list[View]:
     rng = np.random.default_rng(seed)
     poses = intrinsic_views(camera, board, n, rng)
-    return [View(f"v{i:02d}", project_board(camera, board, p, noise_px=noise_px, rng=rng)) for i, p in enumerate(poses)]
+    return [
+        View(f"v{i:02d}", project_board(camera, board, p, noise_px=noise_px, rng=rng))
+        for i, p in enumerate(poses)
+    ]
 
 
 @pytest.mark.parametrize("fisheye", [False, True])
 def test_synthetic_lens_within_half_a_percent(fisheye: bool) -> None:
     truth = studio_rig(2, fisheye=fisheye)[0]
     board = parse_board("checkerboard:9x6:0.05")
-    result = calibrate_intrinsics("cam_1", _projected_views(truth, board, 15, 4), board, truth.size, fisheye=fisheye)
+    result = calibrate_intrinsics(
+        "cam_1", _projected_views(truth, board, 15, 4), board, truth.size, fisheye=fisheye
+    )
     k, k_true = result.camera.matrix, truth.matrix
     assert np.all(np.abs(np.diag(k)[:2] / np.diag(k_true)[:2] - 1) < 0.005)
     assert np.all(np.abs(k[:2, 2] - k_true[:2, 2]) < 0.005 * k_true[0, 0])
@@ -66,7 +81,10 @@ def test_rendered_fisheye_views_calibrate_through_the_detector() -> None:
     board = parse_board("charuco:7x10:0.06:0.045:DICT_5X5_100")
     rng = np.random.default_rng(5)
     poses = intrinsic_views(truth, board, 8, rng)
-    views = [View(f"v{i}", board.detect(render_board(truth, board, p, rng=rng))) for i, p in enumerate(poses)]
+    views = [
+        View(f"v{i}", board.detect(render_board(truth, board, p, rng=rng)))
+        for i, p in enumerate(poses)
+    ]
     result = calibrate_intrinsics("cam_1", views, board, truth.size, fisheye=True)
     assert np.all(np.abs(np.diag(result.camera.matrix)[:2] / np.diag(truth.matrix)[:2] - 1) < 0.01)
     assert result.rms_px < 0.5
@@ -78,7 +96,9 @@ def test_an_outlier_view_is_rejected_and_listed() -> None:
     views = _projected_views(truth, board, 10, 6)
     bad = views[3].detection
     rng = np.random.default_rng(0)
-    views[3] = View(views[3].name, Detection(bad.ids, bad.corners + rng.normal(0, 6.0, bad.corners.shape)))
+    views[3] = View(
+        views[3].name, Detection(bad.ids, bad.corners + rng.normal(0, 6.0, bad.corners.shape))
+    )
     views.append(View("empty", None))
     result = calibrate_intrinsics("cam_1", views, board, truth.size)
     reasons = dict(result.rejected)
@@ -106,14 +126,20 @@ def test_images_of_another_size_are_named(tmp_path: pathlib.Path) -> None:
     photos = sorted((PHOTOS / "cam01").glob("*.jpg"))[:1]
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), np.zeros((1024, 1280), np.uint8))
-    with pytest.raises(ValueError, match=rf"^{small}: image is 1280x1024, expected 1088x1920 like cam01_01_int.jpg \(every image of camera 'cam01' must be one size\)$"):
+    with pytest.raises(
+        ValueError,
+        match=rf"^{small}: image is 1280x1024, expected 1088x1920 like cam01_01_int.jpg \(every image of camera 'cam01' must be one size\)$",
+    ):
         detect_views("cam01", [*photos, small], board)
 
 
 def test_a_board_spec_that_matches_nothing_says_what_was_expected() -> None:
     board = parse_board("checkerboard:5x9:0.06")
     size, views = detect_views("cam01", sorted((PHOTOS / "cam01").glob("*.jpg"))[:2], board)
-    with pytest.raises(ValueError, match=r"^camera 'cam01': board checkerboard:5x9:0.06 found in 0 of 2 images, expected at least 3 \(is the spec right\? checkerboard 5x9 counts inner corners\)$"):
+    with pytest.raises(
+        ValueError,
+        match=r"^camera 'cam01': board checkerboard:5x9:0.06 found in 0 of 2 images, expected at least 3 \(is the spec right\? checkerboard 5x9 counts inner corners\)$",
+    ):
         calibrate_intrinsics("cam01", views, board, size)
 
 

@@ -52,7 +52,9 @@ EXIT_FAIL = 1
 
 
 def _board_argument(parser: argparse.ArgumentParser, required: bool = True) -> None:
-    parser.add_argument("--board", metavar="SPEC", required=required, help=f"the board: {SPEC_FORMS}")
+    parser.add_argument(
+        "--board", metavar="SPEC", required=required, help=f"the board: {SPEC_FORMS}"
+    )
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -71,13 +73,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(other cameras in the file are kept).",
     )
     _board_argument(intr)
-    intr.add_argument("--camera", required=True, metavar="NAME", help="the camera's name in the calibration")
-    intr.add_argument("images", nargs="+", type=pathlib.Path, metavar="IMAGES", help="image or video files, or folders of images")
+    intr.add_argument(
+        "--camera", required=True, metavar="NAME", help="the camera's name in the calibration"
+    )
+    intr.add_argument(
+        "images",
+        nargs="+",
+        type=pathlib.Path,
+        metavar="IMAGES",
+        help="image or video files, or folders of images",
+    )
     intr.add_argument("-o", "--output", required=True, type=pathlib.Path, metavar="CAL.toml")
-    intr.add_argument("--fisheye", action="store_true", help="fit the fisheye model (k1..k4) instead of pinhole")
+    intr.add_argument(
+        "--fisheye", action="store_true", help="fit the fisheye model (k1..k4) instead of pinhole"
+    )
     intr.add_argument("--k3", action="store_true", help="pinhole: fit k3 too (default k1 k2 p1 p2)")
-    intr.add_argument("--video-step", type=int, default=10, metavar="N", help="use every N-th video frame (default 10)")
-    intr.add_argument("--max-rms-px", type=float, default=DEFAULT_MAX_RMS_PX, metavar="X", help=f"FAIL above this RMS (default {DEFAULT_MAX_RMS_PX:g} px)")
+    intr.add_argument(
+        "--video-step",
+        type=int,
+        default=10,
+        metavar="N",
+        help="use every N-th video frame (default 10)",
+    )
+    intr.add_argument(
+        "--max-rms-px",
+        type=float,
+        default=DEFAULT_MAX_RMS_PX,
+        metavar="X",
+        help=f"FAIL above this RMS (default {DEFAULT_MAX_RMS_PX:g} px)",
+    )
     intr.set_defaults(func=run_intrinsics)
 
     ext = actions.add_parser(
@@ -86,17 +110,54 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Bundle-adjust every camera's pose from board views (one folder per camera, "
         "same file stem = same instant) and write the rig's calibration.",
     )
-    ext.add_argument("--rig", required=True, type=pathlib.Path, metavar="RIG.toml", help="the rig file (camera names)")
+    ext.add_argument(
+        "--rig",
+        required=True,
+        type=pathlib.Path,
+        metavar="RIG.toml",
+        help="the rig file (camera names)",
+    )
     _board_argument(ext)
-    ext.add_argument("--views", required=True, type=pathlib.Path, metavar="DIR", help="DIR/<camera>/<view>.png")
+    ext.add_argument(
+        "--views", required=True, type=pathlib.Path, metavar="DIR", help="DIR/<camera>/<view>.png"
+    )
     ext.add_argument("-o", "--output", required=True, type=pathlib.Path, metavar="CAL.toml")
-    ext.add_argument("--intrinsics", type=pathlib.Path, metavar="CAL.toml", help="per-camera intrinsics (default: the rig file's calibration)")
+    ext.add_argument(
+        "--intrinsics",
+        type=pathlib.Path,
+        metavar="CAL.toml",
+        help="per-camera intrinsics (default: the rig file's calibration)",
+    )
     frame = ext.add_mutually_exclusive_group()
-    frame.add_argument("--floor-view", metavar="VIEW", help="the view (file stem) where the board lies on the floor: it sets the studio frame")
-    frame.add_argument("--points", type=pathlib.Path, metavar="MARKS.toml", help="three marked floor points ([origin], [x_axis], [xy_plane] tables of camera = [u, v])")
-    ext.add_argument("--refine-intrinsics", action="store_true", help="refine focal length, principal point and distortion too")
-    ext.add_argument("--max-rms-px", type=float, default=DEFAULT_MAX_RMS_PX, metavar="X", help=f"FAIL a camera above this RMS (default {DEFAULT_MAX_RMS_PX:g} px)")
-    ext.add_argument("--report-png", type=pathlib.Path, metavar="PNG", help="draw the rig from above and from the side")
+    frame.add_argument(
+        "--floor-view",
+        metavar="VIEW",
+        help="the view (file stem) where the board lies on the floor: it sets the studio frame",
+    )
+    frame.add_argument(
+        "--points",
+        type=pathlib.Path,
+        metavar="MARKS.toml",
+        help="three marked floor points ([origin], [x_axis], [xy_plane] tables of camera = [u, v])",
+    )
+    ext.add_argument(
+        "--refine-intrinsics",
+        action="store_true",
+        help="refine focal length, principal point and distortion too",
+    )
+    ext.add_argument(
+        "--max-rms-px",
+        type=float,
+        default=DEFAULT_MAX_RMS_PX,
+        metavar="X",
+        help=f"FAIL a camera above this RMS (default {DEFAULT_MAX_RMS_PX:g} px)",
+    )
+    ext.add_argument(
+        "--report-png",
+        type=pathlib.Path,
+        metavar="PNG",
+        help="draw the rig from above and from the side",
+    )
     ext.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     ext.set_defaults(func=run_extrinsics)
 
@@ -107,13 +168,35 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "Exit status 0 when all pass, 1 when a camera fails, 2 for bad input.",
     )
     chk.add_argument("calibration", type=pathlib.Path, metavar="CAL.toml")
-    chk.add_argument("--views", required=True, type=pathlib.Path, metavar="DIR", help="DIR/<camera>/<view>.png")
+    chk.add_argument(
+        "--views", required=True, type=pathlib.Path, metavar="DIR", help="DIR/<camera>/<view>.png"
+    )
     _board_argument(chk, required=False)
     defaults = CheckThresholds()
-    chk.add_argument("--max-move-mm", type=float, default=defaults.max_move_mm, metavar="X", help=f"default {defaults.max_move_mm:g}")
-    chk.add_argument("--max-turn-deg", type=float, default=defaults.max_turn_deg, metavar="X", help=f"default {defaults.max_turn_deg:g}")
-    chk.add_argument("--max-rms-px", type=float, default=defaults.max_rms_px, metavar="X", help=f"default {defaults.max_rms_px:g}")
-    chk.add_argument("--report-png", type=pathlib.Path, metavar="PNG", help="draw the rig, failed cameras in red")
+    chk.add_argument(
+        "--max-move-mm",
+        type=float,
+        default=defaults.max_move_mm,
+        metavar="X",
+        help=f"default {defaults.max_move_mm:g}",
+    )
+    chk.add_argument(
+        "--max-turn-deg",
+        type=float,
+        default=defaults.max_turn_deg,
+        metavar="X",
+        help=f"default {defaults.max_turn_deg:g}",
+    )
+    chk.add_argument(
+        "--max-rms-px",
+        type=float,
+        default=defaults.max_rms_px,
+        metavar="X",
+        help=f"default {defaults.max_rms_px:g}",
+    )
+    chk.add_argument(
+        "--report-png", type=pathlib.Path, metavar="PNG", help="draw the rig, failed cameras in red"
+    )
     chk.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     chk.set_defaults(func=run_check)
 
@@ -125,9 +208,13 @@ def _expand_images(paths: list[pathlib.Path]) -> list[pathlib.Path]:
     out: list[pathlib.Path] = []
     for p in paths:
         if p.is_dir():
-            found = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES + VIDEO_SUFFIXES)
+            found = sorted(
+                f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES + VIDEO_SUFFIXES
+            )
             if not found:
-                raise CommandError(f"{p}: folder holds no images or videos ({', '.join(IMAGE_SUFFIXES + VIDEO_SUFFIXES)})")
+                raise CommandError(
+                    f"{p}: folder holds no images or videos ({', '.join(IMAGE_SUFFIXES + VIDEO_SUFFIXES)})"
+                )
             out += found
         elif not p.exists():
             raise CommandError(f"{p}: no such image file")
@@ -148,13 +235,25 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     size, views = detect_views(args.camera, paths, board, video_step=args.video_step)
     result = calibrate_intrinsics(args.camera, views, board, size, fisheye=args.fisheye, k3=args.k3)
     cameras, metadata = _existing(args.output)
-    replaced = [c.name for c in cameras].index(args.camera) if args.camera in [c.name for c in cameras] else None
+    replaced = (
+        [c.name for c in cameras].index(args.camera)
+        if args.camera in [c.name for c in cameras]
+        else None
+    )
     if replaced is None:
         cameras.append(result.camera)
     else:
         old = cameras[replaced]
         # Keep a pose the file already had: only the lens is recalibrated here.
-        cameras[replaced] = Camera(old.name, result.camera.size, result.camera.matrix, result.camera.distortion, old.rvec, old.tvec, result.camera.fisheye)
+        cameras[replaced] = Camera(
+            old.name,
+            result.camera.size,
+            result.camera.matrix,
+            result.camera.distortion,
+            old.rvec,
+            old.tvec,
+            result.camera.fisheye,
+        )
     metadata = dict(metadata)
     metadata[f"intrinsics_rms_px_{args.camera}"] = round(result.rms_px, 4)
     save_calibration(cameras, args.output, metadata)
@@ -164,7 +263,9 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     passed = result.rms_px <= args.max_rms_px
-    print(f"{'PASS' if passed else 'FAIL'}: rms {result.rms_px:.3f} px (threshold {args.max_rms_px:g} px); wrote {args.output}")
+    print(
+        f"{'PASS' if passed else 'FAIL'}: rms {result.rms_px:.3f} px (threshold {args.max_rms_px:g} px); wrote {args.output}"
+    )
     return 0 if passed else EXIT_FAIL
 
 
@@ -176,7 +277,9 @@ def _rig_intrinsics(rig_path: pathlib.Path, intrinsics: pathlib.Path | None) -> 
     names = [c.name for c in rig.cameras]
     source = intrinsics or rig.calibration
     if source is None:
-        raise CommandError(f"{rig_path}: has no 'calibration' key; give the intrinsics with --intrinsics CAL.toml")
+        raise CommandError(
+            f"{rig_path}: has no 'calibration' key; give the intrinsics with --intrinsics CAL.toml"
+        )
     cameras, _ = load_calibration_with_metadata(source)
     by_name = {c.name: c for c in cameras}
     missing = [n for n in names if n not in by_name]
@@ -198,14 +301,22 @@ def _marks(path: pathlib.Path) -> dict[str, dict[str, np.ndarray]]:
         raise CommandError(f"{path}: not a valid TOML file: {exc}") from None
     unknown = sorted(set(document) - set(MARK_TABLES))
     if unknown:
-        raise CommandError(f"{path}: unknown table(s) {', '.join(map(repr, unknown))}; expected {', '.join(MARK_TABLES)}")
+        raise CommandError(
+            f"{path}: unknown table(s) {', '.join(map(repr, unknown))}; expected {', '.join(MARK_TABLES)}"
+        )
     out: dict[str, dict[str, np.ndarray]] = {}
     for table in MARK_TABLES:
         if table not in document or not isinstance(document[table], dict):
-            raise CommandError(f"{path}: missing table [{table}] (camera = [u, v] pixels in two or more cameras)")
+            raise CommandError(
+                f"{path}: missing table [{table}] (camera = [u, v] pixels in two or more cameras)"
+            )
         pixels = {}
         for cam, uv in document[table].items():
-            if not (isinstance(uv, list) and len(uv) == 2 and all(isinstance(v, int | float) and not isinstance(v, bool) for v in uv)):
+            if not (
+                isinstance(uv, list)
+                and len(uv) == 2
+                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in uv)
+            ):
                 raise CommandError(f"{path}: [{table}] {cam} must be [u, v] pixels, got {uv!r}")
             pixels[cam] = np.array(uv, dtype=np.float64)
         out[table] = pixels
@@ -221,7 +332,9 @@ def run_extrinsics(args: argparse.Namespace) -> int:
         )
     cameras = _rig_intrinsics(args.rig, args.intrinsics)
     observations = load_view_folder(args.views, cameras, board, progress=not args.quiet)
-    result = calibrate_extrinsics(cameras, board, observations, refine_intrinsics=args.refine_intrinsics)
+    result = calibrate_extrinsics(
+        cameras, board, observations, refine_intrinsics=args.refine_intrinsics
+    )
     calibrated = list(result.cameras)
     frame = f"camera {calibrated[0].name!r} (no floor board or marks given)"
     if args.floor_view is not None:
@@ -234,9 +347,17 @@ def run_extrinsics(args: argparse.Namespace) -> int:
         rotation, translation = frame_from_points(*points)
         calibrated = transform_cameras(calibrated, rotation, translation)
         frame = f"studio: the marks of {args.points.name}"
-    rows = rig_report_rows(list(observations.camera_names), result.camera_views, result.camera_rms_px, result.shared_views, max_rms_px=args.max_rms_px)
+    rows = rig_report_rows(
+        list(observations.camera_names),
+        result.camera_views,
+        result.camera_rms_px,
+        result.shared_views,
+        max_rms_px=args.max_rms_px,
+    )
     print(format_rig_report(rows, result.shared_views, observations.camera_names))
-    print(f"bundle adjustment: {len(observations.view_names)} views, rms {result.rms_px:.3f} px, {result.iterations} evaluations, {result.seconds:.1f} s; frame: {frame}")
+    print(
+        f"bundle adjustment: {len(observations.view_names)} views, rms {result.rms_px:.3f} px, {result.iterations} evaluations, {result.seconds:.1f} s; frame: {frame}"
+    )
     for cam, view, reason in result.dropped:
         print(f"  dropped {cam} view {view}: {reason}")
     metadata = {
@@ -261,7 +382,9 @@ def run_check(args: argparse.Namespace) -> int:
     cameras, metadata = load_calibration_with_metadata(args.calibration)
     spec = args.board or metadata.get("board")
     if not spec:
-        raise CommandError(f"{args.calibration}: names no board in [metadata]; give it with --board SPEC")
+        raise CommandError(
+            f"{args.calibration}: names no board in [metadata]; give it with --board SPEC"
+        )
     board = parse_board(str(spec))
     thresholds = CheckThresholds(args.max_rms_px, args.max_move_mm, args.max_turn_deg)
     observations = load_view_folder(args.views, cameras, board, progress=not args.quiet)
@@ -270,12 +393,18 @@ def run_check(args: argparse.Namespace) -> int:
     print(f"{'camera':<{width}}  views  rms_px  move_mm  turn_deg  verdict")
     for c in result.cameras:
         verdict = c.verdict.value + (f" ({'; '.join(c.reasons)})" if c.reasons else "")
-        print(f"{c.name:<{width}}  {c.views:5d}  {c.rms_px:6.3f}  {c.move_mm:7.2f}  {c.turn_deg:8.3f}  {verdict}")
+        print(
+            f"{c.name:<{width}}  {c.views:5d}  {c.rms_px:6.3f}  {c.move_mm:7.2f}  {c.turn_deg:8.3f}  {verdict}"
+        )
     failed = [c.name for c in result.cameras if c.verdict is Verdict.FAIL]
     if args.report_png is not None:
         save_rig_picture(args.report_png, cameras, failed)
     if failed:
-        print(f"FAIL: {len(failed)} camera(s) moved or fit badly: {', '.join(failed)}; recalibrate them")
+        print(
+            f"FAIL: {len(failed)} camera(s) moved or fit badly: {', '.join(failed)}; recalibrate them"
+        )
         return EXIT_FAIL
-    print(f"PASS: all {len(result.cameras)} cameras within {thresholds.max_move_mm:g} mm, {thresholds.max_turn_deg:g} deg, {thresholds.max_rms_px:g} px")
+    print(
+        f"PASS: all {len(result.cameras)} cameras within {thresholds.max_move_mm:g} mm, {thresholds.max_turn_deg:g} deg, {thresholds.max_rms_px:g} px"
+    )
     return 0

@@ -1,10 +1,11 @@
 """The morning check: re-test a calibration on fresh board views and name bumped cameras.
 
-Board poses are fitted to the fresh views with every camera held at its calibration;
-then each camera's pose is re-fitted alone to those board poses. A camera whose re-fitted
-pose moved more than the operator's thresholds (or whose residual is too large) fails;
-board poses are then re-fitted without the failed cameras, so one bumped camera cannot
-drag the boards and make its neighbours look bumped too.
+Leave one out: for each camera, the boards it saw are placed from the *other* cameras
+(held at their calibration), and that camera's pose is re-fitted alone to them. A camera
+whose re-fitted pose moved more than the operator's thresholds (or whose residual under
+the old calibration is too large) fails. A second round places the boards without every
+camera the first round failed, so one bumped camera cannot drag the boards and make its
+neighbours look bumped too.
 """
 
 from __future__ import annotations
@@ -18,10 +19,13 @@ import numpy as np
 from inference.calibration.board import Board
 from inference.calibration.bundle_adjustment import bundle_adjust, pose_to_vectors
 from inference.calibration.camera_graph import rotation_angle_deg
-from inference.calibration.extrinsics import per_camera_rms
 from inference.calibration.observations import ObservationSet, board_pose
 from inference.calibration.projection import compose, invert, pack_intrinsics, project_rows, rotate
 from inference.geometry import Camera
+
+# A board seen by one camera alone has a poorly known depth and, far or oblique, a planar
+# pose ambiguity: only boards placed by at least this many cameras judge another camera.
+MIN_PLACING_CAMERAS = 2
 
 
 @dataclass(frozen=True)
@@ -73,27 +77,38 @@ class CheckResult:
 
 
 def _fit_boards(
-    cameras: list[Camera], board: Board, observations: ObservationSet, use: np.ndarray
+    cameras: list[Camera],
+    board: Board,
+    observations: ObservationSet,
+    use: np.ndarray,
+    views: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(rvecs, tvecs, seen) board-to-world of every view from the cameras where ``use``."""
+    """(rvecs, tvecs, placed) board-to-world of the views where ``views`` (mask), from the
+    observations of the cameras where ``use``, every camera held fixed."""
     n_views = len(observations.view_names)
+    placing = np.zeros(n_views, dtype=np.int64)
+    for o in observations.observations:
+        if use[o.camera] and views[o.view]:
+            placing[o.view] += 1
     best: dict[int, tuple[int, int]] = {}
     kept = []
     for k, o in enumerate(observations.observations):
-        if not use[o.camera]:
+        if not (use[o.camera] and views[o.view] and placing[o.view] >= MIN_PLACING_CAMERAS):
             continue
         kept.append(o)
         if o.view not in best or o.detection.ids.size > best[o.view][1]:
             best[o.view] = (k, o.detection.ids.size)
     rvecs, tvecs = np.zeros((n_views, 3)), np.zeros((n_views, 3))
+    placed = np.zeros(n_views, dtype=bool)
+    if not kept:
+        return rvecs, tvecs, placed
     for view, (k, _) in best.items():
         o = observations.observations[k]
         cam = cameras[o.camera]
         r_cb, t_cb, _ = board_pose(cam, board, o.detection)
-        rvecs[view], tvecs[view] = pose_to_vectors(
-            *compose(*invert(cam.rotation, cam.tvec), r_cb, t_cb)
-        )
-    seen = np.array([v in best for v in range(n_views)])
+        r_wb, t_wb = compose(*invert(cam.rotation, cam.tvec), r_cb, t_cb)
+        rvecs[view], tvecs[view] = pose_to_vectors(r_wb, t_wb)
+        placed[view] = True
     subset = ObservationSet(observations.camera_names, observations.view_names, tuple(kept))
     ci, vi, local, px = subset.flat(board)
     fitted = bundle_adjust(
@@ -106,9 +121,67 @@ def _fit_boards(
         px,
         fixed_camera=None,
         fixed_cameras=np.ones(len(cameras), bool),
-        fixed_views=~seen,
+        fixed_views=~placed,
     )
-    return fitted.view_rvecs, fitted.view_tvecs, seen
+    return fitted.view_rvecs, fitted.view_tvecs, placed
+
+
+@dataclass(frozen=True)
+class _Refit:
+    views: int  # boards the other cameras could place
+    rms_px: float
+    move_mm: float
+    turn_deg: float
+
+
+def _refit_one(
+    cams: list[Camera],
+    board: Board,
+    observations: ObservationSet,
+    camera: int,
+    excluded: np.ndarray,
+) -> _Refit:
+    """Camera ``camera`` against boards placed by every other camera not ``excluded``."""
+    flat = observations.flat(board)
+    ci, vi, local, px = flat
+    mine = ci == camera
+    views = np.zeros(len(observations.view_names), dtype=bool)
+    views[vi[mine]] = True
+    use = ~excluded
+    use[camera] = False
+    board_r, board_t, placed = _fit_boards(cams, board, observations, use, views)
+    rows = mine & placed[vi]
+    n_views = int(np.unique(vi[rows]).size)
+    if n_views == 0:
+        return _Refit(0, float("nan"), float("nan"), float("nan"))
+    world = rotate(board_r[vi[rows]], local[rows]) + board_t[vi[rows]]
+    cam = cams[camera]
+    n = int(rows.sum())
+    before = project_rows(
+        np.tile(cam.rvec, (n, 1)),
+        np.tile(cam.tvec, (n, 1)),
+        np.tile(pack_intrinsics(cam), (n, 1)),
+        np.full(n, cam.fisheye),
+        world,
+    )
+    rms = float(np.sqrt(np.mean(np.sum((before - px[rows]) ** 2, axis=1))))
+    others = np.ones(len(cams), dtype=bool)
+    others[camera] = False
+    refit = bundle_adjust(
+        cams,
+        board_r,
+        board_t,
+        ci[rows],
+        vi[rows],
+        local[rows],
+        px[rows],
+        fixed_camera=None,
+        fixed_cameras=others,
+        fixed_views=np.ones(views.size, bool),
+    ).cameras[camera]
+    move = float(np.linalg.norm(refit.center - cam.center) * 1000.0)
+    turn = float(rotation_angle_deg(refit.rotation @ cam.rotation.T))
+    return _Refit(n_views, rms, move, turn)
 
 
 def check_calibration(
@@ -122,84 +195,53 @@ def check_calibration(
     cams = list(cameras)
     if [c.name for c in cams] != list(observations.camera_names):
         raise ValueError("cameras and observations name different cameras")
-    n = len(cams)
     views = observations.views_per_camera()
-    use = views >= thresholds.min_views
-    if use.sum() < 2:
+    if int(np.sum(views > 0)) < 2:
         raise ValueError(
-            f"the check needs at least 2 cameras with {thresholds.min_views} or more board views, "
-            f"got {int(use.sum())}"
+            f"the check needs board views in at least 2 cameras, got {int(np.sum(views > 0))}"
         )
-    ci_all, vi_all, local_all, px_all = observations.flat(board)
-    for _ in range(2):
-        board_r, board_t, seen = _fit_boards(cams, board, observations, use)
-        # Each camera alone against the fixed boards: one block-diagonal solve for all.
-        usable = seen[vi_all]
-        refit = bundle_adjust(
-            cams,
-            board_r,
-            board_t,
-            ci_all[usable],
-            vi_all[usable],
-            local_all[usable],
-            px_all[usable],
-            fixed_camera=None,
-            fixed_cameras=views < thresholds.min_views,
-            fixed_views=np.ones(len(seen), bool),
-        )
-        world = rotate(board_r[vi_all[usable]], local_all[usable]) + board_t[vi_all[usable]]
-        ci = ci_all[usable]
-        intr = np.stack([pack_intrinsics(c) for c in cams])[ci]
-        fisheye = np.array([c.fisheye for c in cams])[ci]
-        proj = project_rows(
-            np.stack([c.rvec for c in cams])[ci],
-            np.stack([c.tvec for c in cams])[ci],
-            intr,
-            fisheye,
-            world,
-        )
-        rms = per_camera_rms(n, ci, proj - px_all[usable])
-        move = np.array(
+    # Greedy: set aside the worst camera and look again, until no camera still counted on
+    # to place the boards is out of bounds. "Worst" counts the residual too: a bumped
+    # camera's own residual (against boards the others placed) stands out, while the
+    # cameras it dragged only look moved.
+    excluded = np.zeros(len(cams), dtype=bool)
+    for _ in range(len(cams)):
+        refits = [
+            _refit_one(cams, board, observations, i, excluded)
+            if views[i]
+            else _Refit(0, np.nan, np.nan, np.nan)
+            for i in range(len(cams))
+        ]
+        score = np.array(
             [
-                np.linalg.norm(a.center - b.center) * 1000.0
-                for a, b in zip(refit.cameras, cams, strict=True)
+                max(
+                    r.move_mm / thresholds.max_move_mm,
+                    r.turn_deg / thresholds.max_turn_deg,
+                    r.rms_px / thresholds.max_rms_px,
+                )
+                for r in refits
             ]
         )
-        turn = np.array(
-            [
-                float(rotation_angle_deg(a.rotation @ b.rotation.T))
-                for a, b in zip(refit.cameras, cams, strict=True)
-            ]
-        )
-        bumped = (move > thresholds.max_move_mm) | (turn > thresholds.max_turn_deg)
-        new_use = use & ~bumped
-        if np.array_equal(new_use, use) or new_use.sum() < 2:
+        suspects = np.flatnonzero((np.nan_to_num(score) > 1.0) & ~excluded)
+        if suspects.size == 0 or int(np.sum(~excluded & (views > 0))) <= 2:
             break
-        use = new_use
+        excluded[suspects[np.argmax(score[suspects])]] = True
     results = []
-    for i, c in enumerate(cams):
+    for c, r in zip(cams, refits, strict=True):
         reasons = []
-        if views[i] < thresholds.min_views:
+        if r.views < thresholds.min_views:
             reasons.append(
-                f"seen in {views[i]} board views, expected at least {thresholds.min_views}"
+                f"{r.views} board views shared with other cameras, expected at least {thresholds.min_views}"
             )
         else:
-            if rms[i] > thresholds.max_rms_px:
-                reasons.append(f"rms {rms[i]:.2f} px > {thresholds.max_rms_px:g} px")
-            if move[i] > thresholds.max_move_mm:
-                reasons.append(f"moved {move[i]:.1f} mm > {thresholds.max_move_mm:g} mm")
-            if turn[i] > thresholds.max_turn_deg:
-                reasons.append(f"turned {turn[i]:.2f} deg > {thresholds.max_turn_deg:g} deg")
+            if r.rms_px > thresholds.max_rms_px:
+                reasons.append(f"rms {r.rms_px:.2f} px > {thresholds.max_rms_px:g} px")
+            if r.move_mm > thresholds.max_move_mm:
+                reasons.append(f"moved {r.move_mm:.1f} mm > {thresholds.max_move_mm:g} mm")
+            if r.turn_deg > thresholds.max_turn_deg:
+                reasons.append(f"turned {r.turn_deg:.2f} deg > {thresholds.max_turn_deg:g} deg")
         verdict = Verdict.FAIL if reasons else Verdict.PASS
         results.append(
-            CameraCheck(
-                c.name,
-                int(views[i]),
-                float(rms[i]),
-                float(move[i]),
-                float(turn[i]),
-                verdict,
-                tuple(reasons),
-            )
+            CameraCheck(c.name, r.views, r.rms_px, r.move_mm, r.turn_deg, verdict, tuple(reasons))
         )
     return CheckResult(tuple(results), thresholds)

@@ -140,12 +140,18 @@ def render_plane(
 
 
 def render_board(
-    camera: Camera, board: Board, pose: Pose, *, rng: np.random.Generator | None = None
+    camera: Camera,
+    board: Board,
+    pose: Pose,
+    *,
+    rng: np.random.Generator | None = None,
+    supersample: int = 3,
 ) -> np.ndarray:
     """A grey image of ``board`` at board-to-camera ``pose``, with sensor noise when ``rng`` is given."""
     x0, y0, x1, y1 = board.outline_m
     s = board.square_m
-    image = render_plane(camera, pose, board.texture, (x0 - s, y0 - s, x1 + s, y1 + s))
+    extent = (x0 - s, y0 - s, x1 + s, y1 + s)
+    image = render_plane(camera, pose, board.texture, extent, supersample=supersample)
     if rng is not None:
         noisy = image + rng.normal(0.0, SENSOR_NOISE_GREY, image.shape)
         image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)

@@ -72,22 +72,35 @@ def load_view_folder(
     if not subfolders:
         loose = image_files(root)
         what = f"{len(loose)} loose image(s)" if loose else "nothing"
-        raise ValueError(f"{root}: holds {what}; expected one folder of images per camera (e.g. {root}/{next(iter(by_name))}/0001.png)")
+        raise ValueError(
+            f"{root}: holds {what}; expected one folder of images per camera (e.g. {root}/{next(iter(by_name))}/0001.png)"
+        )
     jobs: list[tuple[str, str, pathlib.Path]] = []
     for sub in subfolders:
         files = image_files(sub)
         stems = [f.stem for f in files]
         if len(set(stems)) != len(stems):
             twice = sorted({s for s in stems if stems.count(s) > 1})
-            raise ValueError(f"{sub}: view(s) {', '.join(map(repr, twice))} appear twice (one image per view and camera)")
+            raise ValueError(
+                f"{sub}: view(s) {', '.join(map(repr, twice))} appear twice (one image per view and camera)"
+            )
         jobs += [(sub.name, f.stem, f) for f in files]
     if not jobs:
         raise ValueError(f"{root}: the camera folders hold no images ({', '.join(IMAGE_SUFFIXES)})")
     detections: dict[str, dict[str, Detection | None]] = {name: {} for name in by_name}
     workers = workers or max(1, min(8, os.cpu_count() or 1))
-    bar = tqdm(total=len(jobs), desc="detecting boards", unit="image", file=sys.stderr, disable=not (progress and sys.stderr.isatty()))
+    bar = tqdm(
+        total=len(jobs),
+        desc="detecting boards",
+        unit="image",
+        file=sys.stderr,
+        disable=not (progress and sys.stderr.isatty()),
+    )
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        futures = [(cam, stem, pool.submit(_detect_file, path, by_name[cam], board)) for cam, stem, path in jobs]
+        futures = [
+            (cam, stem, pool.submit(_detect_file, path, by_name[cam], board))
+            for cam, stem, path in jobs
+        ]
         try:
             for cam, stem, future in futures:
                 detections[cam][stem] = future.result()
