@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import pytest
 from calibration_helpers import (
-    STUDIO_BOARD,
     floor_pose,
     small_rig,
     write_rig_file,

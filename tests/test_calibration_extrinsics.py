@@ -40,7 +40,7 @@ def _errors(estimated, truth) -> tuple[float, float]:
 def test_batched_projection_is_the_camera_model() -> None:
     rng = np.random.default_rng(0)
     for cam in (studio_rig(3)[1], studio_rig(3, fisheye=True)[2]):
-        points = rng.uniform(-0.8, 0.8, (50, 3)) + [0, 0, 1.2]
+        points = rng.uniform(-0.8, 0.8, (50, 3)) + np.array([0.0, 0.0, 1.2])
         n = points.shape[0]
         rows = project_rows(
             np.tile(cam.rvec, (n, 1)),
