@@ -288,3 +288,21 @@ def test_check_needs_a_board(
         _error_line(capsys)
         == f"oms calibrate: error: {cal}: names no board in [metadata]; give it with --board SPEC"
     )
+
+
+def test_sfm_bad_inputs(studio: dict, tmp_path: pathlib.Path, capsys: pytest.CaptureFixture) -> None:
+    root = studio["root"]
+    images = tmp_path / "images"
+    images.mkdir()
+    cv2.imwrite(str(images / "cam_1.png"), np.zeros((512, 640), np.uint8))
+    marks = tmp_path / "marks.toml"
+    marks.write_text('distance_m = 1.0\n[a]\ncam_1 = [1, 2]\ncam_2 = [3, 4]\n[b]\ncam_1 = [5, 6]\ncam_2 = [7, 8]\n')
+    base = ["calibrate", "sfm", "--rig", str(root / "rig.toml"), "--images", str(images), "-o", str(tmp_path / "o.toml")]
+    assert main([*base, "--marks", str(marks)]) == 2
+    assert _error_line(capsys) == f"oms calibrate: error: {images}: no image for camera(s) 'cam_2', 'cam_3', 'cam_4', 'cam_5', 'cam_6' (expected {images}/<camera>.png)"
+    marks.write_text('distance_m = -1\n[a]\n[b]\n')
+    assert main([*base, "--marks", str(marks)]) == 2
+    assert _error_line(capsys) == f"oms calibrate: error: {marks}: key 'distance_m' must be a number of metres > 0, got -1"
+    marks.write_text('distance_m = 1.0\n[a]\ncam_1 = "here"\n[b]\n')
+    assert main([*base, "--marks", str(marks)]) == 2
+    assert _error_line(capsys) == f"oms calibrate: error: {marks}: [a] cam_1 must be [u, v] pixels, got 'here'"

@@ -3,6 +3,7 @@
     oms calibrate intrinsics --board SPEC --camera NAME IMAGES... -o CAL.toml [--fisheye]
     oms calibrate extrinsics --rig RIG.toml --board SPEC --views DIR -o CAL.toml
     oms calibrate check CAL.toml --views DIR [--board SPEC]
+    oms calibrate sfm --rig RIG.toml --images DIR --marks MARKS.toml -o CAL.toml
 
 ``intrinsics`` adds (or replaces) one camera's table in CAL.toml, keeping the others, so
 running it once per camera builds the rig's intrinsics file. ``extrinsics`` starts from
@@ -19,6 +20,7 @@ import pathlib
 import sys
 import tomllib
 
+import cv2
 import numpy as np
 
 from acquisition.rigfile import load_rig_file
@@ -160,6 +162,60 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     ext.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     ext.set_defaults(func=run_extrinsics)
+
+    sfm = actions.add_parser(
+        "sfm",
+        help="every camera's pose from one image each of a large textured object (the paper's way)",
+        description="Structure from motion: SIFT features of a textured static object matched across "
+        "cameras, every pose and object point bundle-adjusted, the scale from one known distance.",
+    )
+    sfm.add_argument(
+        "--rig",
+        required=True,
+        type=pathlib.Path,
+        metavar="RIG.toml",
+        help="the rig file (camera names)",
+    )
+    sfm.add_argument(
+        "--images",
+        required=True,
+        type=pathlib.Path,
+        metavar="DIR",
+        help="DIR/<camera>.png: one image per camera",
+    )
+    sfm.add_argument(
+        "--marks",
+        required=True,
+        type=pathlib.Path,
+        metavar="MARKS.toml",
+        help="distance_m = D, and [a], [b] tables of camera = [u, v] pixels of two marked points D metres apart",
+    )
+    sfm.add_argument("-o", "--output", required=True, type=pathlib.Path, metavar="CAL.toml")
+    sfm.add_argument(
+        "--intrinsics",
+        type=pathlib.Path,
+        metavar="CAL.toml",
+        help="per-camera intrinsics (default: the rig file's calibration)",
+    )
+    sfm.add_argument(
+        "--refine-intrinsics",
+        action="store_true",
+        help="refine focal length, principal point and distortion too",
+    )
+    sfm.add_argument(
+        "--max-rms-px",
+        type=float,
+        default=DEFAULT_MAX_RMS_PX,
+        metavar="X",
+        help=f"FAIL a camera above this RMS (default {DEFAULT_MAX_RMS_PX:g} px)",
+    )
+    sfm.add_argument(
+        "--report-png",
+        type=pathlib.Path,
+        metavar="PNG",
+        help="draw the rig from above and from the side",
+    )
+    sfm.set_defaults(func=run_sfm)
 
     chk = actions.add_parser(
         "check",
@@ -371,6 +427,101 @@ def run_extrinsics(args: argparse.Namespace) -> int:
     failed = [r.name for r in rows if not r.passed]
     if args.report_png is not None:
         save_rig_picture(args.report_png, calibrated, failed)
+    print(f"wrote {args.output}")
+    return EXIT_FAIL if failed else 0
+
+
+# -- structure from motion --------------------------------------------------------------------
+
+
+def _distance_marks(
+    path: pathlib.Path,
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], float]:
+    try:
+        with open(path, "rb") as f:
+            document = tomllib.load(f)
+    except FileNotFoundError:
+        raise CommandError(f"{path}: no such marks file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CommandError(f"{path}: not a valid TOML file: {exc}") from None
+    unknown = sorted(set(document) - {"distance_m", "a", "b"})
+    if unknown:
+        raise CommandError(
+            f"{path}: unknown key(s) {', '.join(map(repr, unknown))}; expected distance_m, [a], [b]"
+        )
+    distance = document.get("distance_m")
+    if isinstance(distance, bool) or not isinstance(distance, int | float) or not distance > 0:
+        raise CommandError(
+            f"{path}: key 'distance_m' must be a number of metres > 0, got {distance!r}"
+        )
+    tables = []
+    for key in ("a", "b"):
+        table = document.get(key)
+        if not isinstance(table, dict):
+            raise CommandError(
+                f"{path}: missing table [{key}] (camera = [u, v] pixels in two or more cameras)"
+            )
+        pixels = {}
+        for cam, uv in table.items():
+            if not (
+                isinstance(uv, list)
+                and len(uv) == 2
+                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in uv)
+            ):
+                raise CommandError(f"{path}: [{key}] {cam} must be [u, v] pixels, got {uv!r}")
+            pixels[cam] = np.array(uv, dtype=np.float64)
+        tables.append(pixels)
+    return tables[0], tables[1], float(distance)
+
+
+def run_sfm(args: argparse.Namespace) -> int:
+    from inference.calibration.sfm import calibrate_from_features
+    from inference.calibration.views import image_files
+
+    cameras = _rig_intrinsics(args.rig, args.intrinsics)
+    marks = _distance_marks(args.marks)
+    if not args.images.is_dir():
+        raise CommandError(f"{args.images}: no such folder of images")
+    by_stem = {p.stem: p for p in image_files(args.images)}
+    missing = [c.name for c in cameras if c.name not in by_stem]
+    if missing:
+        raise CommandError(
+            f"{args.images}: no image for camera(s) {', '.join(map(repr, missing))} (expected {args.images}/<camera>.png)"
+        )
+    images = []
+    for c in cameras:
+        image = cv2.imread(str(by_stem[c.name]), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise CommandError(f"{by_stem[c.name]}: not a readable image file")
+        images.append(image)
+    result = calibrate_from_features(
+        cameras, images, marks=marks, refine_intrinsics=args.refine_intrinsics
+    )
+    names = [c.name for c in cameras]
+    rows = rig_report_rows(
+        names,
+        result.camera_points,
+        result.camera_rms_px,
+        result.pair_inliers,
+        max_rms_px=args.max_rms_px,
+        min_shared=1,
+    )
+    print(
+        format_rig_report(rows, result.pair_inliers, names).replace("board view", "matched feature")
+    )
+    print(
+        f"structure from motion: {len(result.points)} object points, rms {result.rms_px:.3f} px, scale x{result.scale:.4g}, {result.seconds:.1f} s"
+    )
+    metadata = {
+        "error": round(result.rms_px, 4),
+        "method": "structure from motion",
+        "frame": f"camera {result.cameras[0].name!r} frame axes, metric from {args.marks.name}",
+        "calibrated": datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat(),
+    }
+    save_calibration(result.cameras, args.output, metadata)
+    failed = [r.name for r in rows if not r.passed]
+    if args.report_png is not None:
+        save_rig_picture(args.report_png, result.cameras, failed)
     print(f"wrote {args.output}")
     return EXIT_FAIL if failed else 0
 

@@ -26,6 +26,7 @@ ROBUST_LOSS = "soft_l1"
 # Residuals beyond this (px) are down-weighted by the robust loss.
 ROBUST_SCALE_PX = 1.0
 MAX_FUNCTION_EVALUATIONS = 200
+SCALE_ANCHOR_WEIGHT = 1e4  # px per metre of drift in the anchored distance
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,7 @@ def bundle_adjust(
     points_only: bool = False,
     fixed_views: np.ndarray | None = None,
     fixed_cameras: np.ndarray | None = None,
+    scale_anchor: tuple[int, int, float] | None = None,
     max_nfev: int = MAX_FUNCTION_EVALUATIONS,
     verbose: int = 0,
 ) -> BundleResult:
@@ -139,10 +141,19 @@ def bundle_adjust(
         return project_rows(cr[cam_index], ct[cam_index], ki[cam_index], fisheye[cam_index], world)
 
     def residuals(x: np.ndarray) -> np.ndarray:
-        return (project(x) - pixels).ravel()
+        r = (project(x) - pixels).ravel()
+        if scale_anchor is None:
+            return r
+        # Structure from motion has no board: hold the distance between two camera
+        # centres, or the scale drifts along a flat valley and the solver crawls.
+        cr, ct = unpack(x)[:2]
+        i, j, distance = scale_anchor
+        centres = [_centre(cr[k], ct[k]) for k in (i, j)]
+        gap = float(np.linalg.norm(centres[0] - centres[1])) - distance
+        return np.append(r, SCALE_ANCHOR_WEIGHT * gap)
 
     # Sparsity: each corner's two residuals depend on its camera's block and its view's.
-    n_res = 2 * cam_index.size
+    n_res = 2 * cam_index.size + (scale_anchor is not None)
     row_parts: list[np.ndarray] = []
     col_parts: list[np.ndarray] = []
     corner_rows = np.arange(cam_index.size)
@@ -160,6 +171,10 @@ def bundle_adjust(
         for parity in (0, 1):
             row_parts.append(2 * r_v + parity)
             col_parts.append(starts + k)
+    if scale_anchor is not None:
+        anchored = np.concatenate([cam_cols[scale_anchor[0]], cam_cols[scale_anchor[1]]])
+        row_parts.append(np.full(anchored.size, n_res - 1))
+        col_parts.append(anchored)
     all_rows = np.concatenate(row_parts) if row_parts else np.zeros(0, np.intp)
     all_cols = np.concatenate(col_parts) if col_parts else np.zeros(0, np.intp)
     sparsity = coo_matrix(
@@ -184,10 +199,15 @@ def bundle_adjust(
         cameras=tuple(out),
         view_rvecs=vr,
         view_tvecs=vt,
-        residuals_px=(project(solution.x) - pixels),
+        residuals_px=(project(solution.x) - pixels),  # the anchor row is not a pixel
         iterations=int(solution.nfev),
         success=bool(solution.success),
     )
+
+
+def _centre(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    """Optical centre -R^T t of a world-to-camera pose."""
+    return -rodrigues_to_matrix(rvec).T @ tvec
 
 
 def _solve(residuals, x0: np.ndarray, sparsity, max_nfev: int, verbose: int):

@@ -11,6 +11,7 @@ Poses are board-to-camera ``(R (3, 3), t (3,))`` (``x_cam = R p + t``) or board-
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -317,3 +318,134 @@ def perturb_camera(camera: Camera, *, shift_m: np.ndarray, turn_rvec: np.ndarray
         -rotation @ centre,
         camera.fisheye,
     )
+
+
+# -- a textured box (structure from motion) ----------------------------------------------------
+
+
+def noise_texture(size_px: int, rng: np.random.Generator) -> np.ndarray:
+    """(size_px, size_px) uint8 non-repeating texture: blobs at several scales, full contrast."""
+    import cv2
+
+    total = np.zeros((size_px, size_px))
+    cells = 8
+    while (
+        cells <= size_px // 4
+    ):  # octaves down to 4-texel blobs, equal weight: detail at every scale
+        coarse = rng.normal(size=(cells, cells))
+        total += cv2.resize(coarse, (size_px, size_px), interpolation=cv2.INTER_CUBIC)
+        cells *= 2
+    lo, hi = np.percentile(total, [2, 98])
+    return np.clip((total - lo) / (hi - lo) * 255.0, 0, 255).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class TexturedBox:
+    """An axis-aligned box (world frame) with its own texture on each of its five visible
+    faces (not the bottom); ``texel_m`` metres a texel."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    textures: tuple[np.ndarray, ...]
+    texel_m: float
+
+    def faces(self) -> list[tuple[Pose, tuple[float, float, float, float], int]]:
+        """(plane-to-world pose, extent, texture index) of every face; plane z is the outward normal's opposite."""
+        lo, hi = self.lo, self.hi
+        size = hi - lo
+        out = []
+        # Each face: origin corner, in-plane x and y unit axes (x cross y = inward normal).
+        specs = [
+            (
+                np.array([lo[0], lo[1], hi[2]]),
+                np.array([1.0, 0, 0]),
+                np.array([0, 1.0, 0]),
+                size[0],
+                size[1],
+            ),  # top
+            (
+                np.array([lo[0], lo[1], lo[2]]),
+                np.array([1.0, 0, 0]),
+                np.array([0, 0, 1.0]),
+                size[0],
+                size[2],
+            ),  # y = lo
+            (
+                np.array([hi[0], hi[1], lo[2]]),
+                np.array([-1.0, 0, 0]),
+                np.array([0, 0, 1.0]),
+                size[0],
+                size[2],
+            ),  # y = hi
+            (
+                np.array([lo[0], hi[1], lo[2]]),
+                np.array([0, -1.0, 0]),
+                np.array([0, 0, 1.0]),
+                size[1],
+                size[2],
+            ),  # x = lo
+            (
+                np.array([hi[0], lo[1], lo[2]]),
+                np.array([0, 1.0, 0]),
+                np.array([0, 0, 1.0]),
+                size[1],
+                size[2],
+            ),  # x = hi
+        ]
+        for k, (origin, ax, ay, w, h) in enumerate(specs):
+            r = np.stack([ax, ay, np.cross(ax, ay)], axis=1)
+            out.append(((r, origin), (0.0, 0.0, float(w), float(h)), k))
+        return out
+
+    def texture_lookup(self, k: int):
+        texture = self.textures[k]
+
+        def lookup(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+            col = np.clip((x / self.texel_m).astype(np.int64), 0, texture.shape[1] - 1)
+            row = np.clip((y / self.texel_m).astype(np.int64), 0, texture.shape[0] - 1)
+            out = texture[row, col].astype(np.int16)
+            out[
+                (x < 0)
+                | (y < 0)
+                | (x > texture.shape[1] * self.texel_m)
+                | (y > texture.shape[0] * self.texel_m)
+            ] = -1
+            return out
+
+        return lookup
+
+
+def textured_box(
+    lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator, *, texel_m: float = 0.003
+) -> TexturedBox:
+    side = int(np.ceil(float(np.max(np.asarray(hi) - np.asarray(lo))) / texel_m))
+    return TexturedBox(
+        np.asarray(lo, float),
+        np.asarray(hi, float),
+        tuple(noise_texture(side, rng) for _ in range(5)),
+        texel_m,
+    )
+
+
+def render_box(
+    camera: Camera,
+    box: TexturedBox,
+    *,
+    rng: np.random.Generator | None = None,
+    supersample: int = 2,
+) -> np.ndarray:
+    """A grey image of ``box`` (exact: a convex box's camera-facing faces never overlap)."""
+    width, height = camera.size
+    image = np.full((height, width), BACKGROUND_GREY, dtype=np.uint8)
+    for (r, origin), extent, k in box.faces():
+        normal_in = r[:, 2]
+        if float(normal_in @ (origin - camera.center)) <= 0:  # the face looks away
+            continue
+        pose = camera_from_world(camera, (r, origin))
+        image = render_plane(
+            camera, pose, box.texture_lookup(k), extent, image=image, supersample=supersample
+        )
+    if rng is not None:
+        noisy = image + rng.normal(0.0, SENSOR_NOISE_GREY, image.shape)
+        image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    return image
