@@ -180,3 +180,21 @@ def test_intrinsics_must_match_the_observed_cameras() -> None:
         match=r"^intrinsics are for cameras \['other', 'cam_2', 'cam_3'\], the observations for",
     ):
         calibrate_extrinsics(wrong, parse_board(STUDIO_BOARD), observations)
+
+
+def test_refining_intrinsics_pulls_a_wrong_lens_back() -> None:
+    rig = small_rig(6)
+    observations, _ = projected_observations(list(rig), STUDIO_BOARD, 30, seed=8)
+    off = []
+    for c in rig:  # close-up intrinsics that are 0.5 % long and 2 px off centre
+        k = c.matrix.copy()
+        k[0, 0] *= 1.005
+        k[1, 1] *= 1.005
+        k[0, 2] += 2.0
+        off.append(Camera(c.name, c.size, k, c.distortion, c.rvec, c.tvec, c.fisheye))
+    fixed = calibrate_extrinsics(off, parse_board(STUDIO_BOARD), observations)
+    refined = calibrate_extrinsics(off, parse_board(STUDIO_BOARD), observations, refine_intrinsics=True)
+    focal = max(abs(a.matrix[0, 0] / b.matrix[0, 0] - 1) for a, b in zip(refined.cameras, rig, strict=True))
+    assert focal < 0.002
+    assert refined.rms_px < fixed.rms_px
+    assert refined.rms_px < 0.5

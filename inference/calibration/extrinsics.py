@@ -26,6 +26,8 @@ from inference.calibration.observations import MAX_PNP_RMS_PX, ObservationSet, b
 from inference.calibration.projection import compose, invert
 from inference.geometry import Camera, rodrigues_to_matrix
 
+INTRINSICS_REFINE_EVALUATIONS = 8
+
 
 @dataclass(frozen=True)
 class ExtrinsicsResult:
@@ -120,18 +122,16 @@ def calibrate_extrinsics(
 
     subset = ObservationSet(names, observations.view_names, tuple(kept))
     cam_index, view_index, local, pixels = subset.flat(board)
-    result = bundle_adjust(
-        posed,
-        board_r,
-        board_t,
-        cam_index,
-        view_index,
-        local,
-        pixels,
-        fixed_camera=root,
-        refine_intrinsics=refine_intrinsics,
-        fixed_views=unseen,
-    )
+    common = {"fixed_camera": root, "fixed_views": unseen}
+    result = bundle_adjust(posed, board_r, board_t, cam_index, view_index, local, pixels, **common)
+    if refine_intrinsics:
+        # From converged poses, a few steps with the lenses free take most of the gain;
+        # the principal point and the rotation trade off along a shallow valley, where
+        # running to full convergence costs ten times as long for the last few 1/100 px.
+        result = bundle_adjust(
+            list(result.cameras), result.view_rvecs, result.view_tvecs, cam_index, view_index, local, pixels,
+            refine_intrinsics=True, max_nfev=INTRINSICS_REFINE_EVALUATIONS, **common,
+        )
     rms = per_camera_rms(len(names), cam_index, result.residuals_px)
     return ExtrinsicsResult(
         cameras=result.cameras,
