@@ -228,7 +228,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cameras", type=int, nargs="+", default=[8, 16, 32, 62])
     parser.add_argument("--sfm-cameras", type=int, default=16)
-    parser.add_argument("--skip", nargs="*", default=[], choices=["real", "noise", "rig", "fisheye", "rendered", "check", "sfm"])
+    parser.add_argument("--fisheye-cameras", type=int, default=62)
+    parser.add_argument("--skip", nargs="*", default=[], choices=["real", "noise", "rig", "scaling", "fisheye", "rendered", "check", "sfm"])
     args = parser.parse_args()
     rng = np.random.default_rng(2026)
     started = time.perf_counter()
@@ -238,11 +239,12 @@ def main() -> None:
         detector_noise(rng)
     if "rig" not in args.skip:
         print(f"== 3. studio rig, detection noise {NOISE_PX} px per axis; time against cameras")
-        for n in args.cameras:
-            studio_rig_figure(n, False, rng, refine=False)
+        if "scaling" not in args.skip:
+            for n in args.cameras:
+                studio_rig_figure(n, False, rng, refine=False)
         studio_rig_figure(max(args.cameras), False, rng, refine=True)
     if "fisheye" not in args.skip:
-        studio_rig_figure(max(args.cameras), True, rng, refine=True)
+        studio_rig_figure(args.fisheye_cameras, True, rng, refine=True)
     if "rendered" not in args.skip:
         import tempfile
 

@@ -40,7 +40,7 @@ def test_sfm_recovers_the_rig_with_metric_scale(scene) -> None:
         list(rig),
         images,
         marks=(_marks(rig, CORNER_A), _marks(rig, CORNER_B), distance),
-        max_features=3000,
+        max_features=1500,
     )
     root = next(
         i for i, c in enumerate(result.cameras) if np.allclose(c.rvec, 0) and np.allclose(c.tvec, 0)
