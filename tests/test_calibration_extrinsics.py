@@ -146,7 +146,11 @@ def test_a_camera_no_board_view_connects_is_named() -> None:
         calibrate_extrinsics(list(rig), parse_board(STUDIO_BOARD), alone)
 
 
-def test_the_check_names_a_camera_moved_1cm_and_one_turned_half_a_degree() -> None:
+@pytest.mark.parametrize("leave_one_out_below", [6, 0], ids=["leave-one-out", "boards-placed-once"])
+def test_the_check_names_a_camera_moved_1cm_and_one_turned_half_a_degree(
+    leave_one_out_below: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr("inference.calibration.check.LEAVE_ONE_OUT_BELOW", leave_one_out_below)
     rig = list(small_rig(10))
     actual = list(rig)
     actual[3] = perturb_camera(actual[3], shift_m=np.array([0.0, 0.0, 0.01]), turn_rvec=np.zeros(3))

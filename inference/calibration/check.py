@@ -26,6 +26,10 @@ from inference.geometry import Camera
 # A board seen by one camera alone has a poorly known depth and, far or oblique, a planar
 # pose ambiguity: only boards placed by at least this many cameras judge another camera.
 MIN_PLACING_CAMERAS = 2
+# With fewer cameras a view than this, each camera is judged against boards the others
+# placed (leave one out: exact, but one board fit per camera); with more, against boards
+# all placed together once, where a camera's own pull on a board is 1/n of its error.
+LEAVE_ONE_OUT_BELOW = 6
 
 
 @dataclass(frozen=True)
@@ -184,6 +188,53 @@ def _refit_one(
     return _Refit(n_views, rms, move, turn)
 
 
+def _refit_all(
+    cams: list[Camera], board: Board, observations: ObservationSet, excluded: np.ndarray
+) -> list[_Refit]:
+    """Every camera against boards placed once by all cameras not ``excluded`` (its own
+    pull on a board is 1/n of its error with n cameras a view, see LEAVE_ONE_OUT_BELOW)."""
+    ci, vi, local, px = observations.flat(board)
+    board_r, board_t, placed = _fit_boards(
+        cams, board, observations, ~excluded, np.ones(len(observations.view_names), bool)
+    )
+    rows = placed[vi]
+    world = rotate(board_r[vi[rows]], local[rows]) + board_t[vi[rows]]
+    c = ci[rows]
+    before = project_rows(
+        np.stack([k.rvec for k in cams])[c],
+        np.stack([k.tvec for k in cams])[c],
+        np.stack([pack_intrinsics(k) for k in cams])[c],
+        np.array([k.fisheye for k in cams])[c],
+        world,
+    )
+    sq = np.sum((before - px[rows]) ** 2, axis=1)
+    n = len(cams)
+    count = np.bincount(c, minlength=n)
+    refit = bundle_adjust(
+        cams,
+        board_r,
+        board_t,
+        c,
+        vi[rows],
+        local[rows],
+        px[rows],
+        fixed_camera=None,
+        fixed_cameras=count == 0,
+        fixed_views=np.ones(placed.size, bool),
+    ).cameras
+    out = []
+    for i in range(n):
+        if count[i] == 0:
+            out.append(_Refit(0, float("nan"), float("nan"), float("nan")))
+            continue
+        views = int(np.unique(vi[rows][c == i]).size)
+        rms = float(np.sqrt(np.sum(sq[c == i]) / count[i]))
+        move = float(np.linalg.norm(refit[i].center - cams[i].center) * 1000.0)
+        turn = float(rotation_angle_deg(refit[i].rotation @ cams[i].rotation.T))
+        out.append(_Refit(views, rms, move, turn))
+    return out
+
+
 def check_calibration(
     cameras: Sequence[Camera],
     board: Board,
@@ -205,13 +256,20 @@ def check_calibration(
     # camera's own residual (against boards the others placed) stands out, while the
     # cameras it dragged only look moved.
     excluded = np.zeros(len(cams), dtype=bool)
+    per_view = np.bincount(
+        [o.view for o in observations.observations], minlength=len(observations.view_names)
+    )
+    leave_one_out = float(np.mean(per_view[per_view > 0])) < LEAVE_ONE_OUT_BELOW
     for _ in range(len(cams)):
-        refits = [
-            _refit_one(cams, board, observations, i, excluded)
-            if views[i]
-            else _Refit(0, np.nan, np.nan, np.nan)
-            for i in range(len(cams))
-        ]
+        if leave_one_out:
+            refits = [
+                _refit_one(cams, board, observations, i, excluded)
+                if views[i]
+                else _Refit(0, np.nan, np.nan, np.nan)
+                for i in range(len(cams))
+            ]
+        else:
+            refits = _refit_all(cams, board, observations, excluded)
         score = np.array(
             [
                 max(
