@@ -76,21 +76,34 @@ def test_archive_copies_verifies_resumes_and_follows_a_recording(tmp_path, capsy
 
 @pytest.mark.system
 def test_archive_killed_midway_resumes_without_loss(tmp_path):
+    """kill -9 the archiver at several points inside its copy (not at a wall-clock guess:
+    a fast machine finishes 300 small frames before any fixed delay), then resume."""
     source = _session(tmp_path / "s", frames=300, cameras=("cam",))
-    interrupted = False
-    for delay in (0.05, 0.1, 0.2, 0.4):
+    for kill_after in (37, 50, 40):  # records copied by that run before it is killed
+        reached, ready = os.pipe()
         pid = os.fork()
         if pid == 0:
+            os.close(reached)
+            copied = 0
+
+            def stall_at_kill_point(n: int, kill_after: int = kill_after, ready: int = ready) -> None:
+                nonlocal copied
+                copied += n
+                if copied >= kill_after:
+                    os.write(ready, b"x")
+                    time.sleep(60)  # killed here, mid-archive
+
             try:
-                archive_session(source, tmp_path / "a")
+                archive_session(source, tmp_path / "a", progress=stall_at_kill_point)
                 os._exit(0)
             except BaseException:
                 os._exit(3)
-        time.sleep(delay)
+        os.close(ready)
+        assert os.read(reached, 1) == b"x", "the archiver ended before its kill point"
+        os.close(reached)
         os.kill(pid, signal.SIGKILL)
         _, status = os.waitpid(pid, 0)
-        interrupted |= os.WIFSIGNALED(status)
-    assert interrupted
+        assert os.WIFSIGNALED(status)
     _, results = archive_session(source, tmp_path / "a")
     assert results[0].copied_frames + results[0].already >= 299 - results[0].copied_gaps
     with SessionReader(tmp_path / "a" / "s") as archived:
