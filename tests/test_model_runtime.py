@@ -191,3 +191,11 @@ def test_missing_and_unreadable_model_files_are_refused(tmp_path):
         PoseModel.load(junk)
     with pytest.raises(ValueError, match=r"^threads must be an integer >= 1, got 0$"):
         PoseModel.load(junk, threads=0)
+
+
+@pytest.mark.parametrize("box", [(100, 200, 300), (-50, -20, 200), (1200, 900, 256), (10, 10, 128), (10, 10, 64)])
+def test_a_mono8_crop_equals_the_crop_of_the_whole_frame_made_rgb(box: tuple[int, int, int]) -> None:
+    # crop_frame crops Mono8 before replicating its channel; the pixels must not change
+    frame = np.random.default_rng(0).integers(0, 255, (1024, 1280), dtype=np.uint8)
+    whole = crop_image(frame_to_rgb(frame, PixelFormat.MONO8), CropBox(*box), 128)
+    assert np.array_equal(crop_frame(frame, PixelFormat.MONO8, CropBox(*box), 128), whole)

@@ -60,7 +60,8 @@ def crop_frame(frame: np.ndarray, pixel_format: PixelFormat, box: CropBox, size:
     """(size, size, 3) uint8 RGB crop of ``box`` from a frame in ``pixel_format``.
 
     A Bayer frame is demosaiced only over the box (widened to even coordinates so that
-    the colour filter phase is kept), not over the whole frame.
+    the colour filter phase is kept), and a Mono8 frame is cropped before its channel is
+    replicated: neither costs a whole-frame conversion per crop.
     """
     if pixel_format is PixelFormat.BAYER_RG8:
         height, width = frame.shape[:2]
@@ -72,6 +73,11 @@ def crop_frame(frame: np.ndarray, pixel_format: PixelFormat, box: CropBox, size:
             return np.zeros((size, size, 3), dtype=np.uint8)
         rgb = frame_to_rgb(np.ascontiguousarray(frame[iy0:iy1, ix0:ix1]), pixel_format)
         return crop_image(rgb, CropBox(box.x0 - ix0, box.y0 - iy0, box.side), size)
+    if pixel_format is PixelFormat.MONO8:
+        if frame.ndim != 2:
+            raise ValueError(f"a Mono8 frame must be (H, W), got {frame.shape}")
+        # crop (and resize) one channel, then replicate: never copy the whole frame 3 times
+        return frame_to_rgb(crop_image(frame, box, size), pixel_format)
     return crop_image(frame_to_rgb(frame, pixel_format), box, size)
 
 
