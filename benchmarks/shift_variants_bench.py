@@ -1,0 +1,219 @@
+"""Candidate fixes for the p95 move under shifted detections, tried against the defaults.
+
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/shift_variants_bench.py [--frames 300]
+
+The data of ``real_rig_bench.py`` (same seed, same six lab-like data sets). Issue 9 asks
+that, when 20 % of one view's detections are shifted 50-150 px, the p95 move at the
+defaults is below the Pose2Sim-style method's, while coverage stays >= 0.99, the median
+move <= 15 mm and bone-length variation and acceleration no worse than plain DLT's. At the
+defaults the p95 is lower on one data set of six. This script measures the candidate
+remedies without changing the library, so that a remedy is put in the kernels (both
+backends) only once it is shown to meet every goal:
+
+- ``min_inliers=3``: a 3-view consensus where 3 or more views are present;
+- LO inside the loop: every two-view hypothesis is refined (inliers -> weighted least
+  squares, twice) before it is scored (LO-RANSAC), NumPy backend patched for the run;
+- per-sequence robust scale: a first pass at the defaults, then the threshold set to k x
+  the median angular residual of the sequence's inlier views;
+- 3-view fallback: where the best fit has 2 inliers but 3 or more views are present, the
+  best 3-view subset whose residuals are all under k x the threshold replaces it
+  (``else NaN``: and a pair with no such subset is dropped).
+
+Figures per data set as in ``real_rig_bench.py``; the summary says which goals hold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import os
+import sys
+import time
+
+import numpy as np
+
+import inference.geometry.ransac_numpy as ransac_numpy
+from inference.geometry import triangulate, warm_up
+from inference.geometry.triangulation import DEFAULT_THRESHOLD_MRAD
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import real_rig_bench as bench  # the benchmark beside this one
+
+
+def _lo_ransac(arrays, xs, ys, ws, usable, t2, max_hypotheses):
+    """``ransac_numpy.ransac`` with each hypothesis locally optimised before it is scored."""
+    r = ransac_numpy
+    cam, pairs = arrays.cameras, arrays.pairs
+    n_rows = xs.shape[0]
+    n_valid = usable.sum(1)
+    x32, y32, w32 = xs.astype(np.float32), ys.astype(np.float32), ws.astype(np.float32)
+    t2f = np.float32(t2)
+    chosen, filled = r._first_valid_pairs(usable, pairs, max_hypotheses)
+    best = np.zeros((n_rows, 3))
+    best_cost = np.full(n_rows, np.inf)
+    best_count = np.full(n_rows, -1, dtype=np.int64)
+    found = np.zeros(n_rows, dtype=bool)
+    budget = np.full(n_rows, max_hypotheses, dtype=np.int64)
+    for slot in range(max_hypotheses):
+        rows = np.flatnonzero(filled[:, slot] & (slot < budget) & (n_valid >= 2))
+        if rows.size == 0:
+            break
+        a, b = pairs[chosen[rows, slot], 0], pairs[chosen[rows, slot], 1]
+        points, ok = r._midpoints(cam, a, xs[rows, a], ys[rows, a], b, xs[rows, b], ys[rows, b])
+        rows, points = rows[ok], points[ok]
+        refined, _, count = r.local_optimise(
+            cam, xs[rows], ys[rows], ws[rows], usable[rows], points, t2, np.full(rows.size, 2)
+        )
+        points = np.where((count > 0)[:, None], refined, points)
+        cost, count = r._msac(
+            arrays.scoring, x32[rows], y32[rows], w32[rows], usable[rows], points, t2f
+        )
+        better = (count > best_count[rows]) | (
+            (count == best_count[rows]) & (cost < best_cost[rows])
+        )
+        rows, points, cost, count = rows[better], points[better], cost[better], count[better]
+        best[rows], best_cost[rows], best_count[rows], found[rows] = points, cost, count, True
+        budget[rows] = r._required_hypotheses(count, n_valid[rows], max_hypotheses)
+    return best, found
+
+
+@contextlib.contextmanager
+def _lo_in_loop():
+    original = ransac_numpy.ransac
+    ransac_numpy.ransac = _lo_ransac
+    try:
+        yield
+    finally:
+        ransac_numpy.ransac = original
+
+
+def _focals(rig) -> np.ndarray:
+    return np.array([cam.matrix[0, 0] for cam in rig])
+
+
+def defaults(rig, skeleton, p, c, **kwargs):
+    return triangulate(p, rig, c, skeleton=skeleton, **kwargs).points3d
+
+
+def lo_in_loop(min_inliers):
+    def method(rig, skeleton, p, c):
+        with _lo_in_loop():
+            return defaults(rig, skeleton, p, c, backend="numpy", min_inliers=min_inliers)
+
+    return method
+
+
+def robust_scale(k):
+    def method(rig, skeleton, p, c):
+        first = triangulate(p, rig, c, skeleton=skeleton)
+        errors = bench._view_errors(first.points3d, first.relabel(p), rig)
+        mrad = errors / _focals(rig)[None, :, None] * 1000.0
+        threshold = k * float(np.median(mrad[first.inliers]))
+        return defaults(rig, skeleton, p, c, threshold_mrad=threshold)
+
+    return method
+
+
+def three_view_fallback(k, drop_unresolved):
+    def method(rig, skeleton, p, c):
+        first = triangulate(p, rig, c, skeleton=skeleton)
+        points = first.points3d.copy()
+        candidates = (first.n_inliers == 2) & (first.n_present >= 3)
+        p2, c2 = first.relabel(p), first.relabel(c)
+        present = np.isfinite(p2[..., 0]) & (c2 > 0)
+        limit_px = (k * DEFAULT_THRESHOLD_MRAD / 1000.0 * _focals(rig))[None, :, None]
+        n_views = p.shape[1]
+        best_cost = np.full(points.shape[:2], np.inf)
+        best = np.full(points.shape, np.nan)
+        for subset in itertools.combinations(range(n_views), 3):
+            chosen = np.zeros(n_views, dtype=bool)
+            chosen[list(subset)] = True
+            fitted = triangulate(p2, rig, np.where(chosen[None, :, None], c2, 0.0), mode="dlt")
+            normalised = bench._view_errors(fitted.points3d, p2, rig) / limit_px
+            complete = (present & chosen[None, :, None]).sum(axis=1) == 3
+            within = np.where(chosen[None, :, None], normalised < 1.0, True).all(axis=1)
+            cost = np.where(chosen[None, :, None], normalised**2, 0.0).sum(axis=1)
+            better = candidates & complete & within & (cost < best_cost)
+            best_cost = np.where(better, cost, best_cost)
+            best = np.where(better[..., None], fitted.points3d, best)
+        replaced = candidates & np.isfinite(best_cost)
+        points[replaced] = best[replaced]
+        if drop_unresolved:
+            points[candidates & ~replaced] = np.nan
+        return points
+
+    return method
+
+
+VARIANTS = {
+    "defaults": defaults,
+    "min_inliers=3": lambda rig, s, p, c: defaults(rig, s, p, c, min_inliers=3),
+    "LO in loop": lo_in_loop(2),
+    "LO in loop, min_in 3": lo_in_loop(3),
+    "robust scale k=3": robust_scale(3.0),
+    "robust scale k=4": robust_scale(4.0),
+    "3-view fallback 1.25x": three_view_fallback(1.25, False),
+    "3-view fallback 1.5x": three_view_fallback(1.5, False),
+    "3-view fallback 2x": three_view_fallback(2.0, False),
+    "fallback 1.5x else NaN": three_view_fallback(1.5, True),
+}
+
+
+def run(n_frames: int) -> None:
+    warm_up()
+    rng = np.random.default_rng(bench.SEED + 1)
+    data = []
+    for name, rig, skeleton, truth in bench.scenarios(n_frames):
+        points2d, confidence = bench.detect(rig, truth, rng)
+        data.append(
+            (name, rig, skeleton, truth, points2d, confidence, bench.shift_one_view(points2d, rng))
+        )
+
+    def evaluate(method):
+        out = []
+        for _name, rig, skeleton, truth, p, c, shifted in data:
+            clean_out, shifted_out = method(rig, skeleton, p, c), method(rig, skeleton, shifted, c)
+            out.append(bench.figures(skeleton, rig, truth, (p, c), shifted, clean_out, shifted_out))
+        return out
+
+    dlt = evaluate(lambda rig, s, p, c: bench.svd_dlt(p, rig, np.isfinite(p[..., 0]) & (c > 0)))
+    pose2sim = evaluate(lambda rig, s, p, c: bench.pose2sim_style(p, c, rig))
+    names = [d[0].replace("/", " ") for d in data]
+    print("p95 move (mm) per data set; Pose2Sim-style first")
+    print(f"{'variant':24s} " + " ".join(f"{n:>17s}" for n in names))
+    print(f"{'Pose2Sim-style':24s} " + " ".join(f"{f['move_p95_mm']:17.1f}" for f in pose2sim))
+    summary = []
+    for label, method in VARIANTS.items():
+        started = time.process_time()
+        table = evaluate(method)
+        cpu = time.process_time() - started
+        print(f"{label:24s} " + " ".join(f"{f['move_p95_mm']:17.1f}" for f in table))
+        summary.append((label, table, cpu))
+    print(
+        f"\n{'variant':24s} {'min cover':>9s} {'max med mv':>10s} {'p95<P2S':>7s} "
+        f"{'mean p95':>8s} {'bone<=DLT':>9s} {'accel<=DLT':>10s} {'CPU s':>6s}"
+    )
+    for label, table, cpu in summary:
+        wins = sum(
+            f["move_p95_mm"] < q["move_p95_mm"] for f, q in zip(table, pose2sim, strict=True)
+        )
+        bone = sum(f["bone_var"] <= d["bone_var"] for f, d in zip(table, dlt, strict=True))
+        accel = sum(f["accel_mm"] <= d["accel_mm"] for f, d in zip(table, dlt, strict=True))
+        print(
+            f"{label:24s} {min(f['coverage'] for f in table):9.3f} "
+            f"{max(f['move_med_mm'] for f in table):10.2f} {wins:5d}/6 "
+            f"{np.mean([f['move_p95_mm'] for f in table]):8.1f} {bone:7d}/6 {accel:8d}/6 {cpu:6.1f}"
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=300)
+    args = parser.parse_args()
+    print(f"seed {bench.SEED}, {args.frames} frames a data set")
+    run(args.frames)
+
+
+if __name__ == "__main__":
+    main()
