@@ -15,9 +15,14 @@ backends) only once it is shown to meet every goal:
   squares, twice) before it is scored (LO-RANSAC), NumPy backend patched for the run;
 - per-sequence robust scale: a first pass at the defaults, then the threshold set to k x
   the median angular residual of the sequence's inlier views;
+- a lower threshold (16 mrad), trimming the worst inlier of a 4+-view consensus, and
+  Cauchy reweighting of the inliers (IRLS): aimed at the 6-camera rings, where the shifted
+  view is taken into the consensus;
 - 3-view fallback: where the best fit has 2 inliers but 3 or more views are present, the
   best 3-view subset whose residuals are all under k x the threshold replaces it
-  (``else NaN``: and a pair with no such subset is dropped).
+  (``else NaN``: and a pair with no such subset is dropped); ``ambiguous-pair``: only
+  where two or more view pairs each fit their own two views, dropping those it cannot
+  resolve.
 
 Figures per data set as in ``real_rig_bench.py``; the summary says which goals hold.
 """
@@ -146,9 +151,80 @@ def three_view_fallback(k, drop_unresolved):
     return method
 
 
+def ambiguous_pair_fallback(k):
+    """The 3-view fallback only where two or more view pairs each fit their own two views
+    (the pair is ambiguous); an ambiguous point with no 3-view subset is dropped."""
+    fallback = three_view_fallback(k, False)
+
+    def method(rig, skeleton, p, c):
+        first = triangulate(p, rig, c, skeleton=skeleton)
+        points = first.points3d.copy()
+        candidates = (first.n_inliers == 2) & (first.n_present >= 3)
+        p2, c2 = first.relabel(p), first.relabel(c)
+        present = np.isfinite(p2[..., 0]) & (c2 > 0)
+        limit_px = (DEFAULT_THRESHOLD_MRAD / 1000.0 * _focals(rig))[None, :, None]
+        n_views = p.shape[1]
+        consistent = np.zeros(points.shape[:2], dtype=np.int64)
+        for pair in itertools.combinations(range(n_views), 2):
+            chosen = np.zeros(n_views, dtype=bool)
+            chosen[list(pair)] = True
+            fitted = triangulate(p2, rig, np.where(chosen[None, :, None], c2, 0.0), mode="dlt")
+            within = bench._view_errors(fitted.points3d, p2, rig) < limit_px
+            complete = (present & chosen[None, :, None]).sum(axis=1) == 2
+            consistent += complete & np.where(chosen[None, :, None], within, True).all(axis=1)
+        ambiguous = candidates & (consistent >= 2)
+        replacement = fallback(rig, skeleton, p, c)
+        replaced = ambiguous & np.any(replacement != first.points3d, axis=-1)
+        points[replaced] = replacement[replaced]
+        points[ambiguous & ~replaced] = np.nan
+        return points
+
+    return method
+
+
+def trim_worst_inlier(limit_mrad):
+    """Where 4 or more views agree, refit without the worst inlier if it errs over the limit."""
+
+    def method(rig, skeleton, p, c):
+        first = triangulate(p, rig, c, skeleton=skeleton)
+        p2, c2 = first.relabel(p), first.relabel(c)
+        mrad = bench._view_errors(first.points3d, p2, rig) / _focals(rig)[None, :, None] * 1000.0
+        residual = np.where(first.inliers, mrad, -1.0)
+        worst = residual.argmax(axis=1)
+        chosen = (first.n_inliers >= 4) & (residual.max(axis=1) > limit_mrad)
+        mask = first.inliers.copy()
+        frames, joints = np.nonzero(chosen)
+        mask[frames, worst[frames, joints], joints] = False
+        trimmed = triangulate(p2, rig, np.where(mask, c2, 0.0), mode="dlt").points3d
+        return np.where(chosen[..., None], trimmed, first.points3d)
+
+    return method
+
+
+def cauchy_irls(scale_mrad, rounds=3):
+    """Where 3 or more views agree, reweight the inliers by 1 / (1 + (r / scale)^2) and refit."""
+
+    def method(rig, skeleton, p, c):
+        first = triangulate(p, rig, c, skeleton=skeleton)
+        p2, c2 = first.relabel(p), first.relabel(c)
+        chosen = (first.n_inliers >= 3)[..., None]
+        points = first.points3d
+        for _ in range(rounds):
+            mrad = bench._view_errors(points, p2, rig) / _focals(rig)[None, :, None] * 1000.0
+            weight = np.nan_to_num(1.0 / (1.0 + (mrad / scale_mrad) ** 2))
+            refitted = triangulate(p2, rig, np.where(first.inliers, c2 * weight, 0.0), mode="dlt")
+            points = np.where(chosen, refitted.points3d, points)
+        return points
+
+    return method
+
+
 VARIANTS = {
     "defaults": defaults,
     "min_inliers=3": lambda rig, s, p, c: defaults(rig, s, p, c, min_inliers=3),
+    "threshold 16 mrad": lambda rig, s, p, c: defaults(rig, s, p, c, threshold_mrad=16.0),
+    "trim worst > 10 mrad": trim_worst_inlier(10.0),
+    "Cauchy IRLS 10 mrad": cauchy_irls(10.0),
     "LO in loop": lo_in_loop(2),
     "LO in loop, min_in 3": lo_in_loop(3),
     "robust scale k=3": robust_scale(3.0),
@@ -157,6 +233,7 @@ VARIANTS = {
     "3-view fallback 1.5x": three_view_fallback(1.5, False),
     "3-view fallback 2x": three_view_fallback(2.0, False),
     "fallback 1.5x else NaN": three_view_fallback(1.5, True),
+    "ambiguous-pair fb 2x": ambiguous_pair_fallback(2.0),
 }
 
 
