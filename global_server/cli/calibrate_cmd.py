@@ -16,15 +16,17 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import functools
 import pathlib
 import sys
 import tomllib
+from collections.abc import Callable
 
 import cv2
 import numpy as np
 
 from acquisition.rigfile import load_rig_file
-from global_server.cli.errors import CommandError
+from global_server.cli.errors import CommandError, operator_input
 from inference.calibration import (
     BoardKind,
     CheckThresholds,
@@ -51,6 +53,19 @@ from inference.geometry.calibration_file import load_calibration_with_metadata, 
 DEFAULT_MAX_RMS_PX = 1.0
 MARK_TABLES = ("origin", "x_axis", "xy_plane")
 EXIT_FAIL = 1
+
+
+def _on_operator_input(run: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """The calibration layer checks the operator's images, boards, views and marks and says
+    what is wrong with them in a ValueError (a board spec that matches nothing, images of
+    another size, a camera no view connects): one line, exit 2, not a bug report."""
+
+    @functools.wraps(run)
+    def checked(args: argparse.Namespace) -> int:
+        with operator_input():
+            return run(args)
+
+    return checked
 
 
 def _board_argument(parser: argparse.ArgumentParser, required: bool = True) -> None:
@@ -104,7 +119,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="X",
         help=f"FAIL above this RMS (default {DEFAULT_MAX_RMS_PX:g} px)",
     )
-    intr.set_defaults(func=run_intrinsics)
+    intr.set_defaults(func=_on_operator_input(run_intrinsics))
 
     ext = actions.add_parser(
         "extrinsics",
@@ -161,7 +176,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="draw the rig from above and from the side",
     )
     ext.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    ext.set_defaults(func=run_extrinsics)
+    ext.set_defaults(func=_on_operator_input(run_extrinsics))
 
     sfm = actions.add_parser(
         "sfm",
@@ -215,7 +230,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="PNG",
         help="draw the rig from above and from the side",
     )
-    sfm.set_defaults(func=run_sfm)
+    sfm.set_defaults(func=_on_operator_input(run_sfm))
 
     chk = actions.add_parser(
         "check",
@@ -254,7 +269,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--report-png", type=pathlib.Path, metavar="PNG", help="draw the rig, failed cameras in red"
     )
     chk.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    chk.set_defaults(func=run_check)
+    chk.set_defaults(func=_on_operator_input(run_check))
 
 
 # -- intrinsics ------------------------------------------------------------------------------
