@@ -22,6 +22,8 @@ its sim bus there, every host's cameras subscribe (``--ttl-wire``, else the rig'
 
 from __future__ import annotations
 
+import datetime
+import enum
 import json
 import logging
 import os
@@ -30,16 +32,32 @@ import re
 import shutil
 import threading
 import time
+import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import psutil
 
 from acquisition.cameras.protocol import CameraBackend, CameraError
 from acquisition.local_server import host_preflight as pf
+from acquisition.local_server.host_manifest import (
+    SessionFacts,
+    build_host_manifest,
+    frames_on_volume,
+    metadata_from,
+)
 from acquisition.local_server.host_recorder import HostRecorder
+from acquisition.manifest import (
+    MANIFEST_FILE,
+    HostManifest,
+    ManifestError,
+    TriggerRecord,
+    file_digest,
+    read_manifest,
+    settings_dict,
+)
 from acquisition.rig_model import CameraBackendKind, RigFile, TriggerDevice
-from acquisition.rigfile import load_rig_file
+from acquisition.rigfile import load_rig_file, parse_rig
 from acquisition.storage import VolumeFull
 from acquisition.storage.session_folder import write_json_atomically
 from global_server.protocol.control import CommandFailed, ControlClient, ControlTimeout, RemoteError
@@ -49,6 +67,7 @@ from global_server.protocol.messages import (
     Ack,
     Arm,
     Armed,
+    CameraReport,
     CameraTelemetry,
     Configure,
     ErrorCode,
@@ -58,6 +77,8 @@ from global_server.protocol.messages import (
     PreflightReport,
     Register,
     Registered,
+    SessionReport,
+    SessionReportRequest,
     Shutdown,
     Start,
     Status,
@@ -71,12 +92,20 @@ from global_server.protocol.messages import (
     TriggerStatusRequest,
     TriggerStop,
 )
-from trigger.protocol import TriggerConfig, TriggerError, TriggerGenerator
+from trigger.protocol import (
+    TriggerConfig,
+    TriggerError,
+    TriggerGenerator,
+    TriggerState,
+    TriggerStatus,
+)
 
 log = logging.getLogger(__name__)
 
 SOFTWARE_VERSION = "0.1.0"
 TELEMETRY_INTERVAL_S = 1.0
+SYNC_RECORDS_INTERVAL_S = 0.1  # frames reach the global server well inside [sync] frame_wait_ms (500 ms)
+MANIFEST_INTERVAL_S = 5.0  # the session manifest is rewritten this often while recording
 SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
@@ -137,10 +166,15 @@ class LocalServer:
         self.recorder: HostRecorder | None = None
         self._done = threading.Event()
         self._registered = False
+        self._registered_on = -1  # the client's connection count at the last registration
         self._telemetry_s = telemetry_interval_s
         self._disk = _Disk()
         self._clock_state = pf.clock_sync_state()
         self._alarms: list[str] = []
+        self._trigger_lock = threading.Lock()  # the generator's port: commands vs the count poll
+        self._facts: SessionFacts | None = None  # the session's metadata, rig and calibration digests
+        self._received_base: dict[str, int] = {}  # frames on the volume when a session was resumed
+        self._manifest: HostManifest | None = None  # the last session's final manifest
         sim = all(c.backend is CameraBackendKind.SIM for c in self.rig.cameras_on(host))
         self.ttl_endpoint = ttl_wire or self.rig.trigger.wire or f"ipc://{self.volume}/.oms-ttl-wire"
         self._wire_publisher = None
@@ -172,7 +206,7 @@ class LocalServer:
             Configure: self._configure, Preflight: self._preflight, Arm: self._arm, Start: self._start,
             Stop: self._stop, Status: self._status, Shutdown: self._shutdown,
             TriggerArm: self._trigger_arm, TriggerStart: self._trigger_start, TriggerStop: self._trigger_stop,
-            TriggerStatusRequest: self._trigger_status,
+            TriggerStatusRequest: self._trigger_status, SessionReportRequest: self._session_report,
         }
         self.client = ControlClient(self.rig.endpoints.control, handlers, keys=keys,
                                     heartbeat_interval_s=heartbeat_interval_s, name=f"local-server-{host}")
@@ -201,17 +235,21 @@ class LocalServer:
         log.warning("resuming session %s from %s (the previous daemon did not stop it)", session, folder)
         try:
             self.recorder = self._new_recorder(folder)
+            self._received_base = {name: frames_on_volume(folder, name, 2**62) for name in self.recorder.grabbers}
             self.recorder.arm()
         except (CameraError, ValueError, OSError) as exc:
             self._alarm(f"session {session}: cannot resume from {folder}: {exc}")
             self.recorder = None
             return
+        try:
+            self._facts = SessionFacts.from_dict(marker.get("facts") or {"session": session})
+        except (KeyError, TypeError, ValueError) as exc:
+            log.error("%s: unreadable session facts (%s); the manifest will lack metadata", self._marker, exc)
+            self._facts = SessionFacts(session, metadata_from({}), None, None)
         self.session, self.state = session, DaemonState.RECORDING
         self._alarm(f"session {session}: resumed after a restart; the indices missed are 'down' gaps")
 
     def _new_recorder(self, folder: pathlib.Path) -> HostRecorder:
-        from dataclasses import replace
-
         from acquisition.storage import RingConfig
 
         rig = self.rig
@@ -238,14 +276,38 @@ class LocalServer:
             folder = self._folder(message.session)
             if folder.exists():
                 raise CommandFailed(ErrorCode.FAILED, f"session {message.session!r} exists on this host ({folder}); choose a new name")
+            if message.rig_toml:
+                problem = rig_difference(self.rig, self.host, message.rig_toml)
+                if problem is not None:
+                    raise CommandFailed(ErrorCode.FAILED, f"configure: {problem}; this local server was started with "
+                                                          f"--rig {self.rig_path}: start it with the global server's rig file")
             try:
                 recorder = self._new_recorder(folder)
+                facts = self._session_facts(message, folder)
             except (CameraError, VolumeFull, ValueError, OSError) as exc:
                 shutil.rmtree(folder, ignore_errors=True)  # it did not exist: leave no half-made rings
                 raise CommandFailed(ErrorCode.FAILED, f"configure: {exc}") from exc
-            write_json_atomically(self._marker, {"session": message.session, "folder": str(folder)})
+            write_json_atomically(self._marker, {"session": message.session, "folder": str(folder),
+                                                 "facts": facts.to_dict()})
             self.recorder, self.session, self.state = recorder, message.session, DaemonState.CONFIGURED
+            self._facts, self._received_base, self._manifest = facts, {}, None
             return Ack(self.state, f"{len(recorder.grabbers)} cameras configured; session folder {folder}")
+
+    def _session_facts(self, message: Configure, folder: pathlib.Path) -> SessionFacts:
+        """The rig and calibration the global server sent are kept in the session folder
+        (``rig.toml``, ``calibration.toml``) and named by digest in the manifest."""
+        digests = []
+        for name, text, own in (("rig.toml", message.rig_toml, self.rig_path),
+                                ("calibration.toml", message.calibration_toml, self.rig.calibration)):
+            if text:
+                path = folder / name
+                path.write_text(text, encoding="utf-8")
+                digests.append(file_digest(path, folder))
+            elif own is not None and own.is_file():
+                digests.append(file_digest(own))
+            else:
+                digests.append(None)
+        return SessionFacts(message.session, metadata_from(message.metadata or {}), *digests)
 
     def _preflight(self, message: Preflight, peer) -> PreflightReport:
         with self._lock:
@@ -281,6 +343,9 @@ class LocalServer:
         with self._lock:
             self._require(DaemonState.ARMED, DaemonState.RECORDING)
             self._check_session(message.session)
+            if self._facts is not None and self._facts.started_utc is None:
+                self._facts = replace(self._facts, started_utc=_utc_now())
+                self._update_marker()
             self.state = DaemonState.RECORDING
             return Ack(self.state)
 
@@ -290,18 +355,79 @@ class LocalServer:
             self._check_session(message.session)
             assert self.recorder is not None
             pulses = None if message.last_trigger_index is None else message.last_trigger_index + 1
+            if pulses is None:
+                pulses = self.recorder.timeline.pulses_emitted(time.monotonic_ns())
             if self.state != DaemonState.CONFIGURED:
                 drained = self.recorder.stop(pulses)
             else:
                 drained = True
             self._flush_sync_records()
             status = self.recorder.status()
+            manifest = self._finish_manifest("finalized", pulses, message.last_trigger_index is not None)
             self.recorder.close()
             self.recorder = None
             self._marker.unlink(missing_ok=True)
             self.state = DaemonState.STOPPED
             frames = sum(s.committed for s in status)
-            return Ack(self.state, f"{frames} frames committed" + ("" if drained else "; the writers did not drain in 30 s"))
+            written = "" if manifest is None else f"; manifest {manifest}"
+            return Ack(self.state, f"{frames} frames committed" + ("" if drained else "; the writers did not drain in 30 s")
+                       + written)
+
+    # --- the session manifest ---------------------------------------------------------
+    def _update_marker(self) -> None:
+        if self.session is not None and self._facts is not None:
+            write_json_atomically(self._marker, {"session": self.session, "folder": str(self._folder(self.session)),
+                                                 "facts": self._facts.to_dict()})
+
+    def _trigger_record(self, pulses: int | None) -> TriggerRecord:
+        t = self.rig.trigger
+        counts = t.device in (TriggerDevice.TRIGGERBOX, TriggerDevice.SIM)  # the 33120A does not count
+        return TriggerRecord(t.device.value, t.config.rate_hz, pulses, counts)
+
+    def _write_manifest(self) -> None:
+        """The manifest as it stands (while recording; the telemetry thread, every few seconds)."""
+        recorder, facts = self.recorder, self._facts
+        if recorder is None or facts is None or self.state != DaemonState.RECORDING:
+            return
+        expected = recorder.timeline.pulses_emitted(time.monotonic_ns())
+        try:
+            build_host_manifest(recorder, facts, state=DaemonState.RECORDING, expected=expected,
+                                trigger=self._trigger_record(None), received_base=self._received_base
+                                ).write(recorder.folder)
+        except (OSError, ValueError) as exc:
+            self._alarm(f"session {facts.session}: manifest not written: {exc}")
+
+    def _finish_manifest(self, state: str, pulses: int, counted: bool) -> pathlib.Path | None:
+        """The final manifest, from the volume (the writers have drained and synced)."""
+        recorder, facts = self.recorder, self._facts
+        if recorder is None or facts is None:
+            return None
+        try:
+            manifest = build_host_manifest(recorder, facts, state=state, expected=pulses,
+                                           trigger=self._trigger_record(pulses if counted else None),
+                                           stopped_utc=_utc_now(), final=True)
+            path = manifest.write(recorder.folder)
+        except (OSError, ValueError) as exc:
+            self._alarm(f"session {facts.session}: final manifest not written: {exc}")
+            return None
+        self._manifest = manifest
+        return path
+
+    def _session_report(self, message: SessionReportRequest, peer) -> SessionReport:
+        with self._lock:
+            manifest = self._manifest
+            if manifest is None or manifest.session != message.name:
+                path = self._folder(message.name) / MANIFEST_FILE if SESSION_NAME.match(message.name) else None
+                try:
+                    manifest = read_manifest(path) if path is not None else None
+                except ManifestError as exc:
+                    raise CommandFailed(ErrorCode.FAILED, f"local server {self.host}: {exc}") from None
+                if manifest is None:
+                    raise CommandFailed(ErrorCode.FAILED, f"local server {self.host}: no session {message.name!r}")
+        cams = {c.name: CameraReport(c.frames_expected, c.frames_received, len(c.gaps)) for c in manifest.cameras}
+        return SessionReport(message.name, manifest.state, sum(c.expected for c in cams.values()),
+                             sum(c.received for c in cams.values()), sum(c.gaps for c in cams.values()), cams,
+                             {self.host: manifest.folder}, manifest.to_dict())
 
     def _status(self, message: Status, peer) -> HostStatus:
         return HostStatus(self.host, self.state, self.session, self._camera_telemetry(1.0), self._alarms[-32:])
@@ -352,12 +478,36 @@ class LocalServer:
         return Ack("trigger_stopped")
 
     def _trigger_status(self, message: TriggerStatusRequest, peer) -> TriggerStatusReport:
+        generator = self._generator()
         try:
-            s = self._generator().status()
+            s = self._read_trigger(generator)
         except TriggerError as exc:
             raise CommandFailed(ErrorCode.FAILED, f"trigger status: {exc}") from exc
         return TriggerStatusReport(s.state.value, s.rate_hz, s.pulses_requested, s.pulses_emitted, s.counts_pulses,
                                    list(s.errors), s.detail)
+
+    def _read_trigger(self, generator: TriggerGenerator) -> TriggerStatus:
+        """The generator's status; a counting box's count while it runs is fed to this
+        host's pulse timeline (its count is authoritative, DESIGN.md)."""
+        with self._trigger_lock:
+            asked = time.monotonic_ns()
+            status = generator.status()
+            answered = time.monotonic_ns()
+        recorder = self.recorder
+        if (recorder is not None and status.counts_pulses and status.pulses_emitted is not None
+                and status.state is TriggerState.RUNNING and self.state == DaemonState.RECORDING):
+            recorder.note_trigger_count(status.pulses_emitted, asked, answered)
+        return status
+
+    def _poll_trigger_count(self) -> None:
+        """Every telemetry interval on the trigger host: the box's count, while recording."""
+        generator = self.generator
+        if generator is None or self.recorder is None or self.state != DaemonState.RECORDING:
+            return
+        try:
+            self._read_trigger(generator)
+        except TriggerError as exc:
+            self._alarm(f"trigger status: {exc}")
 
     # --- telemetry, registration ------------------------------------------------------
     def _alarm(self, text: str) -> None:
@@ -417,30 +567,42 @@ class LocalServer:
                                          gap_records if i == 0 else []))
 
     def _telemetry_loop(self) -> None:
-        """Telemetry every interval; the server's presence is watched every 0.1 s, so that
-        an absence of more than the heartbeat timeout (1.5 s) is never missed."""
+        """Every 0.1 s: the server's presence and connection are watched (an absence of
+        more than the heartbeat timeout, 1.5 s, is never missed, nor a global server that
+        restarted faster: a new connection means a new registration), and the sync records
+        filed since the last tick are sent. Telemetry every interval, the manifest every
+        ``MANIFEST_INTERVAL_S`` while recording."""
         interval = self._telemetry_s
         next_ns = time.monotonic_ns() + int(interval * 1e9)
-        while not self._done.wait(0.1):
+        next_manifest_ns = time.monotonic_ns() + int(MANIFEST_INTERVAL_S * 1e9)
+        while not self._done.wait(SYNC_RECORDS_INTERVAL_S):
             try:
-                if not self.client.server_alive:
+                now = time.monotonic_ns()
+                if now >= next_manifest_ns:
+                    next_manifest_ns = now + int(MANIFEST_INTERVAL_S * 1e9)
+                    with self._lock:
+                        self._write_manifest()
+                if not self.client.server_alive or self.client.connections != self._registered_on:
                     self._registered = False
+                if not self.client.server_alive:
                     continue
                 if not self._registered:
                     self._register()
-                now = time.monotonic_ns()
-                if not self._registered or now < next_ns:
+                if not self._registered:
                     continue  # nothing goes to a server that has not accepted this host
-                next_ns = max(next_ns + int(interval * 1e9), now)
                 with self._lock:
-                    telemetry = self._telemetry(interval)
                     self._flush_sync_records()
-                self.client.send(telemetry)
+                    telemetry = self._telemetry(interval) if now >= next_ns else None
+                if telemetry is not None:
+                    next_ns = max(next_ns + int(interval * 1e9), now)
+                    self.client.send(telemetry)
+                    self._poll_trigger_count()
             except Exception:  # telemetry never stops the daemon
                 log.exception("telemetry failed")
 
     def _register(self) -> None:
         cameras = [c.name for c in self.rig.cameras_on(self.host)]
+        connection = self.client.connections  # read first: a reconnect during the request registers again
         try:
             reply = self.client.request(Register(self.host, SOFTWARE_VERSION, cameras, os.getpid(), self.session), 2.0)
         except RemoteError as exc:
@@ -449,7 +611,7 @@ class LocalServer:
         except ControlTimeout:
             return
         if isinstance(reply, Registered):
-            self._registered = True
+            self._registered, self._registered_on = True, connection
             log.info("registered with the global server %s (protocol %s)", reply.server_version, PROTOCOL_VERSION)
 
     # --- running ------------------------------------------------------------------------
@@ -466,7 +628,9 @@ class LocalServer:
         self._telemetry_thread.join()
         with self._lock:
             if self.recorder is not None:
-                self.recorder.stop()
+                pulses = self.recorder.timeline.pulses_emitted(time.monotonic_ns())
+                self.recorder.stop(pulses)
+                self._finish_manifest("aborted", pulses, False)  # stopped by a signal, not by the global server
                 self.recorder.close()
                 self.recorder = None
                 self._marker.unlink(missing_ok=True)
@@ -478,6 +642,46 @@ class LocalServer:
                 wire.close()
         if hasattr(self.backend, "close"):
             self.backend.close()
+
+
+def _utc_now() -> str:
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+def rig_difference(rig: RigFile, host: str, rig_toml: str) -> str | None:
+    """What the rig text the global server sent says differently for ``host`` from ``rig``
+    (its cameras, their serials, backends and settings; the trigger; storage; [sync]),
+    None where nothing this host records by differs."""
+    sent_name = "the global server's rig"
+    try:
+        sent = parse_rig(tomllib.loads(rig_toml), sent_name)
+    except (tomllib.TOMLDecodeError, ValueError) as exc:
+        return f"{sent_name} does not load: {exc}"
+    mine = {c.name: c for c in rig.cameras_on(host)}
+    theirs = {c.name: c for c in sent.cameras_on(host)}
+    if set(mine) != set(theirs):
+        return (f"{sent_name} gives host {host} cameras {', '.join(sorted(theirs)) or 'none'}; "
+                f"this host's rig gives it {', '.join(sorted(mine))}")
+    for name, c in mine.items():
+        o = theirs[name]
+        for key in ("serial", "backend", "cti", "address", "source", "scene_seed"):
+            if getattr(c, key) != getattr(o, key):
+                return f"camera {name}: {key} {_shown(getattr(o, key))} in {sent_name}, {_shown(getattr(c, key))} here"
+        here, there = settings_dict(c.settings), settings_dict(o.settings)
+        for key in here:
+            if here[key] != there.get(key):
+                return f"camera {name}: setting {key} {there.get(key)!r} in {sent_name}, {here[key]!r} here"
+    for what, a, b in (("[trigger]", rig.trigger, sent.trigger), ("[storage] mode/encoding",
+                       (rig.storage.mode, rig.storage.encoding, rig.storage.jpeg_quality),
+                       (sent.storage.mode, sent.storage.encoding, sent.storage.jpeg_quality)),
+                       ("[sync]", rig.sync, sent.sync)):
+        if a != b:
+            return f"{what} differs: {_shown(b)} in {sent_name}, {_shown(a)} here"
+    return None
+
+
+def _shown(value) -> str:
+    return repr(value.value) if isinstance(value, enum.Enum) else repr(value)
 
 
 def _gap_kind(gap, reason: str) -> str:
