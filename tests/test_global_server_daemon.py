@@ -182,3 +182,27 @@ def test_oms_session_reports_count_every_frame_of_daemon_processes(
     assert manifest.cameras[0].serial.startswith("SIM-") and manifest.cameras[0].settings["width"] == 64
     assert verify_index_files(manifest, volume / "free" / "local1") == []
     assert all(len(c.index_files) == 1 for c in manifest.cameras)
+
+
+def test_a_global_server_that_restarts_faster_than_the_heartbeat_timeout_gets_the_host_again(
+    tmp_path: pathlib.Path,
+) -> None:
+    """The daemon never misses a beat of a server back within 1.5 s: its new connection
+    (not the silence) makes it register again, so the new server can start a session."""
+    rig_path = _small_sim_rig(tmp_path, 2, 1)
+    rig = load_rig_file(rig_path)
+    daemon = _daemon(rig_path, "local1")
+    try:
+        with SessionController(rig, tmp_path / "g1") as first:
+            assert first.wait_for_hosts(60), daemon.poll()
+        with SessionController(rig, tmp_path / "g2", drain_timeout_s=5.0) as second:  # at once
+            assert second.wait_for_hosts(10), "the local server did not register with the restarted global server"
+            (link,) = second.hosts()
+            assert link.version == second.version  # registered (its version checked), not only probed
+            assert second.start(m.SessionStart("after", pulses=15)).state == "recording"
+            assert second.wait_for_state([SessionState.FINALIZED, SessionState.FAILED], 60)
+            report = second.report("after")
+            assert (report["frames_expected"], report["frames_received"]) == (30, 30)
+    finally:
+        daemon.terminate()
+        daemon.wait(20)

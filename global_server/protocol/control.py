@@ -32,6 +32,7 @@ from types import TracebackType
 from typing import Self
 
 import zmq
+from zmq.utils.monitor import recv_monitor_message
 
 from global_server.protocol.codec import (
     MAX_MESSAGE_BYTES,
@@ -170,6 +171,7 @@ class _ControlEndpoint:
         self._socket.setsockopt(zmq.MAXMSGSIZE, HARD_LIMIT_FACTOR * max_message_bytes)
         self._io_thread: threading.Thread | None = None
         self._handler_thread: threading.Thread | None = None
+        self._monitor: zmq.Socket | None = None  # connection events, where a subclass watches them
 
     def _start_threads(self) -> None:
         self._io_thread = threading.Thread(target=self._io_loop, name=f"{self.name}-io", daemon=True)
@@ -230,6 +232,8 @@ class _ControlEndpoint:
         poller = zmq.Poller()
         poller.register(self._socket, zmq.POLLIN)
         poller.register(self._wake_rx, zmq.POLLIN)
+        if self._monitor is not None:
+            poller.register(self._monitor, zmq.POLLIN)
         tick_ms = max(1, int(self.heartbeat_interval_s * 1000 / 2))
         try:
             self._tick(time.monotonic_ns())  # a client's first heartbeat goes out at once
@@ -238,6 +242,9 @@ class _ControlEndpoint:
                 if self._wake_rx in events:
                     while self._wake_rx.poll(0):
                         self._wake_rx.recv()
+                if self._monitor is not None and self._monitor in events:
+                    while self._monitor.poll(0):
+                        self._on_monitor_event(recv_monitor_message(self._monitor))
                 self._flush_outbox()
                 if self._socket in events:
                     for _ in range(256):  # bounded, so the outbox and ticks are served too
@@ -253,7 +260,13 @@ class _ControlEndpoint:
         except Exception:
             logger.exception("%s: the I/O thread failed", self.name)
         finally:
+            if self._monitor is not None:
+                self._socket.disable_monitor()
+                self._monitor.close(0)
             self._socket.close(0)
+
+    def _on_monitor_event(self, event: dict) -> None:
+        pass
 
     def _flush_outbox(self) -> None:
         while True:
@@ -537,13 +550,19 @@ class ControlClient(_ControlEndpoint):
         )
         self._last_heard_ns: int | None = None
         self._next_heartbeat_ns = 0
+        self._connections = 0
         try:
+            # every completed handshake is a connection: a server that restarted faster than
+            # the heartbeat timeout is told by a new one, not by silence
+            self._monitor = self._socket.get_monitor_socket(zmq.EVENT_HANDSHAKE_SUCCEEDED)
             if keys is not None:
                 self._socket.curve_secretkey = keys.secret
                 self._socket.curve_publickey = keys.public
                 self._socket.curve_serverkey = keys.server_public
             self._socket.connect(endpoint)
         except Exception:
+            if self._monitor is not None:
+                self._monitor.close(0)
             self._socket.close(0)
             self._close_sockets()
             raise
@@ -567,6 +586,16 @@ class ControlClient(_ControlEndpoint):
     @property
     def last_heard_ns(self) -> int | None:
         return self._last_heard_ns
+
+    @property
+    def connections(self) -> int:
+        """Handshakes completed with a server so far (ZeroMQ reconnects by itself: a number
+        that grows means a new connection, e.g. a restarted server that has not seen us)."""
+        return self._connections
+
+    def _on_monitor_event(self, event: dict) -> None:
+        if event["event"] == zmq.EVENT_HANDSHAKE_SUCCEEDED:
+            self._connections += 1
 
     @property
     def server_alive(self) -> bool:
