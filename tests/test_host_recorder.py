@@ -220,3 +220,57 @@ def test_a_host_without_cameras_is_refused(tmp_path):
     rig = sim_rig(tmp_path, 1)
     with pytest.raises(ValueError, match="host 'other' runs no camera"):
         HostRecorder(rig, "other", SimBackend(1), tmp_path / "s")
+
+
+def test_a_counting_trigger_box_corrects_the_host_timeline_and_a_disagreement_is_an_alarm(tmp_path):
+    """Without pulses heard the timeline starts at the first frame; the box's count is
+    authoritative (DESIGN.md): fed to the timeline, which follows it, with an alarm."""
+    _BASES.clear()
+    rig = sim_rig(tmp_path, 2)
+    bus = SimulatedTriggerBus(clock="manual")
+    backend = SimBackend(2, bus=bus, model=SimDeviceModel(sensor_width=64, sensor_height=48))
+    ring = RingConfig(mode=StorageMode.RING, encoding=Encoding.RAW, **SMALL_RING)
+    recorder = HostRecorder(rig, "solo", backend, tmp_path / "session", ring=ring)  # no pulse source
+    alarms = []
+    recorder.alarms.subscribe(alarms.append)
+    bus.configure(TriggerConfig(rate_hz=30.0))
+    bus.arm()
+    try:
+        recorder.arm()
+        bus.start()
+        drive(bus, recorder, 10)
+        flush(bus, recorder)
+        timeline = recorder.timeline.timeline
+        assert timeline is not None and not recorder.timeline.hears_pulses
+        asked = timeline.edge_ns(20) + 1_000  # the box answered just after pulse 20's edge
+        answered = asked + 2_000_000
+        assert recorder.note_trigger_count(21, asked, answered) == 0  # it agrees
+        assert alarms == [] and timeline.pulses_counted == 21
+        # the box emitted two pulses the cameras never saw before the first frame
+        assert recorder.note_trigger_count(23, asked, answered) == -2
+        assert timeline.emitted_by(answered) == 23
+        (alarm,) = alarms
+        assert "the trigger box counted 23 pulses, the host's pulse timeline 21" in alarm
+        assert "moved by -2 periods" in alarm and recorder.recent_alarms() == [alarm]
+        with pytest.raises(ValueError, match="pulse count must be an integer >= 0, got -1"):
+            recorder.note_trigger_count(-1, asked, answered)
+        with pytest.raises(ValueError, match="answered at 1 ns, before it was asked at 2 ns"):
+            recorder.note_trigger_count(3, 2, 1)
+        bus.stop()
+    finally:
+        recorder.close()
+        backend.close()
+
+
+def test_a_host_that_hears_the_pulses_takes_no_correction_from_a_count(tmp_path):
+    _rig, bus, backend, recorder = make(tmp_path, 1)
+    try:
+        recorder.arm()
+        bus.start()
+        drive(bus, recorder, 5)
+        timeline = recorder.timeline.timeline
+        assert recorder.note_trigger_count(99, timeline.edge_ns(4), timeline.edge_ns(4) + 1) == 0
+        bus.stop()
+    finally:
+        recorder.close()
+        backend.close()

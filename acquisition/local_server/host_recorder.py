@@ -35,7 +35,7 @@ from acquisition.local_server.camera_grabber import CameraGrabber, GrabState
 from acquisition.local_server.host_timeline import HostTimeline
 from acquisition.local_server.latency import receive_latency_ns
 from acquisition.local_server.pulse_timeline import PulseTimeline
-from acquisition.local_server.sync_records import Gap, SyncAlarm
+from acquisition.local_server.sync_records import AlarmKind, Gap, SyncAlarm
 from acquisition.local_server.write_pool import BufferPool, WritePool
 from acquisition.rig_model import RigFile
 from acquisition.storage import FrameMeta, RingConfig, SessionWriter
@@ -293,6 +293,23 @@ class HostRecorder:
         log.warning("%s", text)
         self._recent_alarms.append(text)
         self.alarms.emit(text)
+
+    def note_trigger_count(self, count: int, asked_ns: int, answered_ns: int) -> int:
+        """The counting trigger box's pulse count (asked and answered at these host times):
+        fed to the host timeline, which follows it; a disagreement is a ``pulse_count`` alarm.
+        Returns the disagreement in pulses (0: agreed)."""
+        disagreement = self.timeline.note_count(count, asked_ns, answered_ns)
+        if disagreement:
+            counted = count + disagreement
+            self._alarm(SyncAlarm(
+                AlarmKind.PULSE_COUNT, None, count, float(counted), float(count),
+                f"host {self.host}: the trigger box counted {count} pulses, the host's pulse timeline {counted}; "
+                f"the timeline was moved by {disagreement:+d} periods to the box's count (frames filed before "
+                "this keep their indices: check the session's gaps around it)",
+            ))
+            self._timeline_saved = False  # save the corrected timeline for a resume
+            self._save_timeline()
+        return disagreement
 
     # --- snapshots --------------------------------------------------------------------
     def recent_alarms(self) -> list[str]:

@@ -67,6 +67,28 @@ class HostTimeline:
             return 0 if self.newest_pulse is None else self.newest_pulse + 1
         return 0 if self._timeline is None else self._timeline.emitted_by(now_ns)
 
+    def note_count(self, count: int, asked_ns: int, answered_ns: int) -> int:
+        """A counting trigger box said it had emitted ``count`` pulses, at some moment
+        between ``asked_ns`` and ``answered_ns`` (host clock). Its count is authoritative
+        (DESIGN.md): a timeline that counted otherwise over the whole interval is shifted
+        by whole periods to agree. Returns the disagreement in pulses (> 0: the timeline
+        had counted more), 0 where it agreed, there is no timeline yet, or the host hears
+        the pulses themselves (each pulse heard is then exact: nothing to correct).
+        """
+        if not isinstance(count, int) or isinstance(count, bool) or count < 0:
+            raise ValueError(f"pulse count must be an integer >= 0, got {count!r}")
+        if answered_ns < asked_ns:
+            raise ValueError(f"trigger count answered at {answered_ns} ns, before it was asked at {asked_ns} ns")
+        with self._lock:
+            timeline = self._timeline
+            if timeline is None or self.hears_pulses:
+                return 0
+            low, high = timeline.emitted_by(asked_ns), timeline.emitted_by(answered_ns)
+            if low <= count <= high:  # the box counted within the interval the timeline spans
+                timeline.pulses_counted = count
+                return 0
+            return timeline.note_count(count, asked_ns if count < low else answered_ns)
+
     def close(self) -> None:
         if self._subscription is not None:
             self._subscription.close()
