@@ -15,6 +15,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from acquisition.local_server.host_recorder import GAPS_FILE
+from acquisition.manifest import (
+    HostManifest,
+    TriggerRecord,
+    file_digest,
+    read_manifest,
+    verify_index_files,
+)
 from acquisition.storage import RecordKind, SessionReader
 from global_server.protocol.codec import encode
 from global_server.protocol.control import ControlServer, ControlTimeout, RemoteError
@@ -27,6 +34,8 @@ from global_server.protocol.messages import (
     PreflightReport,
     Register,
     Registered,
+    SessionReport,
+    SessionReportRequest,
     Shutdown,
     Start,
     Status,
@@ -300,7 +309,21 @@ def test_the_trigger_host_drives_the_generator_and_refuses_bad_commands(tmp_path
             gs.request(Arm("s4"))
         with pytest.raises(RemoteError, match=r"^failed: session name 'a/b': 1-64 letters"):
             gs.request(Configure("a/b", "", ""))
-        gs.request(Configure("s4", "", ""))
+        rig_text = rig.read_text()
+        other = rig_text.replace('serial = "SIM-0002"', 'serial = "SIM-0009"')
+        with pytest.raises(RemoteError, match=r"^failed: configure: camera cam_2: serial 'SIM-0009' in the global "
+                                              r"server's rig, 'SIM-0002' here; this local server was started with "
+                                              r"--rig .*rig.toml: start it with the global server's rig file$"):
+            gs.request(Configure("s4", other, ""))
+        fewer = rig_text.replace('serial = "SIM-0002"\nhost = "solo"', 'serial = "SIM-0002"\nhost = "elsewhere"')
+        fewer = fewer.replace('[[host]]', '[[host]]\nname = "elsewhere"\naddress = "127.0.0.2"\n\n[[host]]', 1)
+        with pytest.raises(RemoteError, match=r"^failed: configure: the global server's rig gives host solo cameras "
+                                              r"cam_1; this host's rig gives it cam_1, cam_2; "):
+            gs.request(Configure("s4", fewer, ""))
+        with pytest.raises(RemoteError, match=r"^failed: configure: the global server's rig does not load: "):
+            gs.request(Configure("s4", "[trigger", ""))
+        assert not (tmp_path / "volume" / "s4").exists()  # a refused configure leaves nothing
+        gs.request(Configure("s4", rig_text, "# calibration\n", {"subject": "M7", "notes": "n"}))
         with pytest.raises(RemoteError, match=r"^illegal_state: local server solo has session 's4', not 'other'$"):
             gs.request(Arm("other"))
         gs.request(Arm("s4"))
@@ -312,6 +335,11 @@ def test_the_trigger_host_drives_the_generator_and_refuses_bad_commands(tmp_path
         assert isinstance(report, TriggerStatusReport) and report.counts_pulses
         time.sleep(1.0)
         assert gs.request(Stop("s4", 44)).detail == "90 frames committed"
+        report = gs.request(SessionReportRequest("s4"))
+        assert isinstance(report, SessionReport)
+        assert (report.frames_expected, report.frames_received, report.gaps) == (90, 90, 0)
+        with pytest.raises(RemoteError, match=r"^failed: local server solo: no session 'nope'$"):
+            gs.request(SessionReportRequest("nope"))
         gs.request(Shutdown())
         daemon.wait(30)
         assert daemon.returncode == 0
@@ -321,6 +349,19 @@ def test_the_trigger_host_drives_the_generator_and_refuses_bad_commands(tmp_path
     with SessionReader(tmp_path / "volume" / "s4" / "solo") as reader:
         for name in ("cam_1", "cam_2"):
             assert [r.kind for r in reader.camera(name).records(payload=False)] == [RecordKind.FRAME] * 45
+    folder = tmp_path / "volume" / "s4" / "solo"
+    manifest = read_manifest(folder)  # the one the daemon sent, on its volume
+    assert HostManifest.from_dict(report.manifest) == manifest
+    assert (manifest.session, manifest.host, manifest.state) == ("s4", "solo", "finalized")
+    assert manifest.metadata.subject == "M7" and manifest.metadata.notes == "n"
+    assert manifest.rig == file_digest(folder / "rig.toml", folder) and (folder / "rig.toml").read_text() == rig_text
+    assert manifest.calibration == file_digest(folder / "calibration.toml", folder)
+    assert manifest.trigger == TriggerRecord("sim", 30.0, 45, True)
+    assert manifest.started_utc and manifest.stopped_utc and manifest.started_utc < manifest.stopped_utc
+    assert [(c.name, c.serial, c.frames_expected, c.frames_received, c.gaps) for c in manifest.cameras] == [
+        ("cam_1", "SIM-0001", 45, 45, ()), ("cam_2", "SIM-0002", 45, 45, ())]
+    assert manifest.cameras[0].settings["exposure_us"] == 2000.0
+    assert verify_index_files(manifest, folder) == []
 
 
 def test_a_host_the_rig_does_not_declare_is_an_operator_error(tmp_path):

@@ -369,9 +369,9 @@ class LocalServer:
             self._marker.unlink(missing_ok=True)
             self.state = DaemonState.STOPPED
             frames = sum(s.committed for s in status)
-            written = "" if manifest is None else f"; manifest {manifest}"
+            unwritten = "" if manifest is not None else "; no session manifest (see the alarms)"
             return Ack(self.state, f"{frames} frames committed" + ("" if drained else "; the writers did not drain in 30 s")
-                       + written)
+                       + unwritten)
 
     # --- the session manifest ---------------------------------------------------------
     def _update_marker(self) -> None:
@@ -418,12 +418,12 @@ class LocalServer:
             manifest = self._manifest
             if manifest is None or manifest.session != message.name:
                 path = self._folder(message.name) / MANIFEST_FILE if SESSION_NAME.match(message.name) else None
-                try:
-                    manifest = read_manifest(path) if path is not None else None
+                if path is None or not path.is_file():
+                    raise CommandFailed(ErrorCode.FAILED, f"local server {self.host}: no session {message.name!r}")
+                try:  # a session stopped before this daemon started (or one still recording)
+                    manifest = read_manifest(path)
                 except ManifestError as exc:
                     raise CommandFailed(ErrorCode.FAILED, f"local server {self.host}: {exc}") from None
-                if manifest is None:
-                    raise CommandFailed(ErrorCode.FAILED, f"local server {self.host}: no session {message.name!r}")
         cams = {c.name: CameraReport(c.frames_expected, c.frames_received, len(c.gaps)) for c in manifest.cameras}
         return SessionReport(message.name, manifest.state, sum(c.expected for c in cams.values()),
                              sum(c.received for c in cams.values()), sum(c.gaps for c in cams.values()), cams,
