@@ -6,11 +6,15 @@ global server's commands (docs/protocol.md): ``configure`` (open and configure t
 host's cameras, create the session folder ``VOLUME/SESSION/HOST``), ``preflight``,
 ``arm`` (every camera streams, waiting for pulses), ``start``, ``stop``, ``status``,
 ``shutdown``; on the host that the rig's ``[trigger]`` names, also ``trigger_arm``,
-``trigger_start``, ``trigger_stop`` and ``trigger_status``. Every second it sends
-``telemetry`` and the ``sync_records`` filed since the last.
+``trigger_start``, ``trigger_stop`` and ``trigger_status``; ``session_report_request``
+is answered with the host's session manifest (``host_manifest.py``), rewritten every few
+seconds while recording and from the volume at ``stop``. Every 0.1 s it sends the
+``sync_records`` filed since the last, every second ``telemetry``.
 
 It records whether or not the global server is there: when the server goes, frames keep
-going to the ring; when it comes back, the daemon registers again (naming its session).
+going to the ring; when it comes back (or on any new connection, however quick the
+server's restart), the daemon registers again (naming its session). ``configure``'s rig
+must agree with ``--rig`` for this host's cameras (else it is refused, naming the difference).
 The session it records is named in ``VOLUME/.HOST.active.json``; a daemon started (after
 ``kill -9``) with that file present reopens the session folder (storage recovery), arms
 at once and goes on, the indices it missed written as ``down`` gaps.
