@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import msgpack
 import pytest
@@ -191,6 +192,31 @@ def test_a_client_sees_the_server_go_and_times_out() -> None:
         with pytest.raises(ControlTimeout, match=r"^control-client: no reply to 'status' within 0\.2 s$"):
             client.request(Status(), timeout_s=0.2)
         assert not client.server_alive
+
+
+def test_a_server_restarted_within_the_timeout_is_a_new_connection_to_the_client() -> None:
+    """Never silent long enough to be missed: the client counts the new handshake instead."""
+    server = ControlServer("tcp://127.0.0.1:0", HANDLERS)
+    endpoint = server.endpoint
+    with ControlClient(endpoint) as client:
+        assert client.wait_for_server(5.0)
+        client.request(Status(), timeout_s=5.0)
+        assert _eventually(lambda: client.connections == 1)
+        server.close()
+        with ControlServer(endpoint, HANDLERS) as again:  # at once: well inside 1.5 s
+            client.request(Status(), timeout_s=5.0)  # reconnected (ZeroMQ does it by itself)
+            # the monitor's event and the reply travel apart: the count follows within moments
+            assert _eventually(lambda: client.connections == 2)
+            assert client.server_alive and len(again.peers()) == 1
+
+
+def _eventually(condition, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def test_bad_handlers_are_refused_when_the_endpoint_is_made() -> None:
