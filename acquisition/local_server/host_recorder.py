@@ -143,6 +143,7 @@ class HostRecorder:
         self.session_id = self.session.session_id
         self.timeline = HostTimeline(period_ns, pulses)
         self._timeline_saved = False
+        self._timeline_file_lock = threading.Lock()
         if self.resumed and pulses is None:
             self._restore_timeline()
         self._gaps_file = open(self.folder / GAPS_FILE, "a", encoding="utf-8")  # noqa: SIM115 (lives with the recorder)
@@ -207,15 +208,19 @@ class HostRecorder:
         self.timeline.restore(PulseTimeline(first, period))
         self._timeline_saved = True
 
-    def _save_timeline(self) -> None:
-        timeline = self.timeline.timeline
-        if timeline is None or self._timeline_saved:
+    def _save_timeline(self, again: bool = False) -> None:
+        """Once (the grab threads call it on every frame filed), or ``again`` after a correction."""
+        if self._timeline_saved and not again:
             return
-        self._timeline_saved = True
-        write_json_atomically(self.folder / TIMELINE_FILE, {
-            "first_edge_ns": timeline.first_edge_ns, "period_ns": timeline.period_ns,
-            "clock": "CLOCK_MONOTONIC", "boot_id": _boot_id(),
-        })
+        with self._timeline_file_lock:  # one writer at a time: they share the temporary file
+            timeline = self.timeline.timeline
+            if timeline is None or (self._timeline_saved and not again):
+                return
+            self._timeline_saved = True
+            write_json_atomically(self.folder / TIMELINE_FILE, {
+                "first_edge_ns": timeline.first_edge_ns, "period_ns": timeline.period_ns,
+                "clock": "CLOCK_MONOTONIC", "boot_id": _boot_id(),
+            })
 
     # --- verbs ------------------------------------------------------------------------
     def arm(self) -> None:
@@ -307,8 +312,7 @@ class HostRecorder:
                 f"the timeline was moved by {disagreement:+d} periods to the box's count (frames filed before "
                 "this keep their indices: check the session's gaps around it)",
             ))
-            self._timeline_saved = False  # save the corrected timeline for a resume
-            self._save_timeline()
+            self._save_timeline(again=True)  # the corrected timeline is the one a resume reads
         return disagreement
 
     # --- snapshots --------------------------------------------------------------------

@@ -1,0 +1,65 @@
+"""The trigger host's daemon feeds a counting box's count to its pulse timeline (in-process:
+a sim studio whose cameras do not hear the pulses, so the timeline starts at the first
+frame, as on a real coax-triggered host)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+from acquisition.cameras.sim import SimBackend
+from acquisition.cameras.sim_device import SimDeviceModel
+from acquisition.local_server.daemon import LocalServer
+from global_server.protocol.messages import Arm, Configure, Start, Stop, TriggerStatusRequest
+from tests.local_server_rigs import write_sim_rig
+from trigger.protocol import TriggerConfig, TriggerStatus
+from trigger.sim_bus import SimulatedTriggerBus
+
+
+class BoxThatCountedMore:
+    """A counting box that emitted ``extra`` pulses before the cameras saw any."""
+
+    def __init__(self, bus: SimulatedTriggerBus, extra: int) -> None:
+        self.bus, self.extra = bus, extra
+
+    def status(self) -> TriggerStatus:
+        s = self.bus.status()
+        return dataclasses.replace(s, pulses_emitted=(s.pulses_emitted or 0) + self.extra)
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_count_that_disagrees_with_the_host_timeline_moves_it_and_raises_the_alarm(tmp_path) -> None:
+    rig = write_sim_rig(tmp_path, 1, control=f"ipc://{tmp_path}/control", rate_hz=50.0)
+    bus = SimulatedTriggerBus()
+    backend = SimBackend(1, bus=bus, model=SimDeviceModel(sensor_width=64, sensor_height=48))
+    server = LocalServer(rig, "solo", backend=backend, ttl_wire=f"ipc://{tmp_path}/wire",
+                         ring_overrides={"ring_bytes": 8 << 20, "index_entries": 4096, "direct_io": False})
+    try:
+        server.generator.close()
+        server.generator = BoxThatCountedMore(bus, 3)
+        server._configure(Configure("s1", "", ""), None)
+        server._arm(Arm("s1"), None)
+        server._start(Start("s1"), None)
+        bus.configure(TriggerConfig(rate_hz=50.0))
+        bus.arm()
+        bus.start()
+        recorder = server.recorder
+        deadline = time.monotonic() + 20
+        while recorder.timeline.timeline is None or recorder.status()[0].frames < 5:
+            assert time.monotonic() < deadline, "no frames"
+            time.sleep(0.05)
+        assert not recorder.timeline.hears_pulses
+        report = server._trigger_status(TriggerStatusRequest(), None)
+        assert report.counts_pulses
+        alarms = [a for a in recorder.recent_alarms() if "the trigger box counted" in a]
+        assert len(alarms) == 1 and "the timeline was moved by -" in alarms[0], recorder.recent_alarms()
+        now = time.monotonic_ns()
+        assert abs(recorder.timeline.timeline.emitted_by(now) - (bus.status().pulses_emitted + 3)) <= 1
+        bus.stop()
+        server._stop(Stop("s1", None), None)
+    finally:
+        server.close()
+        bus.close()
+        backend.close()
