@@ -150,7 +150,9 @@ def test_oms_session_reports_count_every_frame_of_daemon_processes(
         capsys.readouterr()
         # a counted session: it stops by itself after its pulses
         assert main(["session", "start", "--rig", rig, "--name", "counted", "--pulses", "30", "--subject", "M1"]) == 0
-        _until(lambda: _rig_status(rig_path).state == "finalized", 60, "session 'counted' finalized")
+        final = ("finalized", "failed", "aborted")
+        _until(lambda: _rig_status(rig_path).state in final, 60, "session 'counted' over")
+        assert _rig_status(rig_path).state == "finalized"
         assert main(["session", "report", "counted", "--rig", rig, "--json", str(tmp_path / "counted.json")]) == 0
         counted = json.loads((tmp_path / "counted.json").read_text())
         assert (counted["frames_expected"], counted["frames_received"], counted["gaps"]) == (120, 120, 0)
