@@ -179,6 +179,8 @@ class LocalServer:
         self._facts: SessionFacts | None = None  # the session's metadata, rig and calibration digests
         self._received_base: dict[str, int] = {}  # frames on the volume when a session was resumed
         self._manifest: HostManifest | None = None  # the last session's final manifest
+        self._manifest_lock = threading.Lock()  # one writer of session-manifest.json at a time
+        self._manifest_final: str | None = None  # the session whose final manifest is written
         sim = all(c.backend is CameraBackendKind.SIM for c in self.rig.cameras_on(host))
         self.ttl_endpoint = ttl_wire or self.rig.trigger.wire or f"ipc://{self.volume}/.oms-ttl-wire"
         self._wire_publisher = None
@@ -217,6 +219,8 @@ class LocalServer:
         self._resume()
         self._telemetry_thread = threading.Thread(target=self._telemetry_loop, name="telemetry", daemon=True)
         self._telemetry_thread.start()
+        self._manifest_thread = threading.Thread(target=self._manifest_loop, name="manifest", daemon=True)
+        self._manifest_thread.start()
 
     # --- the active-session marker ----------------------------------------------------
     @property
@@ -388,18 +392,27 @@ class LocalServer:
         counts = t.device in (TriggerDevice.TRIGGERBOX, TriggerDevice.SIM)  # the 33120A does not count
         return TriggerRecord(t.device.value, t.config.rate_hz, pulses, counts)
 
-    def _write_manifest(self) -> None:
-        """The manifest as it stands (while recording; the telemetry thread, every few seconds)."""
-        recorder, facts = self.recorder, self._facts
-        if recorder is None or facts is None or self.state != DaemonState.RECORDING:
-            return
-        expected = recorder.timeline.pulses_emitted(time.monotonic_ns())
-        try:
-            build_host_manifest(recorder, facts, state=DaemonState.RECORDING, expected=expected,
-                                trigger=self._trigger_record(None), received_base=self._received_base
-                                ).write(recorder.folder)
-        except (OSError, ValueError) as exc:
-            self._alarm(f"session {facts.session}: manifest not written: {exc}")
+    def _manifest_loop(self) -> None:
+        """The manifest as it stands, every ``MANIFEST_INTERVAL_S`` while recording: a thread
+        of its own, because its fsync can take a while on a busy volume and the sync
+        records must not wait for it."""
+        while not self._done.wait(MANIFEST_INTERVAL_S):
+            try:
+                with self._lock:
+                    recorder, facts = self.recorder, self._facts
+                    if recorder is None or facts is None or self.state != DaemonState.RECORDING:
+                        continue
+                    expected = recorder.timeline.pulses_emitted(time.monotonic_ns())
+                    manifest = build_host_manifest(recorder, facts, state=DaemonState.RECORDING, expected=expected,
+                                                   trigger=self._trigger_record(None),
+                                                   received_base=self._received_base)
+                with self._manifest_lock:  # written outside the command lock; never over the final one
+                    if self._manifest_final != manifest.session:
+                        manifest.write(recorder.folder)
+            except (OSError, ValueError) as exc:
+                self._alarm(f"session manifest not written: {exc}")
+            except Exception:  # the manifest never stops the daemon
+                log.exception("manifest failed")
 
     def _finish_manifest(self, state: str, pulses: int, counted: bool) -> pathlib.Path | None:
         """The final manifest, from the volume (the writers have drained and synced)."""
@@ -410,7 +423,9 @@ class LocalServer:
             manifest = build_host_manifest(recorder, facts, state=state, expected=pulses,
                                            trigger=self._trigger_record(pulses if counted else None),
                                            stopped_utc=_utc_now(), final=True)
-            path = manifest.write(recorder.folder)
+            with self._manifest_lock:
+                self._manifest_final = manifest.session
+                path = manifest.write(recorder.folder)
         except (OSError, ValueError) as exc:
             self._alarm(f"session {facts.session}: final manifest not written: {exc}")
             return None
@@ -574,18 +589,12 @@ class LocalServer:
         """Every 0.1 s: the server's presence and connection are watched (an absence of
         more than the heartbeat timeout, 1.5 s, is never missed, nor a global server that
         restarted faster: a new connection means a new registration), and the sync records
-        filed since the last tick are sent. Telemetry every interval, the manifest every
-        ``MANIFEST_INTERVAL_S`` while recording."""
+        filed since the last tick are sent. Telemetry every interval."""
         interval = self._telemetry_s
         next_ns = time.monotonic_ns() + int(interval * 1e9)
-        next_manifest_ns = time.monotonic_ns() + int(MANIFEST_INTERVAL_S * 1e9)
         while not self._done.wait(SYNC_RECORDS_INTERVAL_S):
             try:
                 now = time.monotonic_ns()
-                if now >= next_manifest_ns:
-                    next_manifest_ns = now + int(MANIFEST_INTERVAL_S * 1e9)
-                    with self._lock:
-                        self._write_manifest()
                 if not self.client.server_alive or self.client.connections != self._registered_on:
                     self._registered = False
                 if not self.client.server_alive:
@@ -630,6 +639,7 @@ class LocalServer:
         """Stop recording cleanly (a signal or ``shutdown``): the session is stopped."""
         self._done.set()
         self._telemetry_thread.join()
+        self._manifest_thread.join()
         with self._lock:
             if self.recorder is not None:
                 pulses = self.recorder.timeline.pulses_emitted(time.monotonic_ns())
