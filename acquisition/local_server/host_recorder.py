@@ -35,7 +35,7 @@ from acquisition.local_server.camera_grabber import CameraGrabber, GrabState
 from acquisition.local_server.host_timeline import HostTimeline
 from acquisition.local_server.latency import receive_latency_ns
 from acquisition.local_server.pulse_timeline import PulseTimeline
-from acquisition.local_server.sync_records import Gap, SyncAlarm
+from acquisition.local_server.sync_records import AlarmKind, Gap, SyncAlarm
 from acquisition.local_server.write_pool import BufferPool, WritePool
 from acquisition.rig_model import RigFile
 from acquisition.storage import FrameMeta, RingConfig, SessionWriter
@@ -143,6 +143,7 @@ class HostRecorder:
         self.session_id = self.session.session_id
         self.timeline = HostTimeline(period_ns, pulses)
         self._timeline_saved = False
+        self._timeline_file_lock = threading.Lock()
         if self.resumed and pulses is None:
             self._restore_timeline()
         self._gaps_file = open(self.folder / GAPS_FILE, "a", encoding="utf-8")  # noqa: SIM115 (lives with the recorder)
@@ -207,15 +208,19 @@ class HostRecorder:
         self.timeline.restore(PulseTimeline(first, period))
         self._timeline_saved = True
 
-    def _save_timeline(self) -> None:
-        timeline = self.timeline.timeline
-        if timeline is None or self._timeline_saved:
+    def _save_timeline(self, again: bool = False) -> None:
+        """Once (the grab threads call it on every frame filed), or ``again`` after a correction."""
+        if self._timeline_saved and not again:
             return
-        self._timeline_saved = True
-        write_json_atomically(self.folder / TIMELINE_FILE, {
-            "first_edge_ns": timeline.first_edge_ns, "period_ns": timeline.period_ns,
-            "clock": "CLOCK_MONOTONIC", "boot_id": _boot_id(),
-        })
+        with self._timeline_file_lock:  # one writer at a time: they share the temporary file
+            timeline = self.timeline.timeline
+            if timeline is None or (self._timeline_saved and not again):
+                return
+            self._timeline_saved = True
+            write_json_atomically(self.folder / TIMELINE_FILE, {
+                "first_edge_ns": timeline.first_edge_ns, "period_ns": timeline.period_ns,
+                "clock": "CLOCK_MONOTONIC", "boot_id": _boot_id(),
+            })
 
     # --- verbs ------------------------------------------------------------------------
     def arm(self) -> None:
@@ -293,6 +298,22 @@ class HostRecorder:
         log.warning("%s", text)
         self._recent_alarms.append(text)
         self.alarms.emit(text)
+
+    def note_trigger_count(self, count: int, asked_ns: int, answered_ns: int) -> int:
+        """The counting trigger box's pulse count (asked and answered at these host times):
+        fed to the host timeline, which follows it; a disagreement is a ``pulse_count`` alarm.
+        Returns the disagreement in pulses (0: agreed)."""
+        disagreement = self.timeline.note_count(count, asked_ns, answered_ns)
+        if disagreement:
+            counted = count + disagreement
+            self._alarm(SyncAlarm(
+                AlarmKind.PULSE_COUNT, None, count, float(counted), float(count),
+                f"host {self.host}: the trigger box counted {count} pulses, the host's pulse timeline {counted}; "
+                f"the timeline was moved by {disagreement:+d} periods to the box's count (frames filed before "
+                "this keep their indices: check the session's gaps around it)",
+            ))
+            self._save_timeline(again=True)  # the corrected timeline is the one a resume reads
+        return disagreement
 
     # --- snapshots --------------------------------------------------------------------
     def recent_alarms(self) -> list[str]:
