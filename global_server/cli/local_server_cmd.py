@@ -12,7 +12,9 @@ import logging
 import pathlib
 import signal
 
+from acquisition.rigfile import load_rig_file
 from global_server.cli.errors import CommandError
+from global_server.cli.operator_link import KEYS_FOLDER, KEYS_VARIABLE, keys_folder
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,7 +26,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--rig", type=pathlib.Path, required=True, metavar="RIG.toml")
     parser.add_argument("--host", required=True, metavar="NAME", help="the [[host]] this daemon runs")
     parser.add_argument("--keys", type=pathlib.Path, metavar="DIR",
-                        help="CURVE keys (client.key_secret, server.key) from 'oms keys init'")
+                        help="CURVE keys (client.key_secret, server.key) from 'oms keys init' (default: "
+                             f"${KEYS_VARIABLE}, else {KEYS_FOLDER}/ beside the rig file where it exists, as for "
+                             "the global server and the operator's commands; else no authentication)")
     parser.add_argument("--ttl-wire", metavar="ENDPOINT",
                         help="the simulated TTL wire (sim cameras; default ipc://VOLUME/.oms-ttl-wire)")
     parser.add_argument("--ring-mb", type=_positive, default=64 << 10, metavar="MB",
@@ -49,8 +53,10 @@ def run(args: argparse.Namespace) -> int:
     from global_server.protocol.curve import KeyFileError
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    # the same key folder the global server and the operator's commands find
+    keys = keys_folder(args, load_rig_file(args.rig))
     try:
-        server = LocalServer(args.rig, args.host, keys_dir=args.keys, ttl_wire=args.ttl_wire,
+        server = LocalServer(args.rig, args.host, keys_dir=keys, ttl_wire=args.ttl_wire,
                              ring_overrides={"ring_bytes": args.ring_mb << 20,
                                              "index_entries": args.index_entries})
     except (KeyFileError, ValueError, FileNotFoundError) as exc:
