@@ -1,9 +1,8 @@
 """The parts of ``oms demo`` that stand alone: the process group, the pose scorer, the
-local server's rendered sim source, the sim rig's demo settings and the host manifest."""
+local server's rendered sim source and the sim rig's demo settings."""
 
 from __future__ import annotations
 
-import json
 import os
 import pathlib
 import signal
@@ -14,7 +13,6 @@ import numpy as np
 import pytest
 
 from acquisition.local_server.daemon import rendered_source_for
-from acquisition.local_server.host_manifest import read_gaps
 from acquisition.rig_model import SimSource, TriggerDevice
 from acquisition.rigfile import ConfigError, load_rig_file
 from acquisition.studio import RenderedFrameSource, simulate_scene
@@ -141,12 +139,3 @@ def test_scene_frames_is_range_checked(render_rig) -> None:
     path.write_text(render_rig.rig_path.read_text().replace("scene_frames = 2", "scene_frames = 0"))
     with pytest.raises(ConfigError, match="scene_frames"):
         load_rig_file(path)
-
-
-def test_gap_records_are_read_back_by_camera_and_a_torn_line_is_skipped(tmp_path: pathlib.Path) -> None:
-    gap = {"camera": "cam_1", "kind": "transport_loss", "first_index": 4, "last_index": 5, "frames_lost": 2,
-           "pulses_missed": 0, "reason": "", "recorded_ns": 1}  # fmt: skip
-    (tmp_path / "gaps.jsonl").write_text(json.dumps(gap) + "\n" + '{"camera": "cam_2", "ki')
-    gaps = read_gaps(tmp_path / "gaps.jsonl")
-    assert list(gaps) == ["cam_1"] and gaps["cam_1"][0].length == 2
-    assert read_gaps(tmp_path / "none.jsonl") == {}

@@ -40,6 +40,7 @@ COMMAND_MODULES = (
     "global_server.cli.keys_cmd",
     "global_server.cli.local_server_cmd",
     "global_server.cli.model_cmd",
+    "global_server.cli.infer_cmd",
     "global_server.cli.pose_worker_cmd",
     "global_server.cli.pose_server_cmd",
     "global_server.cli.pose_cmd",
@@ -47,6 +48,7 @@ COMMAND_MODULES = (
     "global_server.cli.global_server_cmd",
     "global_server.cli.sync_check_cmd",
     "global_server.cli.status_cmd",
+    "global_server.cli.calibrate_cmd",
 )
 
 EXIT_USER_ERROR = EXIT_OPERATOR_ERROR  # the name older callers import
