@@ -166,3 +166,21 @@ def test_a_sim_camera_takes_any_pulse_source_with_subscribe() -> None:
     finally:
         camera.close()
     assert len(wire.listeners) == 0  # closing the camera closed its subscription
+
+
+def test_one_implausible_frame_id_is_not_counted_as_thousands_of_lost_frames() -> None:
+    # a stale id 65401 between frames 1 and 2, 33 ms apart (seen from a restarted fake camera)
+    accounting = FrameAccounting()
+    for k, frame_id in enumerate((1, 65401, 2, 3, 5)):
+        accounting.record(frame_id, FrameStatus.COMPLETE if k != 1 else FrameStatus.INCOMPLETE, k * 33_000_000)
+    assert (accounting.delivered, accounting.lost, accounting.incomplete) == (5, 1, 1)  # only 4 is lost
+    # a counter that really jumps (a device reset to 40000) re-anchors, then counts afresh
+    accounting = FrameAccounting()
+    for k, frame_id in enumerate((1, 2, 40_000, 40_001, 40_003)):
+        accounting.record(frame_id, FrameStatus.COMPLETE, k * 33_000_000)
+    assert accounting.lost == 1  # 40002; the jump itself is no loss
+    # a long outage is believed: 300 frames in 10 s is well within what a camera counts
+    accounting = FrameAccounting()
+    accounting.record(1, FrameStatus.COMPLETE, 0)
+    accounting.record(302, FrameStatus.COMPLETE, 10_000_000_000)
+    assert accounting.lost == 300

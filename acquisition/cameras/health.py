@@ -6,6 +6,13 @@ start is not a gap). A frame that arrives late (Aravis completes one after newer
 fills the gap it had opened; a duplicate delivery is neither lost nor counted twice as
 a gap filler. Memory is bounded: late arrivals are recognised within the last
 ``RECENT_IDS`` ids.
+
+A frame id that jumps further ahead than the camera could have counted in the time since
+the newest frame (at most ``MAX_FRAME_RATE_HZ``, plus ``ALWAYS_PLAUSIBLE_GAP``) is not
+believed on its own: one stale or garbled id (seen from a fake GigE camera restarted under
+load, 65,400 "lost" frames out of one incomplete buffer) must not count as a loss. If the
+next frame follows it, the counter really jumped (a device reset) and accounting
+re-anchors there, again without counting the jump as lost frames.
 """
 
 from __future__ import annotations
@@ -16,6 +23,8 @@ from acquisition.cameras.frame_ids import FrameIdUnwrapper
 from acquisition.cameras.protocol import FrameStatus
 
 RECENT_IDS = 4096
+MAX_FRAME_RATE_HZ = 10_000.0  # above any machine-vision camera this appliance drives
+ALWAYS_PLAUSIBLE_GAP = 64  # frames: a burst of loss needs no elapsed time to be believed
 
 
 class FrameAccounting:
@@ -34,24 +43,44 @@ class FrameAccounting:
         self._newest: int | None = None
         self._recent: deque[int] = deque(maxlen=RECENT_IDS)
         self._recent_set: set[int] = set()
+        self._suspect: int | None = None  # an implausibly far id, believed once the next follows it
 
     def record(self, frame_id: int, status: FrameStatus, host_receive_ns: int) -> None:
         self.delivered += 1
         if status is not FrameStatus.COMPLETE:
             self.incomplete += 1
         self.last_frame_id = frame_id
-        self.last_frame_host_ns = host_receive_ns
+        previous_ns, self.last_frame_host_ns = self.last_frame_host_ns, host_receive_ns
+        unwrapper_state = (self._unwrapper._newest, self._unwrapper._newest_raw)
         value = self._unwrapper.unwrap(frame_id)
         if self._newest is None or self._first is None:
             self._first = self._newest = value
         elif value > self._newest:
-            self.lost += value - self._newest - 1
+            gap = value - self._newest - 1
+            if gap > self._plausible_gap(previous_ns, host_receive_ns):
+                if self._suspect != value - 1:  # one implausible id: not believed yet
+                    self._suspect = value
+                    self._unwrapper._newest, self._unwrapper._newest_raw = unwrapper_state
+                    return
+                self._reanchor(frame_id)  # the next frame follows it: the counter jumped
+                return
+            self.lost += gap
             self._newest = value
         elif value in self._recent_set:
             return  # a duplicate delivery
         elif value > self._first and self.lost > 0:
             self.lost -= 1  # late: it had been counted in a gap
         self._remember(value)
+
+    @staticmethod
+    def _plausible_gap(previous_ns: int | None, now_ns: int) -> float:
+        elapsed_s = 0.0 if previous_ns is None else max(now_ns - previous_ns, 0) / 1e9
+        return ALWAYS_PLAUSIBLE_GAP + elapsed_s * MAX_FRAME_RATE_HZ
+
+    def _reanchor(self, frame_id: int) -> None:
+        self.start_acquisition()
+        self._first = self._newest = self._unwrapper.unwrap(frame_id)
+        self._remember(self._newest)
 
     def _remember(self, value: int) -> None:
         if len(self._recent) == self._recent.maxlen:
