@@ -13,7 +13,6 @@ ignored, so a newer minor version can add fields. Everything wrong raises
 from __future__ import annotations
 
 import dataclasses
-import enum
 import functools
 import math
 import types
@@ -24,6 +23,7 @@ from typing import Any
 
 import msgpack
 
+from global_server.protocol import compiled
 from global_server.protocol.messages import (
     MESSAGE_TYPES,
     PROTOCOL_VERSION,
@@ -65,6 +65,7 @@ def parse_version(text: str) -> tuple[int, int]:
     return int(major), int(minor)
 
 
+@functools.lru_cache(maxsize=64)  # every message carries its version: parse each one once
 def compatible(version: str, ours: str = PROTOCOL_VERSION) -> bool:
     """Same major version: a minor version only adds optional fields and message types."""
     return parse_version(version)[0] == parse_version(ours)[0]
@@ -73,55 +74,43 @@ def compatible(version: str, ours: str = PROTOCOL_VERSION) -> bool:
 # -- encoding ------------------------------------------------------------------------------
 
 
-@functools.cache
-def _field_names(cls: type) -> tuple[str, ...] | None:
-    """A dataclass's field names (None for any other type); cached: encode is a hot path."""
-    return tuple(f.name for f in dataclasses.fields(cls)) if dataclasses.is_dataclass(cls) else None
-
-
-def _plain(value: Any) -> Any:
-    """Dataclasses to maps, tuples to lists, enums to their values: what msgpack packs."""
-    if value is None or isinstance(value, (str, int, float, bytes)):
-        return value
-    names = _field_names(type(value))
-    if names is not None:
-        return {name: _plain(getattr(value, name)) for name in names}
-    if isinstance(value, (tuple, list)):
-        return [_plain(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, enum.Enum):
-        return value.value
-    return value
+_plain = compiled.plain  # the reference: dataclasses to maps, tuples to lists, enums to values
 
 
 def encode(
     message: Message, *, id: int | None = None, reply_to: int | None = None
 ) -> bytes:
     """One message as bytes; checks it as a receiver would, so a bad field fails here."""
-    if type(message).TYPE not in MESSAGE_TYPES or MESSAGE_TYPES[type(message).TYPE] is not type(message):
+    cls = type(message)
+    fast = _FAST_ENCODERS.get(cls)
+    if fast is None:
         raise ProtocolError(
-            ErrorCode.UNKNOWN_TYPE, f"cannot encode {type(message).__name__}: not a protocol message"
+            ErrorCode.UNKNOWN_TYPE, f"cannot encode {cls.__name__}: not a protocol message"
         )
-    body = _plain(message)
-    envelope: dict[str, Any] = {"protocol": PROTOCOL_VERSION, "type": message.TYPE}
-    for key, value in (("id", id), ("reply_to", reply_to)):
-        if value is not None:
-            envelope[key] = value
+    kind = cls.TYPE
+    envelope: dict[str, Any] = {"protocol": PROTOCOL_VERSION, "type": kind}
+    if id is not None:
+        envelope["id"] = id
+        _request_id(envelope, "id")
+    if reply_to is not None:
+        envelope["reply_to"] = reply_to
+        _request_id(envelope, "reply_to")
+    try:
+        body = fast(message)
+    except compiled.Irregular:
+        # Validate what we send with the receiver's own rules: a sender bug is caught at its
+        # source, with the reference checker's message (the fast path only says "not plain").
+        body = _plain(message)
+        _decode_fields(cls, body, kind)
     envelope.update(body)
-    # Validate what we send with the receiver's own rules: a sender bug is caught at its source.
-    _decode_fields(type(message), body, message.TYPE)
-    for key in ("id", "reply_to"):
-        if key in envelope:
-            _request_id(envelope, key)
     try:
         data = msgpack.packb(envelope, use_bin_type=True)
     except (TypeError, ValueError, OverflowError) as exc:
-        raise ProtocolError(ErrorCode.INVALID_FIELD, f"{message.TYPE}: cannot encode: {exc}") from None
+        raise ProtocolError(ErrorCode.INVALID_FIELD, f"{kind}: cannot encode: {exc}") from None
     if len(data) > MAX_MESSAGE_BYTES:
         raise ProtocolError(
             ErrorCode.OVERSIZE,
-            f"{message.TYPE}: {len(data)} bytes is over the {MAX_MESSAGE_BYTES}-byte limit",
+            f"{kind}: {len(data)} bytes is over the {MAX_MESSAGE_BYTES}-byte limit",
         )
     return data
 
@@ -206,11 +195,16 @@ def decode_envelope(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Envelope
         cls = MESSAGE_TYPES.get(kind)
         if cls is None:
             raise ProtocolError(ErrorCode.UNKNOWN_TYPE, f"unknown message type {_short(kind)}")
-        values = _decode_fields(cls, document, kind)
+        try:
+            message = _FAST_DECODERS[cls](document)
+        except compiled.Irregular:  # the reference checker decides, and names what is wrong
+            message = cls(**_decode_fields(cls, document, kind))
     except ProtocolError as exc:
         exc.request_id = request_id
         raise
-    return Envelope(cls(**values), request_id, reply_to, version)
+    envelope = _new_envelope(Envelope)
+    envelope.__dict__.update(message=message, id=request_id, reply_to=reply_to, protocol=version)
+    return envelope
 
 
 def decode(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Message:
@@ -384,3 +378,7 @@ def _check_vocabulary() -> None:
 
 
 _check_vocabulary()
+# Built once, here: per message type the straight-line decoder and encoder (compiled.py).
+_FAST_DECODERS = {cls: compiled.decoder(cls) for cls in MESSAGE_TYPES.values()}
+_FAST_ENCODERS = {cls: compiled.encoder(cls) for cls in MESSAGE_TYPES.values()}
+_new_envelope = object.__new__  # Envelope is frozen: its fields go straight into __dict__
