@@ -11,11 +11,16 @@
    counted until a following ``status`` request is answered (they are handled in order);
    and request/reply round trips of one client. Baseline in the same run: the same bytes
    through a bare pyzmq DEALER -> ROUTER, counted on arrival (no decoding, no handler).
+   Also the codec alone: encode and decode microseconds per telemetry message and per small
+   request, and telemetry sent through ``ControlClient.send`` (the Python client's own
+   queue, thousands of sends at once). ``--repeat N`` runs this part N times and prints
+   every figure's median (the machine is shared: one run is noise).
 3. Sync-health cost per trigger index at 62 cameras (benchmarks/sync_health_bench.py).
 4. With ``--soak-pulses N`` (432,000 = 4 h at 30 Hz), that bench's accelerated soak.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/global_server_bench.py [--hosts 6]
         [--cameras-per-host 11] [--sessions 3] [--messages 50000] [--soak-pulses 0]
+        [--repeat 3] [--skip-sessions] [--skip-sync-cost]
 
 Fixed seed (sync-health part); the rest is timing of real processes on this machine.
 """
@@ -23,6 +28,7 @@ Fixed seed (sync-health part); the rest is timing of real processes on this mach
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import pathlib
 import statistics
@@ -89,9 +95,30 @@ def _telemetry(host: str) -> m.Telemetry:
     )
 
 
-def control_rate(messages: int) -> None:
+def codec_timings(rounds: int = 2000) -> dict[str, float]:
+    """Microseconds per encode and per decode, telemetry (11 cameras) and a small request."""
+    telemetry = _telemetry("local1")
+    small = m.SessionsList()
+    out = {}
+    for label, message in (("telemetry", telemetry), ("small request", small)):
+        data = encode(message, id=1)
+        decode_envelope(data)  # warm
+        t = time.perf_counter()
+        for _ in range(rounds):
+            encode(message, id=1)
+        out[f"encode {label} us"] = (time.perf_counter() - t) / rounds * 1e6
+        t = time.perf_counter()
+        for _ in range(rounds):
+            decode_envelope(data)
+        out[f"decode {label} us"] = (time.perf_counter() - t) / rounds * 1e6
+    return out
+
+
+def control_rate(messages: int) -> dict[str, float]:
     """A registered host's one-way telemetry, from a bare DEALER (so the figure is the
-    server's, not a Python client's send path), then request/reply round trips."""
+    server's, not a Python client's send path), then request/reply round trips, then the
+    same telemetry through a ControlClient (its queue and I/O thread included)."""
+    out: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="oms-gs-bench-") as folder:
         rig = load_sim_rig(folder, 11, 1)
         with SessionController(rig, pathlib.Path(folder) / "global") as c:
@@ -117,13 +144,13 @@ def control_rate(messages: int) -> None:
                     encode(m.SessionsList(), id=2)
                 )  # answered after every telemetry message was handled
                 _reply_to(sock, 2)
-                one_way = messages / (time.perf_counter() - t)
+                out["telemetry /s"] = messages / (time.perf_counter() - t)
                 n_req = max(1000, messages // 20)
                 t = time.perf_counter()
                 for k in range(n_req):
                     sock.send(encode(m.SessionsList(), id=3 + k))
                     _reply_to(sock, 3 + k)
-                round_trips = n_req / (time.perf_counter() - t)
+                out["round trips /s"] = n_req / (time.perf_counter() - t)
                 small = encode(m.SessionsList(), id=10**9)
                 window = 200  # in flight at once: under the handler queue and the sockets' HWM
                 t = time.perf_counter()
@@ -133,25 +160,43 @@ def control_rate(messages: int) -> None:
                     got = 0
                     while got < window:  # same id on all: correlation is not the point here
                         got += decode_envelope(sock.recv()).reply_to == 10**9
-                pipelined = (messages // window * window) / (time.perf_counter() - t)
+                out["small requests /s"] = (messages // window * window) / (time.perf_counter() - t)
+                out["client telemetry /s"] = _client_telemetry_rate(rig.endpoints.control, messages)
                 stats = c.server.stats()
             finally:
                 sock.close(0)
                 ctx.term()
-    baseline = bare_zmq_rate(messages, len(data))
+    out["bare pyzmq /s"] = bare_zmq_rate(messages, len(data))
     print(
-        f"telemetry messages handled by the global server: {one_way:9.0f} /s  ({len(data)} B each, goal >= 10,000/s)"
+        f"  received {stats.received}, errors {dict(stats.errors_sent)}, handler failures {stats.handler_failures}"
+        f"  ({len(data)} B telemetry, {len(small)} B request)"
     )
-    print(
-        f"small requests (sessions_list), 200 in flight: {pipelined:7.0f} /s  ({len(small)} B each)"
-    )
-    print(f"request/reply round trips, one client:            {round_trips:9.0f} /s")
-    print(
-        f"baseline, bare pyzmq DEALER->ROUTER, same bytes:   {baseline:9.0f} /s  (ratio {one_way / baseline:.2f})"
-    )
-    print(
-        f"  server counters: received {stats.received}, errors {dict(stats.errors_sent)}, handler failures {stats.handler_failures}"
-    )
+    return out
+
+
+def _client_telemetry_rate(endpoint: str, messages: int) -> float:
+    """Telemetry from a ControlClient: every send queued at once, then a request behind them.
+    (The host is unregistered on this connection, so the server decodes and drops them.)"""
+    from global_server.protocol.control import ControlClient, ControlTimeout
+
+    client = ControlClient(endpoint, name="bench-client")
+    try:
+        client.wait_for_server(10)
+        message = _telemetry("local2")
+        t = time.perf_counter()
+        for _ in range(messages):
+            client.send(message)
+        client.request(m.SessionsList(), timeout_s=20)
+        return messages / (time.perf_counter() - t)
+    except zmq.Again:
+        print("  ControlClient.send raised zmq.Again (its wake-up socket was full)")
+        return float("nan")
+    except ControlTimeout:
+        print("  ControlClient: the request behind the sends got no reply (a message was lost)")
+        return float("nan")
+    finally:
+        with contextlib.suppress(zmq.Again):  # the same fault, in close (before issue 12's fix)
+            client.close()
 
 
 def _reply_to(sock: zmq.Socket, request_id: int) -> None:
@@ -199,6 +244,8 @@ def main() -> None:
     parser.add_argument("--soak-pulses", type=int, default=0)
     parser.add_argument("--soak-cameras", type=int, default=11)
     parser.add_argument("--skip-sessions", action="store_true")
+    parser.add_argument("--skip-sync-cost", action="store_true")
+    parser.add_argument("--repeat", type=int, default=3, help="runs of part 2; medians are printed")
     args = parser.parse_args()
     logging.getLogger("global_server.controller").setLevel(
         logging.ERROR
@@ -207,7 +254,22 @@ def main() -> None:
         print("== 1. session start and stop ==")
         session_timings(args.hosts, args.cameras_per_host, args.sessions)
     print("== 2. control messages ==")
-    control_rate(args.messages)
+    runs = []
+    for _ in range(args.repeat):
+        figures = codec_timings()
+        figures.update(control_rate(args.messages))
+        runs.append(figures)
+    for key in runs[0]:
+        values = [r[key] for r in runs]  # nan: that run failed (printed above)
+        shown = ", ".join(f"{v:.1f}" if v < 1000 else f"{v:.0f}" for v in values)
+        print(f"  {key:<24} median {statistics.median(values):10.1f}   ({shown})")
+    median = {key: statistics.median(r[key] for r in runs) for key in runs[0]}
+    print(
+        f"  telemetry vs bare pyzmq: ratio {median['telemetry /s'] / median['bare pyzmq /s']:.2f}"
+        f" (goal: telemetry and small requests >= 10,000/s)"
+    )
+    if args.skip_sync_cost:
+        return
     print("== 3. sync-health cost per trigger index, 62 cameras ==")
     for key, value in sync_health_bench.per_index_cost(62, args.cost_seconds, seed=1).items():
         print(f"  {key}: {value}")

@@ -225,3 +225,52 @@ def test_fuzzed_messages_over_the_socket_never_take_the_server_down(raw: zmq.Soc
         assert isinstance(reply.message, Error)
     else:
         pytest.fail("the server stopped answering")
+
+
+# -- many sends at once: nothing lost, nothing raised (issue 12) ------------------------------
+
+
+def test_thousands_of_queued_sends_all_arrive_in_order_then_a_request_is_answered() -> None:
+    from global_server.protocol import Preflight
+
+    seen: list[str] = []
+    with (
+        ControlServer("tcp://127.0.0.1:0", {**HANDLERS, Preflight: lambda m, p: seen.append(m.session)}) as server,
+        ControlClient(server.endpoint, heartbeat_interval_s=FAST_HEARTBEAT_S) as client,
+    ):
+        assert client.wait_for_server(5.0)
+        count = 20_000  # far over the sockets' high-water marks (1000) and the old wake-up pipe's
+        for i in range(count):
+            client.send(Preflight(f"s{i}"))
+        assert client.request(Status(), timeout_s=60) == Ack(state="idle")  # handled after all of them
+        assert seen == [f"s{i}" for i in range(count)]
+        stats = server.stats()
+        assert stats.errors_sent == {} and stats.received >= count + 1
+
+
+def test_sends_to_an_absent_server_wait_in_the_outbox_then_block_and_time_out_naming_the_count(tmp_path) -> None:
+    from global_server.protocol.control import OUTBOX_LIMIT
+
+    with ControlClient(f"ipc://{tmp_path}/nobody", heartbeat_interval_s=FAST_HEARTBEAT_S) as client:
+        client.send_timeout_s = 0.2
+        data = encode(Status())
+        sent = 0
+        with pytest.raises(ControlTimeout, match=rf"^control-client: {OUTBOX_LIMIT} messages still waiting to go out after 0.2 s: the peer is not taking them$"):
+            while sent < 3 * OUTBOX_LIMIT:  # ZeroMQ takes its high-water mark's worth, the outbox the rest
+                client.send_raw(data)
+                sent += 1
+        assert sent >= OUTBOX_LIMIT  # every one before the limit was kept, none refused
+
+
+def test_messages_queued_before_the_server_binds_are_delivered_when_it_comes(tmp_path) -> None:
+    from global_server.protocol import Preflight
+
+    endpoint = f"ipc://{tmp_path}/late"
+    seen: list[str] = []
+    with ControlClient(endpoint, heartbeat_interval_s=FAST_HEARTBEAT_S) as client:
+        for i in range(3000):  # over the DEALER's high-water mark: the rest wait in the outbox
+            client.send(Preflight(f"s{i}"))
+        with ControlServer(endpoint, {**HANDLERS, Preflight: lambda m, p: seen.append(m.session)}) as server:
+            assert client.request(Status(), timeout_s=30) == Ack(state="idle")
+            assert seen == [f"s{i}" for i in range(3000)]
+            assert server.stats().errors_sent == {}

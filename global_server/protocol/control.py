@@ -15,17 +15,22 @@ sees it. A malformed, oversize, unknown or mistyped message is answered with an 
 the I/O thread, so a slow handler never makes a peer look dead.
 
 One socket, one I/O thread: ZeroMQ sockets are not thread-safe, so other threads hand
-outgoing messages to the I/O thread through a queue and an inproc wake-up pair.
+outgoing messages to the I/O thread through an outbox and an inproc wake-up pair (one
+wake-up in flight at most, however many messages wait). Nothing queued is dropped: what
+the socket will not take now (a DEALER at its high-water mark, or not yet connected) stays
+at the head of the outbox until the socket is writable; a sender finding ``OUTBOX_LIMIT``
+messages waiting blocks until there is room, and after ``send_timeout_s`` raises
+:class:`ControlTimeout` rather than grow without bound. Received messages go to the
+handler thread in batches (one hand-off per socket drain, not per message).
 """
 
 from __future__ import annotations
 
 import itertools
 import logging
-import queue
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import TracebackType
@@ -52,6 +57,9 @@ logger = logging.getLogger(__name__)
 DEFAULT_HEARTBEAT_S = 0.5  # a lost peer is noticed within 3 intervals (1.5 s; the operator wants < 2 s)
 DEFAULT_TIMEOUT_S = 5.0
 HANDLER_QUEUE = 1024  # requests waiting for the handler thread; beyond it: "busy" errors
+OUTBOX_LIMIT = 10_000  # messages waiting to go out; beyond it a sender blocks (send_timeout_s)
+DEFAULT_SEND_TIMEOUT_S = 30.0
+RECV_BATCH = 256  # messages taken from the socket per drain: the outbox and ticks are served too
 HARD_LIMIT_FACTOR = 4  # ZMQ_MAXMSGSIZE: a peer sending 4x the limit is disconnected, not parsed
 
 
@@ -151,8 +159,19 @@ class _ControlEndpoint:
         self._ids = itertools.count(1)
         self._pending: dict[int, _Pending] = {}
         self._pending_lock = threading.Lock()
-        self._outbox: queue.SimpleQueue[tuple[bytes | None, bytes]] = queue.SimpleQueue()
-        self._requests: queue.Queue[tuple[Envelope, Peer] | None] = queue.Queue(HANDLER_QUEUE)
+        self.send_timeout_s = DEFAULT_SEND_TIMEOUT_S
+        # The outbox: senders append, the I/O thread sends and pops from the left. _room
+        # guards it and wakes senders blocked at OUTBOX_LIMIT; _wake_pending says a wake-up
+        # is already on its way, so the PAIR never fills (it used to raise zmq.Again).
+        self._outbox: deque[tuple[bytes | None, bytes]] = deque()
+        self._room = threading.Condition(threading.Lock())
+        self._wake_pending = False
+        self._out_blocked = False  # the socket refused a send: wait for POLLOUT (I/O thread only)
+        # Received requests, in batches, for the handler thread; None closes it.
+        self._work: deque[list[tuple[Envelope, Peer]] | None] = deque()
+        self._work_ready = threading.Condition(threading.Lock())
+        self._waiting = 0  # requests handed over and not yet handled
+        self._batch: list[tuple[Envelope, Peer]] = []  # this drain's requests (I/O thread only)
         self._stats_lock = threading.Lock()
         self._received = self._sent = self._handler_failures = self._unmatched = 0
         self._errors_sent: Counter[str] = Counter()
@@ -191,9 +210,35 @@ class _ControlEndpoint:
     def _queue(self, identity: bytes | None, data: bytes) -> None:
         if self._closing.is_set():
             raise RuntimeError(f"{self.name}: closed")
-        self._outbox.put((identity, data))
+        with self._room:
+            if len(self._outbox) >= OUTBOX_LIMIT:
+                self._wait_for_room()
+            self._outbox.append((identity, data))
+            wake = not self._wake_pending
+            self._wake_pending = True
+        if wake:
+            self._wake()
+
+    def _wait_for_room(self) -> None:
+        """With ``_room`` held: block until the outbox is under its limit (or give up)."""
+        deadline = time.monotonic() + self.send_timeout_s
+        while len(self._outbox) >= OUTBOX_LIMIT:
+            if self._closing.is_set():
+                raise RuntimeError(f"{self.name}: closed")
+            left = deadline - time.monotonic()
+            if left <= 0 or threading.current_thread() is self._io_thread:
+                raise ControlTimeout(
+                    f"{self.name}: {len(self._outbox)} messages still waiting to go out after "
+                    f"{self.send_timeout_s:g} s: the peer is not taking them"
+                )
+            self._room.wait(min(left, 0.1))
+
+    def _wake(self) -> None:
         with self._wake_lock:
-            self._wake_tx.send(b"", zmq.NOBLOCK)
+            try:
+                self._wake_tx.send(b"", zmq.NOBLOCK)
+            except zmq.Again:  # cannot happen with one wake-up in flight; the tick would serve it
+                logger.debug("%s: wake-up pipe full", self.name)
 
     def _request(self, identity: bytes | None, message: Message, timeout_s: float) -> Message:
         request_id = next(self._ids)
@@ -230,22 +275,31 @@ class _ControlEndpoint:
         poller = zmq.Poller()
         poller.register(self._socket, zmq.POLLIN)
         poller.register(self._wake_rx, zmq.POLLIN)
+        polling_out = False
         tick_ms = max(1, int(self.heartbeat_interval_s * 1000 / 2))
+        recv = self._socket.recv_multipart
         try:
             self._tick(time.monotonic_ns())  # a client's first heartbeat goes out at once
             while not self._closing.is_set():
+                if self._out_blocked != polling_out:
+                    polling_out = self._out_blocked
+                    poller.modify(self._socket, zmq.POLLIN | (zmq.POLLOUT if polling_out else 0))
                 events = dict(poller.poll(tick_ms))
                 if self._wake_rx in events:
                     while self._wake_rx.poll(0):
                         self._wake_rx.recv()
+                socket_events = events.get(self._socket, 0)
+                if socket_events & zmq.POLLOUT:
+                    self._out_blocked = False
                 self._flush_outbox()
-                if self._socket in events:
-                    for _ in range(256):  # bounded, so the outbox and ticks are served too
+                if socket_events & zmq.POLLIN:
+                    for _ in range(RECV_BATCH):
                         try:
-                            frames = self._socket.recv_multipart(zmq.NOBLOCK, copy=False)
+                            frames = recv(zmq.NOBLOCK, copy=False)
                         except zmq.Again:
                             break
                         self._on_frames(frames)
+                    self._hand_over()
                     self._flush_outbox()
                 self._tick(time.monotonic_ns())
         except zmq.ContextTerminated:
@@ -256,25 +310,49 @@ class _ControlEndpoint:
             self._socket.close(0)
 
     def _flush_outbox(self) -> None:
-        while True:
-            try:
-                identity, data = self._outbox.get_nowait()
-            except queue.Empty:
-                return
-            self._send_now(identity, data)
+        """Send what waits, oldest first, until the outbox is empty or the socket is full."""
+        while not self._out_blocked:
+            with self._room:
+                if not self._outbox:
+                    self._wake_pending = False  # under the lock: the next sender wakes us again
+                    return
+                batch = list(itertools.islice(self._outbox, 256))
+            sent = 0
+            for identity, data in batch:
+                if not self._try_send(identity, data):
+                    self._out_blocked = True
+                    break
+                sent += 1
+            with self._room:
+                for _ in range(sent):
+                    self._outbox.popleft()
+                self._room.notify_all()
 
-    def _send_now(self, identity: bytes | None, data: bytes) -> None:
-        frames = [data] if identity is None else [identity, data]
+    def _try_send(self, identity: bytes | None, data: bytes) -> bool:
+        """False: the socket will not take it now (try again on POLLOUT); True otherwise."""
         try:
-            self._socket.send_multipart(frames, zmq.NOBLOCK)
-        except zmq.Again:
-            logger.debug("%s: send queue full or peer gone; message dropped", self.name)
-            return
+            if identity is None:
+                self._socket.send(data, zmq.NOBLOCK)
+            else:
+                self._socket.send_multipart((identity, data), zmq.NOBLOCK)
+        except zmq.Again:  # a DEALER at its high-water mark or with no connection yet
+            return False
         except zmq.ZMQError as exc:  # ROUTER_MANDATORY is off; this is a closing socket
             logger.debug("%s: send failed: %s", self.name, exc)
+            return True
+        self._sent += 1  # written by the I/O thread only
+        return True
+
+    def _send_now(self, identity: bytes | None, data: bytes, *, droppable: bool = False) -> None:
+        """From the I/O thread: send now, behind what already waits. A ``droppable`` message
+        (a heartbeat: stale by the next tick) is dropped rather than queued."""
+        if not self._out_blocked and not self._outbox and self._try_send(identity, data):
             return
-        with self._stats_lock:
-            self._sent += 1
+        if droppable:
+            logger.debug("%s: socket full or peer gone; heartbeat dropped", self.name)
+            return
+        with self._room:  # no limit here: the I/O thread must never block on its own outbox
+            self._outbox.append((identity, data))
 
     def _send_error(self, identity: bytes | None, code: ErrorCode, text: str, reply_to: int | None) -> None:
         with self._stats_lock:
@@ -282,8 +360,7 @@ class _ControlEndpoint:
         self._send_now(identity, encode(Error(code.value, text[:1000]), reply_to=reply_to))
 
     def _on_payload(self, identity: bytes | None, payload: zmq.Frame, peer: Peer) -> None:
-        with self._stats_lock:
-            self._received += 1
+        self._received += 1  # written by the I/O thread only
         try:
             envelope = decode_envelope(payload.bytes, self._max_bytes)
         except ProtocolError as exc:
@@ -316,30 +393,56 @@ class _ControlEndpoint:
                 envelope.id,
             )
             return
-        try:
-            self._requests.put_nowait((envelope, peer))
-        except queue.Full:
+        if self._waiting + len(self._batch) >= HANDLER_QUEUE:
             self._send_error(
                 identity, ErrorCode.FAILED, f"{self.name} is busy: {HANDLER_QUEUE} requests waiting", envelope.id
             )
+            return
+        self._batch.append((envelope, peer))
+
+    def _hand_over(self) -> None:
+        """This drain's requests to the handler thread, in one hand-off."""
+        if not self._batch:
+            return
+        batch, self._batch = self._batch, []
+        with self._work_ready:
+            self._waiting += len(batch)
+            self._work.append(batch)
+            self._work_ready.notify()
 
     def _handler_loop(self) -> None:
-        while (item := self._requests.get()) is not None:
-            envelope, peer = item
-            message = envelope.message
-            identity = None if self._socket_type == zmq.DEALER else peer.identity
+        while True:
+            with self._work_ready:
+                while not self._work:
+                    self._work_ready.wait()
+                batch = self._work.popleft()
+            if batch is None:
+                return
             try:
-                reply = self._handlers[message.TYPE](message, peer)
-                if reply is not None and envelope.id is not None:
-                    self._queue(identity, encode(reply, reply_to=envelope.id))
-            except (CommandFailed, ProtocolError) as exc:
-                self._queue_error(identity, exc.code, str(exc), envelope.id)
-            except RuntimeError as exc:
-                if self._closing.is_set():
-                    return
-                self._handler_crashed(identity, message, exc, envelope.id)
-            except Exception as exc:
-                self._handler_crashed(identity, message, exc, envelope.id)
+                for item in batch:
+                    if not self._handle(*item):
+                        return
+            finally:
+                with self._work_ready:
+                    self._waiting -= len(batch)
+
+    def _handle(self, envelope: Envelope, peer: Peer) -> bool:
+        """Run one request's handler and queue its reply; False once the endpoint closes."""
+        message = envelope.message
+        identity = None if self._socket_type == zmq.DEALER else peer.identity
+        try:
+            reply = self._handlers[message.TYPE](message, peer)
+            if reply is not None and envelope.id is not None:
+                self._queue(identity, encode(reply, reply_to=envelope.id))
+        except (CommandFailed, ProtocolError) as exc:
+            self._queue_error(identity, exc.code, str(exc), envelope.id)
+        except RuntimeError as exc:
+            if self._closing.is_set():
+                return False
+            self._handler_crashed(identity, message, exc, envelope.id)
+        except Exception as exc:
+            self._handler_crashed(identity, message, exc, envelope.id)
+        return True
 
     def _handler_crashed(self, identity: bytes | None, message: Message, exc: Exception, request_id: int | None) -> None:
         logger.exception("%s: the handler for %r failed", self.name, message.TYPE)
@@ -354,6 +457,8 @@ class _ControlEndpoint:
             self._queue(identity, encode(Error(code.value, text[:1000]), reply_to=reply_to))
         except RuntimeError:
             logger.debug("%s: closed before the error reply could go out", self.name)
+        except ControlTimeout as exc:
+            logger.warning("%s: an error reply could not go out: %s", self.name, exc)
 
     # hooks
     def _on_frames(self, frames: list[zmq.Frame]) -> None:
@@ -375,9 +480,12 @@ class _ControlEndpoint:
         if self._closing.is_set():
             return
         self._closing.set()
-        self._requests.put(None)
-        with self._wake_lock:
-            self._wake_tx.send(b"", zmq.NOBLOCK)
+        with self._work_ready:
+            self._work.append(None)  # after what is already queued, as before
+            self._work_ready.notify()
+        with self._room:
+            self._room.notify_all()  # senders blocked for room see the close
+        self._wake()
         for thread in (self._handler_thread, self._io_thread):
             if thread is not None and thread is not threading.current_thread():
                 thread.join()
@@ -432,6 +540,7 @@ class ControlServer(_ControlEndpoint):
         )
         self._peers: dict[bytes, tuple[Peer, int, bool]] = {}  # identity -> (peer, last heard, alive)
         self._peer_lock = threading.Lock()
+        self._peer_objects: dict[tuple[bytes, str | None], Peer] = {}  # I/O thread only
         self._peer_events: Listeners[PeerEvent] = Listeners(f"{name} peers")
         try:
             if keys is not None:
@@ -469,7 +578,12 @@ class ControlServer(_ControlEndpoint):
 
     def _on_frames(self, frames: list[zmq.Frame]) -> None:
         identity = frames[0].bytes
-        peer = Peer(identity, _user_id(frames[-1]) if self.curve else None)
+        key = (identity, _user_id(frames[-1]) if self.curve else None)
+        peer = self._peer_objects.get(key)
+        if peer is None:  # one Peer per connection and key, not one per message
+            if len(self._peer_objects) > 4096:
+                self._peer_objects.clear()
+            peer = self._peer_objects[key] = Peer(*key)
         if len(frames) != 2:
             with self._stats_lock:
                 self._received += 1
@@ -487,7 +601,7 @@ class ControlServer(_ControlEndpoint):
             self._peer_events.emit(PeerEvent(peer, "joined"))
 
     def _on_heartbeat(self, identity: bytes | None, message: Heartbeat) -> None:
-        self._send_now(identity, encode(Heartbeat(time.monotonic_ns())))
+        self._send_now(identity, encode(Heartbeat(time.monotonic_ns())), droppable=True)
 
     def _tick(self, now_ns: int) -> None:
         timeout_ns = int(self.peer_timeout_s * 1e9)
@@ -599,4 +713,4 @@ class ControlClient(_ControlEndpoint):
     def _tick(self, now_ns: int) -> None:
         if now_ns >= self._next_heartbeat_ns:
             self._next_heartbeat_ns = now_ns + int(self.heartbeat_interval_s * 1e9)
-            self._send_now(None, encode(Heartbeat(now_ns)))
+            self._send_now(None, encode(Heartbeat(now_ns)), droppable=True)
