@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import queue
 import threading
 import time
 from collections import Counter, deque
@@ -59,6 +60,7 @@ DEFAULT_TIMEOUT_S = 5.0
 HANDLER_QUEUE = 1024  # requests waiting for the handler thread; beyond it: "busy" errors
 OUTBOX_LIMIT = 10_000  # messages waiting to go out; beyond it a sender blocks (send_timeout_s)
 DEFAULT_SEND_TIMEOUT_S = 30.0
+HANDLER_STALL_S = 0.05  # the I/O thread waits at most this for a full handler queue (heartbeats: 0.5 s)
 RECV_BATCH = 256  # messages taken from the socket per drain: the outbox and ticks are served too
 HARD_LIMIT_FACTOR = 4  # ZMQ_MAXMSGSIZE: a peer sending 4x the limit is disconnected, not parsed
 
@@ -168,9 +170,10 @@ class _ControlEndpoint:
         self._wake_pending = False
         self._out_blocked = False  # the socket refused a send: wait for POLLOUT (I/O thread only)
         # Received requests, in batches, for the handler thread; None closes it.
-        self._work: deque[list[tuple[Envelope, Peer]] | None] = deque()
-        self._work_ready = threading.Condition(threading.Lock())
+        self._work: queue.SimpleQueue[list[tuple[Envelope, Peer]] | None] = queue.SimpleQueue()
+        self._waiting_lock = threading.Lock()
         self._waiting = 0  # requests handed over and not yet handled
+        self._handled = threading.Event()  # set by the handler after each batch (back-pressure)
         self._batch: list[tuple[Envelope, Peer]] = []  # this drain's requests (I/O thread only)
         self._stats_lock = threading.Lock()
         self._received = self._sent = self._handler_failures = self._unmatched = 0
@@ -293,14 +296,16 @@ class _ControlEndpoint:
                     self._out_blocked = False
                 self._flush_outbox()
                 if socket_events & zmq.POLLIN:
+                    self._wait_for_handler()
                     for _ in range(RECV_BATCH):
                         try:
                             frames = recv(zmq.NOBLOCK, copy=False)
                         except zmq.Again:
                             break
                         self._on_frames(frames)
+                    # (No flush here: the handler's replies bring their own wake-up, and taking
+                    # the outbox lock now, while the handler wants it, halved round trips.)
                     self._hand_over()
-                    self._flush_outbox()
                 self._tick(time.monotonic_ns())
         except zmq.ContextTerminated:
             pass
@@ -400,22 +405,33 @@ class _ControlEndpoint:
             return
         self._batch.append((envelope, peer))
 
+    def _wait_for_handler(self) -> None:
+        """Back-pressure: with the handler's queue nearly full, give it a moment to catch up
+        before reading more (ZeroMQ, then TCP, hold the rest: nothing is lost). A handler
+        stuck longer than that gets "busy" errors for the excess, and heartbeats stay served."""
+        if self._waiting + RECV_BATCH <= HANDLER_QUEUE:
+            return
+        deadline = time.monotonic() + HANDLER_STALL_S
+        while self._waiting + RECV_BATCH > HANDLER_QUEUE and not self._closing.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            self._handled.clear()
+            if self._waiting + RECV_BATCH > HANDLER_QUEUE:
+                self._handled.wait(left)
+
     def _hand_over(self) -> None:
         """This drain's requests to the handler thread, in one hand-off."""
         if not self._batch:
             return
         batch, self._batch = self._batch, []
-        with self._work_ready:
+        with self._waiting_lock:
             self._waiting += len(batch)
-            self._work.append(batch)
-            self._work_ready.notify()
+        self._work.put(batch)
 
     def _handler_loop(self) -> None:
         while True:
-            with self._work_ready:
-                while not self._work:
-                    self._work_ready.wait()
-                batch = self._work.popleft()
+            batch = self._work.get()
             if batch is None:
                 return
             try:
@@ -423,8 +439,9 @@ class _ControlEndpoint:
                     if not self._handle(*item):
                         return
             finally:
-                with self._work_ready:
+                with self._waiting_lock:
                     self._waiting -= len(batch)
+                self._handled.set()  # the I/O thread may wait for room
 
     def _handle(self, envelope: Envelope, peer: Peer) -> bool:
         """Run one request's handler and queue its reply; False once the endpoint closes."""
@@ -480,9 +497,7 @@ class _ControlEndpoint:
         if self._closing.is_set():
             return
         self._closing.set()
-        with self._work_ready:
-            self._work.append(None)  # after what is already queued, as before
-            self._work_ready.notify()
+        self._work.put(None)  # after what is already queued, as before
         with self._room:
             self._room.notify_all()  # senders blocked for room see the close
         self._wake()
