@@ -20,8 +20,10 @@ wake-up in flight at most, however many messages wait). Nothing queued is droppe
 the socket will not take now (a DEALER at its high-water mark, or not yet connected) stays
 at the head of the outbox until the socket is writable; a sender finding ``OUTBOX_LIMIT``
 messages waiting blocks until there is room, and after ``send_timeout_s`` raises
-:class:`ControlTimeout` rather than grow without bound. Received messages go to the
-handler thread in batches (one hand-off per socket drain, not per message).
+:class:`ControlTimeout` rather than grow without bound. A received request goes to an
+idle handler thread at once; while it is busy, the rest of the socket drain follows in one
+batch (one hand-off per drain, not per message), and a handler queue near ``HANDLER_QUEUE``
+makes the I/O thread wait briefly (back-pressure) before it answers "busy".
 """
 
 from __future__ import annotations
@@ -168,12 +170,14 @@ class _ControlEndpoint:
         self._outbox: deque[tuple[bytes | None, bytes]] = deque()
         self._room = threading.Condition(threading.Lock())
         self._wake_pending = False
+        self._senders_waiting = 0  # blocked in _wait_for_room (guarded by _room)
         self._out_blocked = False  # the socket refused a send: wait for POLLOUT (I/O thread only)
         # Received requests, in batches, for the handler thread; None closes it.
         self._work: queue.SimpleQueue[list[tuple[Envelope, Peer]] | None] = queue.SimpleQueue()
         self._waiting_lock = threading.Lock()
         self._waiting = 0  # requests handed over and not yet handled
-        self._handled = threading.Event()  # set by the handler after each batch (back-pressure)
+        self._handled = threading.Event()  # set by the handler after a batch (back-pressure)
+        self._io_waiting = False  # the I/O thread waits on _handled
         self._batch: list[tuple[Envelope, Peer]] = []  # this drain's requests (I/O thread only)
         self._stats_lock = threading.Lock()
         self._received = self._sent = self._handler_failures = self._unmatched = 0
@@ -234,7 +238,11 @@ class _ControlEndpoint:
                     f"{self.name}: {len(self._outbox)} messages still waiting to go out after "
                     f"{self.send_timeout_s:g} s: the peer is not taking them"
                 )
-            self._room.wait(min(left, 0.1))
+            self._senders_waiting += 1
+            try:
+                self._room.wait(min(left, 0.1))
+            finally:
+                self._senders_waiting -= 1
 
     def _wake(self) -> None:
         with self._wake_lock:
@@ -331,7 +339,8 @@ class _ControlEndpoint:
             with self._room:
                 for _ in range(sent):
                     self._outbox.popleft()
-                self._room.notify_all()
+                if self._senders_waiting:
+                    self._room.notify_all()
 
     def _try_send(self, identity: bytes | None, data: bytes) -> bool:
         """False: the socket will not take it now (try again on POLLOUT); True otherwise."""
@@ -404,6 +413,8 @@ class _ControlEndpoint:
             )
             return
         self._batch.append((envelope, peer))
+        if not self._waiting:  # an idle handler starts at once (latency); a busy one gets the drain's batch
+            self._hand_over()
 
     def _wait_for_handler(self) -> None:
         """Back-pressure: with the handler's queue nearly full, give it a moment to catch up
@@ -417,8 +428,10 @@ class _ControlEndpoint:
             if left <= 0:
                 return
             self._handled.clear()
+            self._io_waiting = True
             if self._waiting + RECV_BATCH > HANDLER_QUEUE:
-                self._handled.wait(left)
+                self._handled.wait(min(left, 0.005))
+            self._io_waiting = False
 
     def _hand_over(self) -> None:
         """This drain's requests to the handler thread, in one hand-off."""
@@ -441,7 +454,8 @@ class _ControlEndpoint:
             finally:
                 with self._waiting_lock:
                     self._waiting -= len(batch)
-                self._handled.set()  # the I/O thread may wait for room
+                if self._io_waiting:
+                    self._handled.set()  # the I/O thread waits for room
 
     def _handle(self, envelope: Envelope, peer: Peer) -> bool:
         """Run one request's handler and queue its reply; False once the endpoint closes."""
