@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import msgpack
 import pytest
@@ -274,3 +275,23 @@ def test_messages_queued_before_the_server_binds_are_delivered_when_it_comes(tmp
             assert client.request(Status(), timeout_s=30) == Ack(state="idle")
             assert seen == [f"s{i}" for i in range(3000)]
             assert server.stats().errors_sent == {}
+
+
+def test_a_reply_queued_as_the_endpoint_closes_still_goes_out(server: ControlServer) -> None:
+    asked = threading.Event()
+
+    def shutdown(message: Shutdown, peer: Peer) -> Ack:
+        asked.set()  # the owner closes the client now, while this reply is still being made
+        time.sleep(0.05)
+        return Ack(state="shutting_down")
+
+    client = ControlClient(server.endpoint, {Shutdown: shutdown}, heartbeat_interval_s=FAST_HEARTBEAT_S)
+    try:
+        assert client.wait_for_server(5.0)
+        peer = next(p.peer for p in server.peers())
+        closer = threading.Thread(target=lambda: (asked.wait(5.0), client.close()))
+        closer.start()
+        assert server.request(peer, Shutdown(), timeout_s=5.0) == Ack(state="shutting_down")
+        closer.join()
+    finally:
+        client.close()

@@ -62,6 +62,7 @@ DEFAULT_TIMEOUT_S = 5.0
 HANDLER_QUEUE = 1024  # requests waiting for the handler thread; beyond it: "busy" errors
 OUTBOX_LIMIT = 10_000  # messages waiting to go out; beyond it a sender blocks (send_timeout_s)
 DEFAULT_SEND_TIMEOUT_S = 30.0
+CLOSE_FLUSH_S = 1.0  # close() waits at most this for queued messages to go out
 HANDLER_STALL_S = 0.05  # the I/O thread waits at most this for a full handler queue (heartbeats: 0.5 s)
 RECV_BATCH = 256  # messages taken from the socket per drain: the outbox and ticks are served too
 HARD_LIMIT_FACTOR = 4  # ZMQ_MAXMSGSIZE: a peer sending 4x the limit is disconnected, not parsed
@@ -182,7 +183,8 @@ class _ControlEndpoint:
         self._stats_lock = threading.Lock()
         self._received = self._sent = self._handler_failures = self._unmatched = 0
         self._errors_sent: Counter[str] = Counter()
-        self._closing = threading.Event()
+        self._closing = threading.Event()  # no new sends (but the reply to the request being handled)
+        self._stop_io = threading.Event()  # the I/O thread stops: after the outbox is flushed
         self._context = zmq.Context()
         self._authenticator = None
         self._wake_lock = threading.Lock()
@@ -215,7 +217,9 @@ class _ControlEndpoint:
     # -- sending ------------------------------------------------------------------------
 
     def _queue(self, identity: bytes | None, data: bytes) -> None:
-        if self._closing.is_set():
+        if self._closing.is_set() and (
+            self._stop_io.is_set() or threading.current_thread() is not self._handler_thread
+        ):
             raise RuntimeError(f"{self.name}: closed")
         with self._room:
             if len(self._outbox) >= OUTBOX_LIMIT:
@@ -291,7 +295,7 @@ class _ControlEndpoint:
         recv = self._socket.recv_multipart
         try:
             self._tick(time.monotonic_ns())  # a client's first heartbeat goes out at once
-            while not self._closing.is_set():
+            while not self._stop_io.is_set():
                 if self._out_blocked != polling_out:
                     polling_out = self._out_blocked
                     poller.modify(self._socket, zmq.POLLIN | (zmq.POLLOUT if polling_out else 0))
@@ -449,8 +453,8 @@ class _ControlEndpoint:
                 return
             try:
                 for item in batch:
-                    if not self._handle(*item):
-                        return
+                    if not self._handle(*item) or self._closing.is_set():
+                        return  # closing: stop after the request it was on (its reply goes out)
             finally:
                 with self._waiting_lock:
                     self._waiting -= len(batch)
@@ -511,13 +515,25 @@ class _ControlEndpoint:
         if self._closing.is_set():
             return
         self._closing.set()
-        self._work.put(None)  # after what is already queued, as before
+        self._work.put(None)
         with self._room:
             self._room.notify_all()  # senders blocked for room see the close
+        me = threading.current_thread()
+        if self._handler_thread is not None and self._handler_thread is not me:
+            self._handler_thread.join()  # it finishes the request it is on and queues its reply
+        # What waits in the outbox (that reply, a last telemetry) goes out before the socket
+        # closes: a "shutdown" answered and then lost was a peer's 30 s timeout.
+        deadline = time.monotonic() + CLOSE_FLUSH_S
         self._wake()
-        for thread in (self._handler_thread, self._io_thread):
-            if thread is not None and thread is not threading.current_thread():
-                thread.join()
+        while self._io_thread is not None and self._io_thread is not me and time.monotonic() < deadline:
+            with self._room:
+                if not self._outbox:
+                    break
+            time.sleep(0.002)
+        self._stop_io.set()
+        self._wake()
+        if self._io_thread is not None and self._io_thread is not me:
+            self._io_thread.join()
         self._close_sockets()
 
     def __enter__(self) -> Self:
