@@ -118,6 +118,7 @@ class _Session:
     timeline: PulseTimeline | None = None
     started_ns: int | None = None  # the trigger's start
     first_pulse_ns: int | None = None  # the first sync record's pulse edge
+    pulses_ended: int | None = None  # the burst is over after this many pulses
     down_gaps: list[m.GapRecord] = field(default_factory=list)
     intervals: dict[str, dict[int, float]] = field(
         default_factory=dict
@@ -414,6 +415,8 @@ class SessionController:
             )
             session.timeline = PulseTimeline(int(edge - first.trigger_index * period), period)
             session.health = SyncHealth(self.rig.camera_names, session.timeline, self.rig.sync)
+            if session.pulses_ended is not None:
+                session.health.end_pulses(session.pulses_ended)
         if session.first_pulse_ns is None and records:
             session.first_pulse_ns = time.monotonic_ns()
         health = session.health
@@ -485,9 +488,21 @@ class SessionController:
         if req.pulses is not None and elapsed_s >= req.pulses / session.rate_hz:
             status = self._trigger_status()
             if status is not None and status.pulses_emitted is not None:
-                return status.pulses_emitted >= req.pulses or status.state not in ("running",)
+                done = status.pulses_emitted >= req.pulses or status.state not in ("running",)
+                if done:
+                    self._end_pulses(session, status.pulses_emitted)
+                return done
+            self._end_pulses(session, req.pulses)  # a device that cannot count: the burst asked for
             return True
         return False
+
+    def _end_pulses(self, session: _Session, emitted: int) -> None:
+        """The burst is over: sync health awaits no pulse past it and sees no camera stall
+        while the stop (trigger stop, drain: seconds on a slow trigger link) runs."""
+        with self._lock:
+            session.pulses_ended = emitted
+            if session.health is not None:
+                session.health.end_pulses(emitted)
 
     def _stop_quietly(self) -> None:
         try:
@@ -869,9 +884,13 @@ class SessionController:
         if session.health is None:
             return {}
         snap = session.health.snapshot()
+        # over the whole session: at stop every index has retired from the live window
+        spread = snap.session_spread
         return {
-            "spread_p50_ms": None if snap.spread_p50_ns is None else snap.spread_p50_ns / 1e6,
-            "spread_max_ms": None if snap.spread_max_ns is None else snap.spread_max_ns / 1e6,
+            "spread_indices": spread.indices,
+            "spread_p50_ms": None if spread.p50_ns is None else spread.p50_ns / 1e6,
+            "spread_p99_ms": None if spread.p99_ns is None else spread.p99_ns / 1e6,
+            "spread_max_ms": None if spread.max_ns is None else spread.max_ns / 1e6,
             "alarms": dict(snap.alarms),
             "cameras": {
                 c.name: {

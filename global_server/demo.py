@@ -323,6 +323,7 @@ class _Studio:
             "real_time_factor": rtf,
             "sync": {
                 "spread_p50_ms": sync.get("spread_p50_ms"),
+                "spread_p99_ms": sync.get("spread_p99_ms"),
                 "spread_max_ms": sync.get("spread_max_ms"),
                 "late_frames": sum(c.get("late", 0) for c in sync.get("cameras", {}).values()),
                 "missing_frames": sum(c.get("missing", 0) for c in sync.get("cameras", {}).values()),

@@ -66,9 +66,64 @@ class SyncSnapshot:
     cameras: tuple[CameraSyncHealth, ...]
     spread_p50_ns: float | None  # over the final indices still in the window
     spread_max_ns: float | None
+    session_spread: SpreadStats  # over every index finalised this session
     out_of_window: int  # frames too far ahead of the final index to be kept
     alarms: dict[str, int]  # alarms raised so far, per AlarmKind value
     recent_alarms: tuple[SyncAlarm, ...]
+
+
+@dataclass(frozen=True)
+class SpreadStats:
+    """Exposure spread over a session's finalised indices with two or more timed cameras.
+
+    The quantiles come from a log-binned histogram (bins 1 % wide above 1 µs), so they are
+    within 1 % of the exact ones; ``max_ns`` is exact."""
+
+    indices: int
+    p50_ns: float | None
+    p99_ns: float | None
+    max_ns: float | None
+
+
+class _SpreadHistogram:
+    """Session-long spread statistics in fixed memory: the window forgets retired indices."""
+
+    FLOOR_NS = 1_000.0  # bin 0 holds every spread below 1 µs
+    RATIO = 1.01
+    BINS = 1 + int(np.ceil(np.log(1e11 / FLOOR_NS) / np.log(RATIO)))  # up to 100 s
+
+    def __init__(self) -> None:
+        self._counts = np.zeros(self.BINS, np.int64)
+        self._min = np.inf
+        self._max = -np.inf
+
+    def add(self, spreads: np.ndarray) -> None:
+        spreads = spreads[~np.isnan(spreads)]
+        if not len(spreads):
+            return
+        scaled = np.maximum(spreads, self.FLOOR_NS) / self.FLOOR_NS
+        bins = np.where(
+            spreads < self.FLOOR_NS, 0, 1 + np.floor(np.log(scaled) / np.log(self.RATIO))
+        )
+        self._counts += np.bincount(
+            np.minimum(bins, self.BINS - 1).astype(np.int64), minlength=self.BINS
+        )
+        self._min = min(self._min, float(spreads.min()))
+        self._max = max(self._max, float(spreads.max()))
+
+    def stats(self) -> SpreadStats:
+        n = int(self._counts.sum())
+        if n == 0:
+            return SpreadStats(0, None, None, None)
+        return SpreadStats(n, self._quantile(0.5, n), self._quantile(0.99, n), self._max)
+
+    def _quantile(self, q: float, n: int) -> float:
+        b = int(np.searchsorted(np.cumsum(self._counts), max(1, int(np.ceil(q * n)))))
+        if b == 0:
+            centre = self.FLOOR_NS / 2
+        else:  # the geometric centre of [FLOOR * RATIO**(b-1), FLOOR * RATIO**b)
+            centre = self.FLOOR_NS * self.RATIO ** (b - 0.5)
+        return float(min(max(centre, self._min), self._max))
 
 
 class SyncHealth:
@@ -113,6 +168,7 @@ class SyncHealth:
         self._explained = np.zeros((w, n), bool)
         self._offset = np.full((w, n), np.nan)  # exposure - pulse edge, ns
         self._spread = np.full(w, np.nan)
+        self._session_spread = _SpreadHistogram()
         self._base = 0  # lowest index in the window
         self._final = -1  # every index up to this is final
         self._frames = np.zeros(n, np.int64)
@@ -383,6 +439,7 @@ class SyncHealth:
             cameras=cameras,
             spread_p50_ns=float(np.median(spreads)) if len(spreads) else None,
             spread_max_ns=float(spreads.max()) if len(spreads) else None,
+            session_spread=self._session_spread.stats(),
             out_of_window=self._out_of_window,
             alarms=dict(self._alarm_counts),
             recent_alarms=tuple(self._recent_alarms),
@@ -446,6 +503,7 @@ class SyncHealth:
         low = np.where(timed, offsets, np.inf).min(axis=1)
         spread = np.where(timed.sum(axis=1) >= 2, high - low, np.nan)
         self._spread[slots] = spread
+        self._session_spread.add(spread)
         threshold = self.settings.skew_alarm_ms * 1e6
         for row in np.flatnonzero(spread > threshold):
             row_offsets = np.where(timed[row], offsets[row], np.nan)

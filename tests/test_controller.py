@@ -6,11 +6,12 @@ from __future__ import annotations
 import json
 import pathlib
 import threading
+import time
 from collections.abc import Iterator
 
 import pytest
 
-from acquisition.local_server.sim_local_server import Fault, SimLocalServer
+from acquisition.local_server.sim_local_server import Fault, FaultKind, SimLocalServer
 from acquisition.manifest import MANIFEST_FILE
 from acquisition.rig_model import RigFile
 from global_server.controller import SessionController
@@ -124,6 +125,42 @@ def test_gaps_from_the_hosts_reach_the_merged_report(tmp_path: pathlib.Path) -> 
         )
     finally:
         s.close()
+
+
+def test_a_burst_that_ends_raises_no_stall_while_a_camera_that_stops_mid_burst_does(
+    tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # a trigger link slower than stall_timeout_s (2 s) to stop: the burst is long over by
+    # the time the stop has the pulse count; cam_2 delivers nothing for indices 20-99 (2.7 s)
+    real_stop = SimLocalServer._trigger_stop
+
+    def slow_stop(self: SimLocalServer, msg: m.TriggerStop, peer: object) -> m.Message:
+        time.sleep(3.0)
+        return real_stop(self, msg, peer)
+
+    monkeypatch.setattr(SimLocalServer, "_trigger_stop", slow_stop)
+    s = Studio(tmp_path, faults=[Fault(FaultKind.DROP, "cam_2", k) for k in range(20, 100)])
+    try:
+        assert s.controller.wait_for_hosts(10)
+        s.controller.start(m.SessionStart("burst", pulses=120))
+        assert s.controller.wait_for_state(FINAL, 30)
+        r = s.controller.report("burst")
+        assert r["pulses_emitted"] == 120
+        stalls = [a for a in s.alerts if "delivered nothing" in a]
+        assert len(stalls) == 1 and stalls[0].startswith("sync: camera 'cam_2' "), s.alerts
+        assert r["sync"]["alarms"]["stalled"] == 1
+    finally:
+        s.close()
+
+
+def test_the_report_carries_the_sessions_exposure_spread(studio: Studio) -> None:
+    c = studio.controller
+    c.start(m.SessionStart("spread", pulses=30))
+    assert c.wait_for_state(FINAL, 20)
+    sync = c.report("spread")["sync"]
+    # the sim's cameras expose on the pulse edge: every index timed, spread 0
+    assert sync["spread_indices"] == 30
+    assert (sync["spread_p50_ms"], sync["spread_p99_ms"], sync["spread_max_ms"]) == (0.0, 0.0, 0.0)
 
 
 def test_a_failed_preflight_aborts_the_start_naming_host_camera_and_check(

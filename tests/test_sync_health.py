@@ -200,3 +200,24 @@ def test_a_reconnect_restarts_the_frame_counter_without_a_counter_alarm():
     h.record_gap(Gap("cam_1", GapKind.DISCONNECTED, 100, 129, 0, 0))
     alarms = h.advance(int(edge(300))) + h.advance(int(edge(300)) + 2_000_000_000)
     assert [a for a in alarms if a.camera == "cam_1" and a.kind.value.startswith("counter")] == []
+
+
+def test_the_session_spread_outlives_the_window_and_its_quantiles_are_within_a_percent():
+    # a window of 1024 pulses and 3000 indices: most have retired by the end, all by close()
+    rng = np.random.default_rng(7)
+    h = health(skew_alarm_ms=1e6)
+    n = 3000
+    skew = rng.lognormal(np.log(200_000), 0.8, n)  # cam_2's offset, ns; cam_1 on the edge
+    for lo in range(0, n, 300):  # as the hosts send them: a batch, then time moves on
+        ks = np.arange(lo, lo + 300)
+        deliver(h, "cam_1", ks)
+        h.record_frames("cam_2", ks, edge(ks) + skew[ks], edge(ks).astype(np.int64))
+        deliver(h, "cam_3", ks[::2])  # a camera missing half the indices leaves the spread be
+        h.advance(int(edge(lo + 300)))
+    h.close(n)
+    assert h.snapshot().spread_max_ns is None  # the live window is empty after close
+    stats = h.snapshot().session_spread
+    assert stats.indices == n
+    assert stats.max_ns == pytest.approx(skew.max(), abs=1.0)
+    assert stats.p50_ns == pytest.approx(np.quantile(skew, 0.5), rel=0.01)
+    assert stats.p99_ns == pytest.approx(np.quantile(skew, 0.99), rel=0.01)
