@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pathlib
+import threading
 
 import pytest
 
@@ -24,3 +25,5 @@ def test_the_key_folder_is_found_like_the_global_servers(
     assert capsys.readouterr().err == (
         f"oms local-server: error: {keys}/client.key_secret: no such key file (make keys with 'oms keys init DIR')\n"
     )
+    # refused before anything was opened: no wire, bus or control thread stays behind
+    assert [t.name for t in threading.enumerate() if t.name.startswith(("ttl-wire", "local-server"))] == []

@@ -201,6 +201,8 @@ class LocalServer:
         if not self.rig.cameras_on(host):
             raise ValueError(f"{self.rig_path}: host {host!r} runs no camera")
         self.host = host
+        # keys first: a bad key folder must fail before any wire, bus or camera is opened
+        keys = load_client_keys(keys_dir) if keys_dir is not None else None
         self.owns_trigger = self.rig.trigger.host == host
         self.volume = self.rig.volume_of(host)
         self.volume.mkdir(parents=True, exist_ok=True)
@@ -228,6 +230,21 @@ class LocalServer:
         self._wire_publisher = None
         self._wire_receiver = None
         self.generator: TriggerGenerator | None = None
+        self.backend: CameraBackend | None = None
+        try:
+            self._open_parts(host, sim, backend, keys, heartbeat_interval_s)
+        except BaseException:
+            self._close_parts()  # nothing half-opened stays behind (threads, sockets, cameras)
+            raise
+        self._resume()
+        self._telemetry_thread = threading.Thread(target=self._telemetry_loop, name="telemetry", daemon=True)
+        self._telemetry_thread.start()
+        self._manifest_thread = threading.Thread(target=self._manifest_loop, name="manifest", daemon=True)
+        self._manifest_thread.start()
+
+    def _open_parts(self, host: str, sim: bool, backend: CameraBackend | None, keys: object,
+                    heartbeat_interval_s: float) -> None:
+        """The trigger bus and its wire, the camera backend, the control client."""
         if self.owns_trigger and self.rig.trigger.device is TriggerDevice.SIM:
             from trigger.sim_bus import SimulatedTriggerBus
             from trigger.ttl_wire import TtlWirePublisher
@@ -249,20 +266,25 @@ class LocalServer:
                 self._wire_receiver = TtlWireReceiver(self.ttl_endpoint, name=f"{host} ttl-wire")
                 backend = sim_backend_for(self.rig, host, self._wire_receiver)
         self.backend = backend
-        keys = load_client_keys(keys_dir) if keys_dir is not None else None
         handlers = {
             Configure: self._configure, Preflight: self._preflight, Arm: self._arm, Start: self._start,
             Stop: self._stop, Status: self._status, Shutdown: self._shutdown,
             TriggerArm: self._trigger_arm, TriggerStart: self._trigger_start, TriggerStop: self._trigger_stop,
             TriggerStatusRequest: self._trigger_status, SessionReportRequest: self._session_report,
         }
-        self.client = ControlClient(self.rig.endpoints.control, handlers, keys=keys,
+        self.client = ControlClient(self.rig.endpoints.control, handlers, keys=keys,  # type: ignore[arg-type]
                                     heartbeat_interval_s=heartbeat_interval_s, name=f"local-server-{host}")
-        self._resume()
-        self._telemetry_thread = threading.Thread(target=self._telemetry_loop, name="telemetry", daemon=True)
-        self._telemetry_thread.start()
-        self._manifest_thread = threading.Thread(target=self._manifest_loop, name="manifest", daemon=True)
-        self._manifest_thread.start()
+
+    def _close_parts(self) -> None:
+        if getattr(self, "client", None) is not None:
+            self.client.close()
+        if self.generator is not None:
+            self.generator.close()
+        for wire in (self._wire_publisher, self._wire_receiver):
+            if wire is not None:
+                wire.close()
+        if self.backend is not None and hasattr(self.backend, "close"):
+            self.backend.close()
 
     # --- the active-session marker ----------------------------------------------------
     @property
@@ -691,14 +713,7 @@ class LocalServer:
                 self.recorder.close()
                 self.recorder = None
                 self._marker.unlink(missing_ok=True)
-        self.client.close()
-        if self.generator is not None:
-            self.generator.close()
-        for wire in (self._wire_publisher, self._wire_receiver):
-            if wire is not None:
-                wire.close()
-        if hasattr(self.backend, "close"):
-            self.backend.close()
+        self._close_parts()
 
 
 def _utc_now() -> str:
