@@ -1,0 +1,112 @@
+"""The live path's refiner on real CNN detections: refined vs unrefined error per landmark.
+
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/live_refine_diag.py [--frames 50] [--cameras 8] [--seed 0]
+
+No processes: the demo's scene (``simulate_scene``, fixed seed) rendered through the demo's
+rig (``studio_rig(V)`` scaled to 640 x 512), each index through the pose worker's own path
+(``PoseWorker.process``: live tap -> crops from the foreground masks -> the shipped demo
+model ``inference/model/demo/demo-pose-128.onnx`` -> peaks), then exactly what
+``pose_server`` does: ``views_to_arrays``, robust RANSAC triangulation with the MACAQUE
+left/right resolution, and a ``CausalRefiner`` (lag 0, window 15) fed the result. Prints
+the median 3D error per landmark against the scene's ground truth, with and without the
+refiner, and the share of frames where RANSAC found no inlier consensus per landmark.
+Two closed loops (the worker crops around the pose it was last sent, as in the demo):
+one publishing the triangulation (``--no-refine``), one publishing the refiner's output.
+
+Findings (seed 0, 50 frames, 8 cameras, 2026-12-15): all 27.5 mm unrefined vs 28.6 mm
+refined; left hand ~340 mm either way (the detector's, not the refiner's), right hand
+26 vs 28 mm. The demo's 179-407 mm right-hand error with the refiner does not reproduce
+here; what this loop leaves out is the demo's timing (poses sent to the worker late,
+indices finished from partial views, bridged gaps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+import tempfile
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from acquisition.livetap import LiveTapReader, LiveTapWriter  # noqa: E402
+from acquisition.studio import RenderedFrameSource, simulate_scene  # noqa: E402
+from acquisition.studio.render import scaled_rig  # noqa: E402
+from inference.geometry import MACAQUE, CausalRefiner, triangulate  # noqa: E402
+from inference.geometry.studio_rig import studio_rig  # noqa: E402
+from inference.live.detections_wire import views_to_arrays  # noqa: E402
+from inference.workers import PoseWorker, WorkerConfig  # noqa: E402
+from inference.workers.crop_plan import estimate_from_pose  # noqa: E402
+
+MODEL = REPO / "inference" / "model" / "demo" / "demo-pose-128.onnx"
+
+
+def render(n_frames: int, n_cameras: int, seed: int):
+    """(rig, (F, V, H, W) Mono8 frames, (F, J, 3) truth) of the demo's scene and rig."""
+    rig = scaled_rig(studio_rig(n_cameras), 2)
+    scene = simulate_scene(n_frames, seed=seed)
+    source = RenderedFrameSource(scene, rig)
+    frames = np.stack([np.stack([source.frame(c, k) for c in range(len(rig))]) for k in range(n_frames)])
+    return rig, frames, scene.points3d[:, 0]
+
+
+def closed_loop(rig, frames, refine: bool):
+    """Per frame: (F, J, 3) published poses, (F, J, 3) triangulated, (F, J) no RANSAC consensus.
+
+    As in the demo, the worker crops around the last published pose (tracking), so the
+    refiner's output feeds back into the next index's detections."""
+    refiner = CausalRefiner(rig, lag_frames=0, window_frames=15, skeleton=MACAQUE) if refine else None
+    published, raw, no_consensus = [], [], []
+    height, width = frames.shape[2:]
+    with tempfile.TemporaryDirectory() as tmp:
+        config = WorkerConfig(host="h1", cameras=tuple(rig), model_path=MODEL, detections_endpoint=f"ipc://{tmp}/det",
+                              tap_prefix="diag", tap_directory=tmp)  # fmt: skip
+        worker = PoseWorker(config)
+        writers = [LiveTapWriter("diag", c.name, slot_bytes=width * height, directory=tmp) for c in rig]
+        try:
+            with LiveTapReader("diag", rig.names, directory=tmp) as reader:
+                for k in range(frames.shape[0]):
+                    for writer, image in zip(writers, frames[k], strict=True):
+                        writer.publish(k, image, pixel_format="Mono8", width=width, height=height, stride=width,
+                                       host_receive_ns=0)  # fmt: skip
+                    message = worker.process(k, reader.gather(k, timeout_s=1.0))
+                    points, confidence = views_to_arrays(list(message.views), rig.names)
+                    result = triangulate(points, rig, confidence, skeleton=MACAQUE, mode="robust")
+                    pose = result.points3d if refiner is None else refiner.push(points, result, confidence)
+                    estimate = estimate_from_pose(pose, k)
+                    if estimate is not None:  # the worker's pose subscription, one index late
+                        worker._estimate = estimate
+                    published.append(pose)
+                    raw.append(result.points3d)
+                    no_consensus.append(~result.inliers.any(axis=0))
+        finally:
+            for writer in writers:
+                writer.close()
+            worker.close()
+    return np.stack(published), np.stack(raw), np.stack(no_consensus)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--frames", type=int, default=50)
+    parser.add_argument("--cameras", type=int, default=8)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    rig, frames, truth = render(args.frames, args.cameras, args.seed)
+    unrefined, _, _ = closed_loop(rig, frames, refine=False)
+    refined, _, no_consensus = closed_loop(rig, frames, refine=True)
+    share = no_consensus.mean(axis=0)
+    e_raw = np.linalg.norm(unrefined - truth, axis=-1) * 1e3
+    e_ref = np.linalg.norm(refined - truth, axis=-1) * 1e3
+    print(f"{args.frames} frames, {args.cameras} cameras, scene seed {args.seed}: median 3D error, mm")
+    print(f"{'landmark':>16s} {'unrefined':>9s} {'refined':>8s} {'no-RANSAC':>9s}")
+    for j, name in enumerate(MACAQUE.landmarks):
+        print(f"{name:>16s} {np.nanmedian(e_raw[:, j]):9.1f} {np.nanmedian(e_ref[:, j]):8.1f} {share[j]:9.0%}")
+    print(f"{'all':>16s} {np.nanmedian(e_raw):9.1f} {np.nanmedian(e_ref):8.1f}")
+
+
+if __name__ == "__main__":
+    main()
