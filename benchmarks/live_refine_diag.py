@@ -13,11 +13,14 @@ refiner, and the share of frames where RANSAC found no inlier consensus per land
 Two closed loops (the worker crops around the pose it was last sent, as in the demo):
 one publishing the triangulation (``--no-refine``), one publishing the refiner's output.
 
-Findings (seed 0, 50 frames, 8 cameras, 2026-12-15): all 27.5 mm unrefined vs 28.6 mm
-refined; left hand ~340 mm either way (the detector's, not the refiner's), right hand
-26 vs 28 mm. The demo's 179-407 mm right-hand error with the refiner does not reproduce
-here; what this loop leaves out is the demo's timing (poses sent to the worker late,
-indices finished from partial views, bridged gaps).
+Findings (seed 0, 50 frames, 8 cameras, 2 workers as in the demo): unrefined 26.8 mm,
+refined 34.5 mm before the fix, right hand 25.5 vs 179.1 mm (the demo's figures). The
+first triangulated frame (the animal just found, low confidence, hip/legs 0.4-0.6 m off
+from two-view fits) taught the refiner its limb lengths; held to 1 mm, quadratic against
+a robust reprojection, they dragged the next frames' whole skeleton 0.2-0.4 m away from
+good triangulations, and the workers, cropping around the published pose, then detected
+worse. Fix (inference/geometry/causal_refine.py): lengths learned only from landmarks
+with >= 3 RANSAC views and used only after 5 frames: refined 30.5 mm, right hand 30.3 mm.
 """
 
 from __future__ import annotations
@@ -35,12 +38,14 @@ sys.path.insert(0, str(REPO))
 from acquisition.livetap import LiveTapReader, LiveTapWriter  # noqa: E402
 from acquisition.studio import RenderedFrameSource, simulate_scene  # noqa: E402
 from acquisition.studio.render import scaled_rig  # noqa: E402
+from acquisition.studio.sim_rig import camera_blocks  # noqa: E402
 from inference.geometry import MACAQUE, CausalRefiner, triangulate  # noqa: E402
 from inference.geometry.studio_rig import studio_rig  # noqa: E402
 from inference.live.detections_wire import views_to_arrays  # noqa: E402
 from inference.workers import PoseWorker, WorkerConfig  # noqa: E402
 from inference.workers.crop_plan import estimate_from_pose  # noqa: E402
 
+HOSTS = 2  # as oms demo
 MODEL = REPO / "inference" / "model" / "demo" / "demo-pose-128.onnx"
 
 
@@ -62,30 +67,35 @@ def closed_loop(rig, frames, refine: bool):
     published, raw, no_consensus = [], [], []
     height, width = frames.shape[2:]
     with tempfile.TemporaryDirectory() as tmp:
-        config = WorkerConfig(host="h1", cameras=tuple(rig), model_path=MODEL, detections_endpoint=f"ipc://{tmp}/det",
-                              tap_prefix="diag", tap_directory=tmp)  # fmt: skip
-        worker = PoseWorker(config)
+        # The demo's two hosts: one worker per half of the cameras, each with its own masks.
+        workers = [
+            PoseWorker(WorkerConfig(host=f"h{h}", cameras=tuple(rig[c] for c in block), model_path=MODEL,
+                                    detections_endpoint=f"ipc://{tmp}/det", tap_prefix="diag", tap_directory=tmp))
+            for h, block in enumerate(camera_blocks(len(rig), HOSTS))
+        ]  # fmt: skip
         writers = [LiveTapWriter("diag", c.name, slot_bytes=width * height, directory=tmp) for c in rig]
+        readers = [LiveTapReader("diag", [c.name for c in w.config.cameras], directory=tmp) for w in workers]
         try:
-            with LiveTapReader("diag", rig.names, directory=tmp) as reader:
-                for k in range(frames.shape[0]):
-                    for writer, image in zip(writers, frames[k], strict=True):
-                        writer.publish(k, image, pixel_format="Mono8", width=width, height=height, stride=width,
-                                       host_receive_ns=0)  # fmt: skip
-                    message = worker.process(k, reader.gather(k, timeout_s=1.0))
-                    points, confidence = views_to_arrays(list(message.views), rig.names)
-                    result = triangulate(points, rig, confidence, skeleton=MACAQUE, mode="robust")
-                    pose = result.points3d if refiner is None else refiner.push(points, result, confidence)
-                    estimate = estimate_from_pose(pose, k)
-                    if estimate is not None:  # the worker's pose subscription, one index late
+            for k in range(frames.shape[0]):
+                for writer, image in zip(writers, frames[k], strict=True):
+                    writer.publish(k, image, pixel_format="Mono8", width=width, height=height, stride=width,
+                                   host_receive_ns=0)  # fmt: skip
+                views = []
+                for worker, reader in zip(workers, readers, strict=True):
+                    views += list(worker.process(k, reader.gather(k, timeout_s=1.0)).views)
+                points, confidence = views_to_arrays(views, rig.names)
+                result = triangulate(points, rig, confidence, skeleton=MACAQUE, mode="robust")
+                pose = result.points3d if refiner is None else refiner.push(points, result, confidence)
+                estimate = estimate_from_pose(pose, k)
+                if estimate is not None:  # the workers' pose subscription, one index late
+                    for worker in workers:
                         worker._estimate = estimate
-                    published.append(pose)
-                    raw.append(result.points3d)
-                    no_consensus.append(~result.inliers.any(axis=0))
+                published.append(pose)
+                raw.append(result.points3d)
+                no_consensus.append(~result.inliers.any(axis=0))
         finally:
-            for writer in writers:
-                writer.close()
-            worker.close()
+            for closable in [*readers, *writers, *workers]:
+                closable.close()
     return np.stack(published), np.stack(raw), np.stack(no_consensus)
 
 

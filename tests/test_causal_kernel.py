@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from inference.geometry import causal_kernel
-from inference.geometry.causal_refine import CausalRefiner, CausalSolver
+from inference.geometry.causal_refine import MIN_LIMB_SIGHTINGS, CausalRefiner, CausalSolver
 from inference.geometry.limbs import RunningLimbLengths, limb_lengths_per_frame
 from inference.geometry.packed_cameras import pack_camera_array
 from inference.geometry.refine_problem import RefinementWeights, RobustLoss, frame_evidence
+from inference.geometry.skeleton import MACAQUE
 from inference.geometry.studio_rig import studio_rig
 from inference.geometry.triangulation import triangulate
 from inference.geometry.triangulation_synthetic import macaque_motion, observe_motion
@@ -128,3 +129,54 @@ def test_kernel_uses_the_reference_solvers_constants() -> None:
     for name in ("_INITIAL_DAMPING", "_DAMPING_DOWN", "_DAMPING_UP", "_MAX_DAMPING", "_DIAGONAL_FLOOR"):
         assert getattr(causal_kernel, name) == getattr(gauss_newton, name), name
     assert causal_kernel._MIN_DEPTH_M == refine_problem._MIN_DEPTH_M
+
+
+def _live_stream_with_a_bad_start(n_frames: int = 30, n_bad: int = 2):
+    """A clean 8-view stream whose first frames carry what a live detector gives while it
+    finds the animal: the hip and both knees triangulated 0.4 m off from two views."""
+    rng = np.random.default_rng(7)
+    rig = studio_rig(8)
+    truth = macaque_motion(rng, n_frames, wander_m=(0.3, 0.3, 0.05), wander_sigma_frames=20.0)
+    points2d, _ = observe_motion(rig, truth, rng, noise_px=1.0, outlier_fraction=0.0, outlier_offset_px=(20.0, 300.0))
+    initial = triangulate(points2d, rig)
+    points3d, inliers = initial.points3d.copy(), initial.inliers.copy()
+    bad = [MACAQUE.landmarks.index(n) for n in ("hip", "right_knee", "left_knee")]
+    for f in range(n_bad):
+        wrong = truth[f, bad] + np.array([0.4, -0.2, 0.1])
+        points3d[f, bad] = wrong
+        projected = rig.project(wrong)  # (V, n, 2): two views agree on the wrong point
+        points2d[f][:, bad] = rng.uniform(0, 1000, size=(8, len(bad), 2))
+        points2d[f][:2, bad] = projected[:2]
+        inliers[f][:, bad] = False
+        inliers[f][:2, bad] = True
+    return rig, truth, points2d, points3d, inliers, n_bad
+
+
+def test_bad_early_frames_do_not_teach_the_refiner_limb_lengths() -> None:
+    # The live demo's failure (benchmarks/live_refine_diag.py): limb lengths learned from
+    # the first, badly triangulated frames held the skeleton away from good evidence.
+    rig, truth, points2d, points3d, inliers, n_bad = _live_stream_with_a_bad_start()
+    refiner = CausalRefiner(rig, lag_frames=0, window_frames=15)
+    refined = np.stack([refiner.push(points2d[f], points3d[f], inliers=inliers[f]) for f in range(len(truth))])
+    after = slice(n_bad, None)
+    unrefined_error = np.linalg.norm(points3d[after] - truth[after], axis=-1)
+    refined_error = np.linalg.norm(refined[after] - truth[after], axis=-1)
+    # every frame after the bad ones, its worst landmark: within 2 cm of the triangulation
+    # (the smoothness term still remembers the bad frames for a frame or two); before the
+    # fix the refiner was 16-32 cm off for two frames
+    excess = refined_error.max(axis=1) - unrefined_error.max(axis=1)
+    assert excess.max() <= 0.02, excess
+    assert np.median(refined_error) <= np.median(unrefined_error) + 0.002
+    # learned from the good frames only, the lengths are the truth's
+    truth_lengths = limb_lengths_per_frame(truth[0], MACAQUE)
+    assert np.allclose(refiner.limb_lengths, truth_lengths, atol=0.01)
+
+
+def test_a_limb_is_no_prior_until_seen_in_enough_frames() -> None:
+    rig, _, points2d, points3d, inliers, _ = _live_stream_with_a_bad_start(n_frames=8, n_bad=0)
+    refiner = CausalRefiner(rig, lag_frames=0)
+    for f in range(MIN_LIMB_SIGHTINGS - 1):
+        refiner.push(points2d[f], points3d[f], inliers=inliers[f])
+        assert np.isnan(refiner._limb_prior()).all()
+    refiner.push(points2d[MIN_LIMB_SIGHTINGS - 1], points3d[MIN_LIMB_SIGHTINGS - 1], inliers=inliers[MIN_LIMB_SIGHTINGS - 1])
+    assert np.isfinite(refiner._limb_prior()).all()

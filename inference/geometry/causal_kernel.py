@@ -561,6 +561,11 @@ class RunningLimbMedian:
         return self._count
 
     @property
+    def sightings(self) -> np.ndarray:
+        """(E,) in how many frames of the history each limb was measured."""
+        return np.isfinite(self._history[: self._count]).sum(axis=0)
+
+    @property
     def lengths(self) -> np.ndarray:
         """(E,) median length of each limb over the history, metres (NaN: not yet seen)."""
         if self._stale:

@@ -6,7 +6,9 @@ started from the previous solve) and returns the frame ``lag_frames`` back, whic
 then seen ``lag_frames`` frames of future evidence. Frames that leave the window are
 final; the last two of them stay in the smoothness term as fixed values, so the
 estimate runs on smoothly across the window's start. Limb lengths are the running
-median of the per-frame input's limb lengths over a bounded history.
+median of the per-frame input's limb lengths over a bounded history, learned only from
+landmarks RANSAC kept ``MIN_LIMB_VIEWS`` views of, and held as a prior only once measured
+in ``MIN_LIMB_SIGHTINGS`` frames.
 
 Per-frame cost is bounded: the window, the solver's iterations per frame
 (``iterations_per_frame``; the warm start leaves little to do) and the limb history
@@ -56,6 +58,14 @@ DEFAULT_LAG_FRAMES = 5
 DEFAULT_WINDOW_FRAMES = 15
 DEFAULT_ITERATIONS_PER_FRAME = 3
 MIN_WINDOW_FRAMES = 3  # the smallest window with one second difference
+# A limb's length enters the running median only where RANSAC kept at least this many
+# views of both its ends (with fewer, a live detector's confusions, e.g. a hand collapsed
+# onto the other hand, triangulate to lengths that are tens of centimetres off), and
+# becomes a prior only once it has been measured in this many frames: the limb term is
+# quadratic (1 mm) while the reprojection is robust, so one bad early length would
+# otherwise drag the whole skeleton away from good evidence (benchmarks/live_refine_diag.py).
+MIN_LIMB_VIEWS = 3
+MIN_LIMB_SIGHTINGS = 5
 
 
 class CausalSolver(enum.Enum):
@@ -230,7 +240,7 @@ class CausalRefiner:
             n_views_seen = evidence.n_views[0]
         triangulated = np.isfinite(initial_points3d).all(axis=-1)
         self._sightings.append(triangulated | (n_views_seen >= 2))
-        self._limbs.update(limb_lengths_per_frame(initial_points3d, self._skeleton))
+        self._limbs.update(limb_lengths_per_frame(self._trusted(initial_points3d, inliers), self._skeleton))
 
         start = self._fill_start(initial_points3d, triangulated)
         self._anchors.append(start)
@@ -256,6 +266,18 @@ class CausalRefiner:
         return out
 
     # -- internals ------------------------------------------------------------------------
+
+    def _trusted(self, points3d: np.ndarray, inliers: np.ndarray | None) -> np.ndarray:
+        """The landmarks whose lengths may be learned: NaN where RANSAC kept fewer than
+        ``MIN_LIMB_VIEWS`` views (all of them without RANSAC's masks)."""
+        if inliers is None:
+            return points3d
+        return np.where((inliers.sum(axis=0) >= MIN_LIMB_VIEWS)[:, None], points3d, np.nan)
+
+    def _limb_prior(self) -> np.ndarray:
+        """(E,) the limb lengths the solver holds the skeleton to (NaN: no prior yet)."""
+        lengths = self._limbs.lengths
+        return np.where(self._limbs.sightings >= MIN_LIMB_SIGHTINGS, lengths, np.nan)
 
     def _fill_start(self, initial: np.ndarray, triangulated: np.ndarray) -> np.ndarray:
         """A finite start for the new frame: the input where finite, else the landmark's
@@ -284,7 +306,7 @@ class CausalRefiner:
         if key not in self._smoothness:  # a handful of shapes: the window filling, then steady
             self._smoothness[key] = causal_kernel.second_differences(*key, self._weights.smoothness_sigma_m)
         smooth_d, smooth_s = self._smoothness[key]
-        lengths = self._limbs.lengths
+        lengths = self._limb_prior()
         known = np.isfinite(lengths)  # the kernel takes the limbs of known length only
         slots = np.arange(self._frames_pushed - n_frames, self._frames_pushed) % self._window
         solution, _, _ = causal_kernel.solve_window(
@@ -320,7 +342,7 @@ class CausalRefiner:
             self._rig,
             evidence,
             self._skeleton,
-            self._limbs.lengths,
+            self._limb_prior(),
             np.stack(self._anchors),
             self._weights,
             prefix=prefix,
