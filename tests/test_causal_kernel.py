@@ -180,3 +180,13 @@ def test_a_limb_is_no_prior_until_seen_in_enough_frames() -> None:
         assert np.isnan(refiner._limb_prior()).all()
     refiner.push(points2d[MIN_LIMB_SIGHTINGS - 1], points3d[MIN_LIMB_SIGHTINGS - 1], inliers=inliers[MIN_LIMB_SIGHTINGS - 1])
     assert np.isfinite(refiner._limb_prior()).all()
+
+
+def test_warming_up_the_refiner_compiles_the_kernels_a_live_frame_runs() -> None:
+    # the pose server warms up before its first frame (a fresh install compiled for seconds mid-stream)
+    from inference.geometry import causal_kernel
+    from inference.geometry.causal_refine import warm_up_refiner
+
+    assert warm_up_refiner() > 0
+    assert causal_kernel.solve_window.signatures  # compiled (or loaded from the cache)
+    assert causal_kernel.frame_evidence_into.signatures

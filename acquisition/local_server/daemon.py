@@ -241,6 +241,10 @@ class LocalServer:
         self._telemetry_thread.start()
         self._manifest_thread = threading.Thread(target=self._manifest_loop, name="manifest", daemon=True)
         self._manifest_thread.start()
+        # The generator's count is read on its own thread: a serial status query (seconds
+        # on a 33120A) must never hold back the sync records the telemetry loop sends.
+        self._count_thread = threading.Thread(target=self._trigger_count_loop, name="trigger-count", daemon=True)
+        self._count_thread.start()
 
     def _open_parts(self, host: str, sim: bool, backend: CameraBackend | None, keys: object,
                     heartbeat_interval_s: float) -> None:
@@ -583,15 +587,16 @@ class LocalServer:
             recorder.note_trigger_count(status.pulses_emitted, asked, answered)
         return status
 
-    def _poll_trigger_count(self) -> None:
-        """Every telemetry interval on the trigger host: the box's count, while recording."""
+    def _poll_trigger_count(self) -> TriggerStatus | None:
+        """The box's count, fed to the timeline while recording (on the trigger host)."""
         generator = self.generator
         if generator is None or self.recorder is None or self.state != DaemonState.RECORDING:
-            return
+            return None
         try:
-            self._read_trigger(generator)
+            return self._read_trigger(generator)
         except TriggerError as exc:
             self._alarm(f"trigger status: {exc}")
+            return None
 
     # --- telemetry, registration ------------------------------------------------------
     def _alarm(self, text: str) -> None:
@@ -674,9 +679,23 @@ class LocalServer:
                 if telemetry is not None:
                     next_ns = max(next_ns + int(interval * 1e9), now)
                     self.client.send(telemetry)
-                    self._poll_trigger_count()
             except Exception:  # telemetry never stops the daemon
                 log.exception("telemetry failed")
+
+    def _trigger_count_loop(self) -> None:
+        """Every telemetry interval on the trigger host, while recording: the generator's
+        count. A device that says it cannot count (the 33120A) is not asked again."""
+        counts: bool | None = None
+        while not self._done.wait(self._telemetry_s):
+            if counts is False:
+                continue
+            try:
+                status = self._poll_trigger_count()
+            except Exception:  # the count poll never stops the daemon
+                log.exception("trigger count poll failed")
+                continue
+            if status is not None:
+                counts = status.counts_pulses
 
     def _register(self) -> None:
         cameras = [c.name for c in self.rig.cameras_on(self.host)]
@@ -705,6 +724,7 @@ class LocalServer:
         self._done.set()
         self._telemetry_thread.join()
         self._manifest_thread.join()
+        self._count_thread.join()
         with self._lock:
             if self.recorder is not None:
                 pulses = self.recorder.timeline.pulses_emitted(time.monotonic_ns())

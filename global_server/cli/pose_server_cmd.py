@@ -94,6 +94,10 @@ def run(args: argparse.Namespace) -> int:
     )
     duration = None if args.duration is None else number(args.duration, "--duration", minimum=0.0)
     warm_up()
+    if config.refine:  # the refiner's kernels too: a fresh install compiles them for seconds
+        from inference.geometry.causal_refine import warm_up_refiner
+
+        warm_up_refiner()
     try:
         server = PoseServer(config)
     except ValueError as exc:

@@ -25,6 +25,7 @@ sighting, and is NaN after that until it is seen again.
 from __future__ import annotations
 
 import enum
+import time
 from collections import deque
 from typing import Any
 
@@ -363,3 +364,23 @@ class CausalRefiner:
             frames.append(np.where(seen[:, None], estimate, np.nan))
             self._frames_returned += 1
         return np.stack(frames)
+
+
+def warm_up_refiner(frames: int = 3) -> float:
+    """Compile the causal refiner's kernels (or load them from numba's cache); returns
+    seconds. The pose server calls it at start with :func:`warm_up`: on a fresh install the
+    first refined frame otherwise waits for the compiler and the live stream falls
+    seconds behind (seen in ``oms demo``: p50 latency 9 s instead of 55 ms)."""
+    from inference.geometry.studio_rig import studio_rig
+
+    started = time.perf_counter()
+    rig = studio_rig(4)
+    refiner = CausalRefiner(rig, lag_frames=0, window_frames=MIN_WINDOW_FRAMES)
+    # a plausible standing pose 1 m up in the middle of the studio, moving a little
+    base = np.zeros((MACAQUE.n_landmarks, 3)) + np.array([0.0, 0.0, 1.0])
+    base += np.linspace(-0.2, 0.2, MACAQUE.n_landmarks)[:, None] * np.array([1.0, 0.3, 0.5])
+    for k in range(frames):
+        points3d = base + 0.01 * k
+        points2d = np.moveaxis(rig.project(points3d[None]), 0, 1)[0]  # (V, J, 2)
+        refiner.push(points2d, points3d, np.ones(points2d.shape[:-1]))
+    return time.perf_counter() - started
