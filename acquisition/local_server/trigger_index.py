@@ -34,77 +34,22 @@ indices remembered for duplicate detection, ``reorder_window`` pending, a bounde
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
-import enum
 from dataclasses import dataclass, field
 
 from acquisition.cameras.frame_ids import FrameIdUnwrapper
+from acquisition.local_server.assignment import (
+    NO_ALARMS,
+    NO_GAPS,
+    AssignerSnapshot,
+    Assignment,
+    Basis,
+    Decision,
+)
 from acquisition.local_server.clock_fit import DeviceClockFit
+from acquisition.local_server.newest_by import NewestBy
 from acquisition.local_server.pulse_timeline import PulseTimeline
 from acquisition.local_server.sync_records import AlarmKind, Gap, GapKind, SyncAlarm
-
-
-class Decision(enum.Enum):
-    FILED = "filed"  # file it under ``index``
-    DUPLICATE = "duplicate"  # the same frame was already filed under ``index``: drop it
-    LATE = "late"  # ``index`` is right but was already closed as a gap: keep it apart
-    UNASSIGNABLE = "unassignable"  # no trustworthy index (``reason`` says why)
-
-
-class Basis(enum.Enum):
-    ANCHOR = "anchor"  # host receive time against the pulse timeline
-    TIMESTAMP = "timestamp"  # device timestamp on the clock fit
-    FRAME_ID = "frame_id"  # unwrapped device frame id
-
-
-NO_GAPS: tuple[Gap, ...] = ()
-NO_ALARMS: tuple[SyncAlarm, ...] = ()
-
-
-@dataclass(frozen=True, slots=True)
-class Assignment:
-    """The decision for one delivered frame, and what it closed.
-
-    ``residual`` is the timestamp's offset from the fitted pulse grid in periods;
-    ``lag_ns`` host receive time less the pulse's edge; ``exposure_ns`` the exposure on
-    the host clock, corrected through the camera's clock fit (timestamp basis only).
-    ``gaps`` and ``alarms`` are those this frame made final. ``refiled`` is non-empty only
-    when this frame showed that the segment's anchor frame had arrived late (more than
-    half a period): the frames filed since the anchor (all still inside the reorder
-    window) move from the old to the new index, and an ``anchor_shift`` alarm says so.
-    """
-
-    decision: Decision
-    index: int | None
-    frame_id: int
-    unwrapped_id: int | None
-    basis: Basis | None
-    residual: float | None
-    lag_ns: int | None
-    exposure_ns: int | None
-    reason: str = ""
-    gaps: tuple[Gap, ...] = NO_GAPS
-    alarms: tuple[SyncAlarm, ...] = NO_ALARMS
-    refiled: tuple[tuple[int, int], ...] = ()  # (old index, new index) of earlier frames to move
-
-
-@dataclass(frozen=True)
-class AssignerSnapshot:
-    camera: str
-    anchored: bool
-    basis: Basis | None
-    newest_index: int | None
-    filed: int
-    duplicates: int
-    late: int
-    unassignable: int
-    pulses_missed: int
-    frames_lost: int
-    gaps: dict[str, int]  # gap records per GapKind value
-    reanchors: int
-    drift_ppm: float | None
-    lag_ns: float | None
 
 
 @dataclass(slots=True)
@@ -179,9 +124,8 @@ class TriggerIndexAssigner:
         self._finished = False
         self._segment_floor = 0  # lowest index the current segment may still file
         self._segment_kind = GapKind.UNDELIVERED  # what a hole before its first frame is
-        self._segment_before: tuple[int, int] | None = (
-            None  # (index, uid) of the last final frame before it
-        )
+        # (index, uid) of the last final frame before it
+        self._segment_before: tuple[int, int] | None = None
         self._recent: dict[int, int] = {}  # final filed index -> uid (the newest ``memory``)
         self._start_segment()
 
@@ -273,9 +217,7 @@ class TriggerIndexAssigner:
         return AssignerSnapshot(
             camera=self.camera,
             anchored=self._anchored,
-            basis=None
-            if not self._anchored
-            else (Basis.TIMESTAMP if self._has_ts else Basis.FRAME_ID),
+            basis=self._basis,
             newest_index=self._newest,
             filed=c.filed,
             duplicates=c.duplicates,
@@ -293,6 +235,13 @@ class TriggerIndexAssigner:
     def clock_fit(self) -> DeviceClockFit:
         return self._fit
 
+    @property
+    def _basis(self) -> Basis | None:
+        """How the current segment places its frames (None until it is anchored)."""
+        if not self._anchored:
+            return None
+        return Basis.TIMESTAMP if self._has_ts else Basis.FRAME_ID
+
     # -- segments ------------------------------------------------------------------------
 
     def _start_segment(self) -> None:
@@ -302,7 +251,7 @@ class TriggerIndexAssigner:
         self._pending: dict[int, _Filed] = {}
         self._last_final: tuple[int, int, int | None] | None = None  # (index, uid, ts)
         self._newest: int | None = None
-        self._newest_by = _NewestBy()
+        self._newest_by = NewestBy()
         self._id_base = 0
         self._off_grid_run = 0
         self._segment_filed = 0
@@ -556,10 +505,7 @@ class TriggerIndexAssigner:
 
     def _advance(self, below: int, gaps: list[Gap], alarms: list[SyncAlarm]) -> None:
         pending = self._pending
-        if not pending:
-            return
-        ready = sorted(k for k in pending if k < below)
-        for k in ready:
+        for k in sorted(k for k in pending if k < below):
             self._finalize(k, pending.pop(k), gaps, alarms)
 
     def _flush(self, gaps: list[Gap], alarms: list[SyncAlarm]) -> None:
@@ -638,7 +584,7 @@ class TriggerIndexAssigner:
         counts.gaps[kind.value] += 1
         counts.frames_lost += lost
         counts.pulses_missed += missed
-        basis = "" if not self._anchored else ("timestamp" if self._has_ts else "frame_id")
+        basis = self._basis
         return Gap(
             self.camera, kind, first, last, lost, missed,
             before_index=None if before is None else before[0],
@@ -646,39 +592,16 @@ class TriggerIndexAssigner:
             after_index=None if after is None else after[0],
             after_frame_id=None if after is None else after[1],
             device_dt_ns=device_dt_ns,
-            basis=basis,
+            basis="" if basis is None else basis.value,
         )  # fmt: skip
 
 
-class _NewestBy:
-    """The newest filed index by each receive time, for the pulse-count check; bounded
-    (a count report is checked against frames of the last few seconds only)."""
-
-    KEEP = 256
-
-    def __init__(self) -> None:
-        self._times: list[int] = []
-        self._newest: list[int] = []
-
-    def note(self, recv: int, index: int) -> None:
-        times, newest = self._times, self._newest
-        if times and recv < times[-1]:
-            recv = times[-1]  # delivery order is the order that counts
-        top = max(index, newest[-1]) if newest else index
-        times.append(recv)
-        newest.append(top)
-        if len(times) > 2 * self.KEEP:
-            del times[: self.KEEP], newest[: self.KEEP]
-
-    def shift_since(self, since_ns: int, shift: int) -> None:
-        """The indices noted at or after ``since_ns`` were ``shift`` off (an anchor moved)."""
-        start = bisect.bisect_left(self._times, since_ns)
-        newest = self._newest
-        for i in range(start, len(newest)):
-            newest[i] += shift
-        for i in range(max(start, 1), len(newest)):  # keep it a running maximum
-            newest[i] = max(newest[i], newest[i - 1])
-
-    def get(self, at_ns: int) -> int | None:
-        i = bisect.bisect_right(self._times, at_ns)
-        return self._newest[i - 1] if i else None
+__all__ = [
+    "NO_ALARMS",
+    "NO_GAPS",
+    "AssignerSnapshot",
+    "Assignment",
+    "Basis",
+    "Decision",
+    "TriggerIndexAssigner",
+]
