@@ -11,7 +11,6 @@ to write, one per trigger index.
 
 from __future__ import annotations
 
-import enum
 import errno
 import json
 import logging
@@ -27,25 +26,28 @@ from typing import Any
 
 import numpy as np
 
-from acquisition.rig_model import Encoding, StorageMode
-from acquisition.storage.checksum import payload_checksum
+from acquisition.rig_model import StorageMode
 from acquisition.storage.codecs import Encoder
 from acquisition.storage.format import (
     BLOCK,
     ENTRY_DTYPE,
-    FORMAT_VERSION,
-    NONE_I64,
     PIXEL_FORMAT_CODES,
     RECORD_HEADER_BYTES,
-    RECORD_HEADER_DTYPE,
-    RECORD_MAGIC,
     STATUS_CODES,
-    EncodingCode,
     EntryKind,
     checked,
     encode_name,
     round_up,
     seal,
+)
+from acquisition.storage.frame_records import (
+    ENCODING_CODES,
+    as_i64,
+    enum_value,
+    expected_shape,
+    frame_header,
+    page_aligned_empty,
+    stored_stride,
 )
 from acquisition.storage.recovery import RecoveryReport, recover
 from acquisition.storage.ring_files import RingFiles, VolumeFull, create_files, mount_point
@@ -57,136 +59,20 @@ from acquisition.storage.session_folder import (
     read_manifest,
     write_json_atomically,
 )
+from acquisition.storage.writer_types import (
+    GAP_ENTRY_KINDS,
+    CameraSpec,
+    Commit,
+    FrameMeta,
+    GapKind,
+    RecordingFull,
+    RingConfig,
+    WriterClosed,
+    WriterState,
+    WriterStatus,
+)
 
 log = logging.getLogger(__name__)
-
-ENCODING_CODES = {
-    Encoding.RAW: EncodingCode.RAW,
-    Encoding.JPEG: EncodingCode.JPEG,
-    Encoding.LOSSLESS: EncodingCode.ZSTD_ROWDELTA,
-}
-DEFAULT_INDEX_ENTRIES = 1 << 19  # 4.85 h at 30 Hz
-CHANNELS = {"Mono8": 1, "BayerRG8": 1, "RGB8": 3}
-
-
-class GapKind(enum.Enum):
-    MISSED_PULSE = "missed_pulse"  # no exposure for this trigger index at this camera
-    TRANSPORT_LOSS = "transport_loss"  # exposed, but the frame never reached the host intact
-
-
-GAP_ENTRY_KINDS = {GapKind.MISSED_PULSE: EntryKind.MISSED_PULSE, GapKind.TRANSPORT_LOSS: EntryKind.TRANSPORT_LOSS}
-
-
-class WriterState(enum.Enum):
-    OPEN = "open"
-    STOPPED_FULL = "stopped_full"  # record mode ran out of unarchived space: refuses writes
-    CLOSED = "closed"
-
-
-class RecordingFull(OSError):
-    """Record mode: the ring holds only unarchived frames; the camera's recording stopped."""
-
-
-class WriterClosed(RuntimeError):
-    """A write after ``close()`` or after the camera's recording stopped."""
-
-
-@dataclass(frozen=True)
-class FrameMeta:
-    """What the daemon knows of one frame. Pixel format and status take the values of
-    ``acquisition.cameras.protocol.PixelFormat`` / ``FrameStatus`` (the enums or their values)."""
-
-    camera: str
-    trigger_index: int
-    device_frame_id: int | None
-    device_timestamp_ns: int | None
-    host_receive_ns: int
-    width: int
-    height: int
-    pixel_format: Any  # PixelFormat or its value, e.g. "Mono8"
-    stride: int  # bytes per row as delivered (the stored payload's rows are contiguous)
-    status: Any = "complete"  # FrameStatus or its value
-
-
-@dataclass(frozen=True)
-class Commit:
-    """The acknowledgement of one committed record."""
-
-    camera: str
-    seq: int
-    trigger_index: int
-    kind: EntryKind
-    offset: int  # logical offset in the ring (0 for gaps)
-    length: int  # bytes the record occupies (0 for gaps)
-    committed_ns: int  # time.monotonic_ns() at commit
-
-
-@dataclass(frozen=True)
-class RingConfig:
-    mode: StorageMode = StorageMode.RECORD
-    encoding: Encoding = Encoding.JPEG
-    jpeg_quality: int = 90
-    ring_bytes: int = 64 << 30  # data area per camera
-    index_entries: int = DEFAULT_INDEX_ENTRIES
-    block: int = BLOCK
-    sync_interval_s: float = 0.5  # what a power loss can lose at most
-    warn_fill: float = 0.9  # record mode: warn when this share of the ring is unarchived
-    direct_io: bool = True  # O_DIRECT where the file system takes it
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.mode, StorageMode):
-            raise ValueError(f"mode must be a StorageMode, got {self.mode!r}")
-        if not isinstance(self.encoding, Encoding):
-            raise ValueError(f"encoding must be an Encoding, got {self.encoding!r}")
-        if not self.sync_interval_s > 0:
-            raise ValueError(f"sync_interval_s must be > 0, got {self.sync_interval_s!r}")
-        if not 0 < self.warn_fill <= 1:
-            raise ValueError(f"warn_fill must be within (0, 1], got {self.warn_fill!r}")
-
-
-@dataclass(frozen=True)
-class WriterStatus:
-    camera: str
-    state: WriterState
-    mode: StorageMode
-    encoding: Encoding
-    direct_io: bool
-    frames: int  # committed by this writer since it opened
-    gaps: int
-    next_seq: int
-    synced_seq: int
-    fill: float  # record mode: unarchived share of the ring; ring mode: share used
-    capacity_bytes: int
-    newest_trigger: int | None
-    last_error: str | None
-
-
-def _value(x: Any) -> str:
-    return x.value if isinstance(x, enum.Enum) else x
-
-
-def _i64(x: int | None) -> int:
-    return NONE_I64 if x is None else int(x)
-
-
-def expected_shape(pixel_format: str, width: int, height: int) -> tuple[int, ...]:
-    if pixel_format in ("Mono12p", "BayerRG12p"):
-        return (width * height * 3 // 2,)
-    channels = CHANNELS[pixel_format]
-    return (height, width) if channels == 1 else (height, width, channels)
-
-
-def page_aligned_empty(shape: tuple[int, ...]) -> np.ndarray:
-    """An uninitialised uint8 array on page-aligned memory: copy a camera's frame into one
-    and the O_DIRECT writer stores it without another copy."""
-    size = int(np.prod(shape))
-    return np.frombuffer(mmap.mmap(-1, max(size, 1)), np.uint8, size).reshape(shape)
-
-
-def stored_stride(pixel_format: str, width: int) -> int:
-    if pixel_format in ("Mono12p", "BayerRG12p"):
-        return width * 3 // 2
-    return width * CHANNELS[pixel_format]
 
 
 class CameraWriter:
@@ -221,7 +107,7 @@ class CameraWriter:
         self._fd, self.direct_io = self._open_data_fd()
         live = files.live
         live["next_seq"], live["head"], live["writer_pid"] = self._next_seq, self._head, os.getpid()
-        live["newest_trigger"] = _i64(self._newest)
+        live["newest_trigger"] = as_i64(self._newest)
         self._synced_seq = int(live["synced_seq"][0])
         self._stop = threading.Event()
         self.sync()  # the recovered state is the first sync point
@@ -293,19 +179,12 @@ class CameraWriter:
     def write_frame(self, meta: FrameMeta, image: np.ndarray) -> Commit:
         """Encode, checksum and commit one frame; thread-safe. Raises ValueError on bad
         metadata, RecordingFull when record mode has no unarchived space left."""
-        pixel_format = _value(meta.pixel_format)
-        status = _value(meta.status)
+        pixel_format = enum_value(meta.pixel_format)
+        status = enum_value(meta.status)
         self._check_meta(meta, pixel_format, status, image)
         payload, rows = self._encoder().encode(image, pixel_format)
-        header = np.zeros(1, RECORD_HEADER_DTYPE)
-        stride = stored_stride(pixel_format, meta.width)  # the payload's rows are contiguous
-        header[0] = (
-            RECORD_MAGIC, FORMAT_VERSION, RECORD_HEADER_BYTES, 0, int(meta.trigger_index),
-            _i64(meta.device_frame_id), _i64(meta.device_timestamp_ns), int(meta.host_receive_ns),
-            meta.width, meta.height, stride, PIXEL_FORMAT_CODES[pixel_format], int(self._encoding),
-            STATUS_CODES[status], rows, len(payload), payload_checksum(payload), self._session_bytes,
-            self._name, b"", 0,
-        )
+        header = frame_header(meta, pixel_format, status, self._encoding, rows, payload,
+                              self._session_bytes, self._name)
         return self._commit(int(meta.trigger_index), EntryKind.FRAME, int(meta.host_receive_ns), header, payload)
 
     def write_gap(self, trigger_index: int, kind: GapKind, host_receive_ns: int) -> Commit:
@@ -509,15 +388,6 @@ class CameraWriter:
         self.close()
 
 
-@dataclass(frozen=True)
-class CameraSpec:
-    """One camera of a new session; ``None`` fields take the session's RingConfig."""
-
-    name: str
-    ring_bytes: int | None = None
-    index_entries: int | None = None
-
-
 @dataclass
 class SessionWriter:
     """The writers of every camera of one session folder, and its manifest."""
@@ -618,5 +488,7 @@ __all__ = [
     "WriterClosed",
     "WriterState",
     "WriterStatus",
+    "expected_shape",
     "page_aligned_empty",
+    "stored_stride",
 ]
