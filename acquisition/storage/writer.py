@@ -51,6 +51,7 @@ from acquisition.storage.frame_records import (
 )
 from acquisition.storage.recovery import RecoveryReport, recover
 from acquisition.storage.ring_files import RingFiles, VolumeFull, create_files, mount_point
+from acquisition.storage.ring_sync import RingSyncer
 from acquisition.storage.session_folder import (
     RECOVERY_LOG,
     camera_folder,
@@ -89,7 +90,6 @@ class CameraWriter:
         self._session_bytes = files.session_id.bytes
         self._encoding = ENCODING_CODES[config.encoding]
         self._lock = threading.Lock()
-        self._synced = threading.Condition()
         self._local = threading.local()
         self._state = WriterState.OPEN
         self._last_error: str | None = None
@@ -108,10 +108,8 @@ class CameraWriter:
         live = files.live
         live["next_seq"], live["head"], live["writer_pid"] = self._next_seq, self._head, os.getpid()
         live["newest_trigger"] = as_i64(self._newest)
-        self._synced_seq = int(live["synced_seq"][0])
-        self._stop = threading.Event()
+        self._syncer = RingSyncer(camera, files, config.sync_interval_s, self._sync_point, self._sync_failed)
         self.sync()  # the recovered state is the first sync point
-        self._syncer = threading.Thread(target=self._sync_loop, name=f"ring-sync-{camera}", daemon=True)
         self._syncer.start()
 
     # --- opening ---------------------------------------------------------------------
@@ -324,35 +322,21 @@ class CameraWriter:
         raise RecordingFull(errno.ENOSPC, self._last_error)
 
     # --- syncing, status, closing ----------------------------------------------------
-    def _sync_loop(self) -> None:
-        while not self._stop.wait(self.config.sync_interval_s):
-            try:
-                self.sync()
-            except OSError as exc:  # reported in status; the next interval tries again
-                self._last_error = f"camera {self.camera}: sync failed: {exc}"
-                log.error("%s", self._last_error)
+    def _sync_point(self) -> tuple[int, int, int]:
+        with self._lock:
+            return self._next_seq, self._fd, self.files.index_fd
+
+    def _sync_failed(self, exc: OSError) -> None:  # reported in status
+        self._last_error = f"camera {self.camera}: sync failed: {exc}"
+        log.error("%s", self._last_error)
 
     def sync(self) -> int:
         """fdatasync data and index; returns the seq below which every record is durable."""
-        with self._lock:
-            upto = self._next_seq
-            fd, index_fd = self._fd, self.files.index_fd
-        if fd < 0:
-            return self._synced_seq
-        os.fdatasync(fd)
-        os.fdatasync(index_fd)
-        with self._synced:
-            if upto > self._synced_seq:
-                self._synced_seq = upto
-                if self.files.live is not None:
-                    self.files.live["synced_seq"] = upto
-            self._synced.notify_all()
-        return self._synced_seq
+        return self._syncer.sync()
 
     def wait_durable(self, seq: int, timeout_s: float) -> bool:
         """Block until record ``seq`` is synced (True) or the timeout passes (False)."""
-        with self._synced:
-            return self._synced.wait_for(lambda: self._synced_seq > seq, timeout_s)
+        return self._syncer.wait_durable(seq, timeout_s)
 
     def status(self) -> WriterStatus:
         with self._lock:
@@ -360,7 +344,7 @@ class CameraWriter:
             used = self._head - (self._mark.end if self.config.mode is StorageMode.RECORD else max(self._head - capacity, 0))
             return WriterStatus(
                 self.camera, self._state, self.config.mode, self.config.encoding, self.direct_io,
-                self._frames, self._gaps, self._next_seq, self._synced_seq, min(used / capacity, 1.0),
+                self._frames, self._gaps, self._next_seq, self._syncer.synced_seq, min(used / capacity, 1.0),
                 capacity, self._newest, self._last_error,
             )
 
@@ -368,8 +352,7 @@ class CameraWriter:
         """Final sync, then release the files; idempotent."""
         if self._state is WriterState.CLOSED:
             return
-        self._stop.set()
-        self._syncer.join()
+        self._syncer.stop()
         try:
             self.sync()
         finally:
