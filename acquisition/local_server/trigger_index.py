@@ -127,6 +127,7 @@ class TriggerIndexAssigner:
         # (index, uid) of the last final frame before it
         self._segment_before: tuple[int, int] | None = None
         self._recent: dict[int, int] = {}  # final filed index -> uid (the newest ``memory``)
+        self._newest_by = NewestBy()  # the pulse-count check spans segments
         self._start_segment()
 
     # -- public verbs ------------------------------------------------------------------
@@ -251,7 +252,6 @@ class TriggerIndexAssigner:
         self._pending: dict[int, _Filed] = {}
         self._last_final: tuple[int, int, int | None] | None = None  # (index, uid, ts)
         self._newest: int | None = None
-        self._newest_by = NewestBy()
         self._id_base = 0
         self._off_grid_run = 0
         self._segment_filed = 0
@@ -266,9 +266,7 @@ class TriggerIndexAssigner:
             self._segment_floor = last[0] + 1
             self._segment_before = (last[0], last[1])
         self._segment_kind = kind
-        newest = self._newest_by
         self._start_segment()
-        self._newest_by = newest  # the pulse-count check spans segments
 
     # -- the three ways to an index ----------------------------------------------------------
 
