@@ -27,6 +27,7 @@ import numpy as np
 
 from acquisition.rigfile import load_rig_file
 from global_server.cli.errors import CommandError, operator_input
+from global_server.cli.progress import add_quiet_option
 from inference.calibration import (
     BoardKind,
     CheckThresholds,
@@ -175,7 +176,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="PNG",
         help="draw the rig from above and from the side",
     )
-    ext.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_quiet_option(ext)
     ext.set_defaults(func=_on_operator_input(run_extrinsics))
 
     sfm = actions.add_parser(
@@ -244,31 +245,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     _board_argument(chk, required=False)
     defaults = CheckThresholds()
-    chk.add_argument(
-        "--max-move-mm",
-        type=float,
-        default=defaults.max_move_mm,
-        metavar="X",
-        help=f"default {defaults.max_move_mm:g}",
-    )
-    chk.add_argument(
-        "--max-turn-deg",
-        type=float,
-        default=defaults.max_turn_deg,
-        metavar="X",
-        help=f"default {defaults.max_turn_deg:g}",
-    )
-    chk.add_argument(
-        "--max-rms-px",
-        type=float,
-        default=defaults.max_rms_px,
-        metavar="X",
-        help=f"default {defaults.max_rms_px:g}",
-    )
+    for field in ("max_move_mm", "max_turn_deg", "max_rms_px"):
+        default = getattr(defaults, field)
+        chk.add_argument(
+            "--" + field.replace("_", "-"),
+            type=float,
+            default=default,
+            metavar="X",
+            help=f"default {default:g}",
+        )
     chk.add_argument(
         "--report-png", type=pathlib.Path, metavar="PNG", help="draw the rig, failed cameras in red"
     )
-    chk.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_quiet_option(chk)
     chk.set_defaults(func=_on_operator_input(run_check))
 
 
