@@ -35,25 +35,24 @@ EMULATORS = {
 _INTERRUPT_CHECK_S = 1.0  # how often the foreground wait lets Ctrl-C through
 
 
-def _seconds(text: str) -> float:
-    """--timeout: a finite number of seconds > 0 (inf would overflow the serial timeout)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
-    return value
+def _finite_positive(what: str, finite: str) -> Callable[[str], float]:
+    """An argparse type: a finite float > 0 (inf would overflow the serial timeout),
+    its errors naming the quantity: "must be {what}", "must be {finite} > 0"."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"must be {finite} > 0, got {text!r}")
+        return value
+
+    return parse
 
 
-def _positive_hz(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a rate in Hz, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite rate in Hz > 0, got {text!r}")
-    return value
+_seconds = _finite_positive("a number of seconds", "a finite number of seconds")  # --timeout
+_positive_hz = _finite_positive("a rate in Hz", "a finite rate in Hz")  # --rate
 
 
 def _pulse_count(text: str) -> int:
