@@ -15,6 +15,19 @@ import numpy as np
 
 from global_server.cli.errors import CommandError, operator_input
 
+# Options several steps take, spelled once: (metavar, help); each is a required path.
+_SHARED_OPTIONS = {
+    "--frames": ("DIR", "FRAMES/<camera>/<index>.png"),
+    "--calibration": ("TOML", "the rig's calibration file"),
+    "--annotations": ("JSON", "from the import step"),
+}
+
+
+def _shared_options(parser: argparse.ArgumentParser, *options: str) -> None:
+    for option in options:
+        metavar, text = _SHARED_OPTIONS[option]
+        parser.add_argument(option, required=True, type=pathlib.Path, metavar=metavar, help=text)
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -27,12 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     path = pathlib.Path
 
     p = steps.add_parser("keyframes", help="pick keyframes where the animal's 3D centre moved most")
-    p.add_argument(
-        "--frames", required=True, type=path, metavar="DIR", help="FRAMES/<camera>/<index>.png"
-    )
-    p.add_argument(
-        "--calibration", required=True, type=path, metavar="TOML", help="the rig's calibration file"
-    )
+    _shared_options(p, "--frames", "--calibration")
     p.add_argument(
         "--background", type=path, metavar="DIR", help="frames of the empty enclosure, same layout"
     )
@@ -51,12 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--keyframes", required=True, type=path, metavar="JSON", help="from the keyframes step"
     )
-    p.add_argument(
-        "--frames", required=True, type=path, metavar="DIR", help="FRAMES/<camera>/<index>.png"
-    )
-    p.add_argument(
-        "--calibration", required=True, type=path, metavar="TOML", help="the rig's calibration file"
-    )
+    _shared_options(p, "--frames", "--calibration")
     p.add_argument("--views", default="4", help="views per keyframe (2..cameras)")
     p.add_argument(
         "--out", required=True, type=path, metavar="DIR", help="task folder: task.json, images/"
@@ -80,12 +83,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = steps.add_parser(
         "verify", help="leave-one-out reprojection check; report, overlays, corrections"
     )
-    p.add_argument(
-        "--annotations", required=True, type=path, metavar="JSON", help="from the import step"
-    )
-    p.add_argument(
-        "--calibration", required=True, type=path, metavar="TOML", help="the rig's calibration file"
-    )
+    _shared_options(p, "--annotations", "--calibration")
     p.add_argument("--task", type=path, metavar="DIR", help="draw overlays of flagged crops")
     p.add_argument(
         "--threshold-mrad",
@@ -104,12 +102,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = steps.add_parser(
         "propagate", help="project verified 3D landmarks into every view that sees them"
     )
-    p.add_argument(
-        "--annotations", required=True, type=path, metavar="JSON", help="from the import step"
-    )
-    p.add_argument(
-        "--calibration", required=True, type=path, metavar="TOML", help="the rig's calibration file"
-    )
+    _shared_options(p, "--annotations", "--calibration")
     p.add_argument(
         "--verification", required=True, type=path, metavar="DIR", help="the verify step's folder"
     )
@@ -120,9 +113,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--labels", required=True, type=path, metavar="NPZ", help="from the propagate step"
     )
-    p.add_argument(
-        "--frames", required=True, type=path, metavar="DIR", help="FRAMES/<camera>/<index>.png"
-    )
+    _shared_options(p, "--frames")
     p.add_argument("--crop-size", default="128", help="crop side in pixels (multiple of 8)")
     p.add_argument("--no-augment", action="store_true", help="leave out the nine augmentations")
     p.add_argument("--out", required=True, type=path, metavar="DIR", help="training set folder")
