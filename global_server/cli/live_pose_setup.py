@@ -1,10 +1,11 @@
 """What ``oms pose-worker`` and ``oms pose-server`` share: the rig, its calibration, the
-endpoints, numeric options, and stopping on SIGTERM/SIGINT."""
+endpoints, numeric options, stopping on SIGTERM/SIGINT and the closing summary."""
 
 from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 from collections.abc import Callable, Iterator
 
 from acquisition.rig_model import RigFile
@@ -48,3 +49,15 @@ def stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+def run_then_report(service, run: Callable[[], None], summary: Callable[[object], str]) -> None:
+    """``run()`` until done or SIGTERM/SIGINT (``service.stop``); then, whatever happened,
+    take ``service.status()``, close the service and print ``summary(status)`` on stderr."""
+    try:
+        with stop_on_signals(service.stop):
+            run()
+    finally:
+        status = service.status()
+        service.close()
+        print(summary(status), file=sys.stderr, flush=True)

@@ -7,7 +7,7 @@ import pathlib
 import sys
 
 from global_server.cli.errors import CommandError
-from global_server.cli.live_pose_setup import load_rig_and_calibration, number, stop_on_signals
+from global_server.cli.live_pose_setup import load_rig_and_calibration, number, run_then_report
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -108,18 +108,12 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
         flush=True,
     )
-    try:
-        with stop_on_signals(server.stop):
-            server.run(duration_s=duration)
-    finally:
-        s = server.status()
-        server.close()
-        print(
-            f"pose-server: {s.published} poses published ({s.complete} complete, {s.partial} with "
-            f"workers missing), {s.late} late reports, {s.malformed} malformed messages, "
-            f"{s.indices_missing} trigger indices no worker reported; dropped by workers that fell "
-            f"behind: {', '.join(f'{h} {n}' for h, n in s.worker_dropped.items()) or 'none reported'}",
-            file=sys.stderr,
-            flush=True,
-        )
+    run_then_report(
+        server,
+        lambda: server.run(duration_s=duration),
+        lambda s: f"pose-server: {s.published} poses published ({s.complete} complete, {s.partial} with "
+        f"workers missing), {s.late} late reports, {s.malformed} malformed messages, "
+        f"{s.indices_missing} trigger indices no worker reported; dropped by workers that fell "
+        f"behind: {', '.join(f'{h} {n}' for h, n in s.worker_dropped.items()) or 'none reported'}",
+    )
     return 0

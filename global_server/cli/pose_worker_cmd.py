@@ -8,7 +8,7 @@ import pathlib
 import sys
 
 from global_server.cli.errors import CommandError
-from global_server.cli.live_pose_setup import load_rig_and_calibration, number, stop_on_signals
+from global_server.cli.live_pose_setup import load_rig_and_calibration, number, run_then_report
 
 log = logging.getLogger(__name__)
 
@@ -119,17 +119,11 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
         flush=True,
     )
-    try:
-        with stop_on_signals(worker.stop):
-            worker.run(max_indices=count)
-    finally:
-        s = worker.status()
-        worker.close()
-        print(
-            f"pose-worker {args.host}: {s.processed} trigger indices sent, {s.dropped} dropped "
-            f"(fell behind), {s.incomplete} with cameras missing, {s.overwritten} views overwritten, "
-            f"{s.send_dropped} messages not sent",
-            file=sys.stderr,
-            flush=True,
-        )
+    run_then_report(
+        worker,
+        lambda: worker.run(max_indices=count),
+        lambda s: f"pose-worker {args.host}: {s.processed} trigger indices sent, {s.dropped} dropped "
+        f"(fell behind), {s.incomplete} with cameras missing, {s.overwritten} views overwritten, "
+        f"{s.send_dropped} messages not sent",
+    )
     return 0
