@@ -9,7 +9,7 @@ to the global server in batches with the gap records, and one telemetry message 
 second. No pixels: it is the control and sync plane of a host, for ``oms sync-check
 --sim``, the controller's tests and the global-server benchmark.
 
-Faults (:class:`Fault`) act on one camera at one trigger index, as on a real rig:
+Faults (:class:`Fault`, module ``sim_faults``) act on one camera at one trigger index, as on a real rig:
 ``drop`` (exposed, lost in transport: the frame id advances), ``miss`` (the camera
 missed the pulse: the frame id does not advance), ``late`` (reaches its host after the index
 is final), ``drift`` (its clock runs ``index`` ppm fast), ``preflight`` (its camera check
@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import enum
 import logging
 import os
 import pathlib
@@ -33,11 +32,11 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 
-from acquisition.local_server.sync_records import Gap, GapKind
+from acquisition.local_server.sim_camera_stream import SimCameraStream, gap_record
+from acquisition.local_server.sim_faults import Fault, FaultKind
+from acquisition.local_server.sim_trigger_port import SimTriggerPort
 from acquisition.manifest import (
-    CameraManifest,
     HostManifest,
     SessionMetadata,
     TriggerRecord,
@@ -47,9 +46,10 @@ from global_server.protocol import messages as m
 from global_server.protocol.control import CommandFailed, ControlClient, ControlTimeout, RemoteError
 from global_server.protocol.curve import load_client_keys
 from trigger.observe import Pulse
-from trigger.protocol import TriggerConfig
 from trigger.sim_bus import SimulatedTriggerBus
 from trigger.ttl_wire import TtlWirePublisher, TtlWireReceiver
+
+__all__ = ["Fault", "FaultKind", "SimLocalServer", "main"]  # Fault, FaultKind: from sim_faults
 
 logger = logging.getLogger(__name__)
 
@@ -58,99 +58,7 @@ TELEMETRY_S = 1.0
 LATE_S = 0.8  # a late frame arrives this long after its pulse: past the default frame_wait_ms
 
 
-class FaultKind(enum.Enum):
-    DROP = "drop"
-    MISS = "miss"
-    LATE = "late"
-    DRIFT = "drift"
-    PREFLIGHT = "preflight"
-
-
-@dataclass(frozen=True)
-class Fault:
-    kind: FaultKind
-    camera: str
-    index: int  # the trigger index; ppm for drift; ignored for preflight
-
-    @classmethod
-    def parse(cls, text: str) -> Fault:
-        """``KIND:CAMERA:INDEX`` as ``--inject`` takes it."""
-        parts = text.split(":")
-        kinds = ", ".join(k.value for k in FaultKind)
-        if len(parts) != 3 or not parts[1]:
-            raise ValueError(
-                f"--inject {text!r}: expected KIND:CAMERA:INDEX with KIND one of {kinds}"
-            )
-        try:
-            kind = FaultKind(parts[0])
-        except ValueError:
-            raise ValueError(
-                f"--inject {text!r}: unknown fault kind {parts[0]!r} (expected one of {kinds})"
-            ) from None
-        try:
-            index = int(parts[2])
-        except ValueError:
-            raise ValueError(
-                f"--inject {text!r}: INDEX must be an integer, got {parts[2]!r}"
-            ) from None
-        if index < 0:
-            raise ValueError(f"--inject {text!r}: INDEX must be >= 0, got {index}")
-        return cls(kind, parts[1], index)
-
-    def text(self) -> str:
-        return f"{self.kind.value}:{self.camera}:{self.index}"
-
-
-class _Camera:
-    """One simulated camera's counters; driven by the pulse thread only."""
-
-    def __init__(self, name: str, faults: Sequence[Fault]) -> None:
-        self.name = name
-        self.drop = {f.index for f in faults if f.kind is FaultKind.DROP}
-        self.miss = {f.index for f in faults if f.kind is FaultKind.MISS}
-        self.late = {f.index for f in faults if f.kind is FaultKind.LATE}
-        drift = [f.index for f in faults if f.kind is FaultKind.DRIFT]
-        self.drift_ppm = float(drift[-1]) if drift else 0.0
-        self.frame_id = 0
-        self.received = 0
-        self.last_index: int | None = None
-        self.first_edge_ns: int | None = None
-        self.gaps: list[Gap] = []
-        self.open_gap: tuple[int, int, int] | None = None  # (first, frames lost, pulses missed)
-
-    def note_missing(self, index: int, lost: bool) -> None:
-        first, frames_lost, missed = self.open_gap or (index, 0, 0)
-        self.open_gap = (first, frames_lost + lost, missed + (not lost))
-
-    def close_gap(self, last: int, after: int | None) -> Gap | None:
-        if self.open_gap is None:
-            return None
-        first, lost, missed = self.open_gap
-        self.open_gap = None
-        kind = (
-            GapKind.MIXED
-            if lost and missed
-            else GapKind.TRANSPORT_LOSS
-            if lost
-            else GapKind.MISSED_PULSE
-        )
-        if after is None:
-            kind = GapKind.UNDELIVERED
-        gap = Gap(
-            self.name,
-            kind,
-            first,
-            last,
-            lost,
-            missed,
-            before_index=first - 1 if first else None,
-            after_index=after,
-        )
-        self.gaps.append(gap)
-        return gap
-
-
-class SimLocalServer:
+class SimLocalServer(SimTriggerPort):
     """One host's local server with simulated cameras; see the module docstring."""
 
     def __init__(
@@ -188,7 +96,7 @@ class SimLocalServer:
         self._session: str | None = None
         self._metadata: dict[str, object] = {}
         self._folder: pathlib.Path | None = None
-        self._cameras: dict[str, _Camera] = {}
+        self._cameras: dict[str, SimCameraStream] = {}
         self._records: list[m.SyncRecord] = []
         self._gaps: list[m.GapRecord] = []
         self._pulses = 0  # pulses this host saw this session
@@ -208,11 +116,8 @@ class SimLocalServer:
             m.Configure: self._configure, m.Preflight: self._preflight, m.Arm: self._arm, m.Start: self._start,
             m.Stop: self._stop, m.Status: self._status, m.SessionReportRequest: self._report, m.Shutdown: self._shutdown,
         }  # fmt: skip
-        if owns_trigger:
-            handlers.update({
-                m.TriggerArm: self._trigger_arm, m.TriggerStart: self._trigger_start,
-                m.TriggerStop: self._trigger_stop, m.TriggerStatusRequest: self._trigger_status,
-            })  # fmt: skip
+        if self._bus is not None:
+            handlers.update(self._trigger_handlers())
         client_keys = None if keys is None else load_client_keys(keys)
         self.client = ControlClient(
             control,
@@ -284,20 +189,7 @@ class SimLocalServer:
             )  # fmt: skip
 
     def _camera_telemetry(self) -> tuple[m.CameraTelemetry, ...]:
-        return tuple(
-            m.CameraTelemetry(
-                camera=c.name,
-                frames=c.received,
-                frames_per_s=0.0,
-                lost=0,
-                gaps=len(c.gaps),
-                last_trigger_index=c.last_index,
-                queue_depth=0,
-                health="ok (simulated)",
-                drift_ppm=c.drift_ppm if c.first_edge_ns is not None else None,
-            )
-            for c in self._cameras.values()
-        )
+        return tuple(c.telemetry() for c in self._cameras.values())
 
     # -- the session -----------------------------------------------------------------------
 
@@ -315,7 +207,8 @@ class SimLocalServer:
             folder.mkdir(parents=True, exist_ok=True)
             self._session, self._metadata, self._folder = msg.session, dict(msg.metadata), folder
             self._cameras = {
-                n: _Camera(n, [f for f in self.faults if f.camera == n]) for n in self.camera_names
+                n: SimCameraStream(n, [f for f in self.faults if f.camera == n])
+                for n in self.camera_names
             }
             self._records, self._gaps, self._pulses, self._manifest = [], [], 0, None
             self._state = "configured"
@@ -375,26 +268,11 @@ class SimLocalServer:
                 return
             k = pulse.index
             for cam in self._cameras.values():
-                if cam.first_edge_ns is None:
-                    cam.first_edge_ns = pulse.edge_time_ns
-                if k in cam.miss:
-                    cam.note_missing(k, lost=False)
-                    continue
-                cam.frame_id += 1
-                if k in cam.drop:
-                    cam.note_missing(k, lost=True)
-                    continue
-                gap = cam.close_gap(k - 1, k)
+                record, gap = cam.answer(k, pulse.edge_time_ns, now)
                 if gap is not None:
-                    self._gaps.append(_gap_record(gap))
-                device = int(
-                    cam.first_edge_ns
-                    + (pulse.edge_time_ns - cam.first_edge_ns) * (1 + cam.drift_ppm * 1e-6)
-                )
-                record = m.SyncRecord(cam.name, k, cam.frame_id, now, device, pulse.edge_time_ns)
-                cam.received += 1
-                cam.last_index = k
-                (late if k in cam.late else self._records).append(record)
+                    self._gaps.append(gap_record(gap))
+                if record is not None:
+                    (late if k in cam.late else self._records).append(record)
             self._pulses = k + 1
             self._pulse_seen.notify_all()
         for record in late:
@@ -422,11 +300,9 @@ class SimLocalServer:
         with self._lock:
             end = self._pulses - 1 if last is None else last
             for cam in self._cameras.values():
-                if cam.open_gap is not None:
-                    self._gaps.append(_gap_record(cam.close_gap(end, None)))  # type: ignore[arg-type]
-                elif cam.last_index is not None and cam.last_index < end:
-                    cam.note_missing(cam.last_index + 1, lost=False)
-                    self._gaps.append(_gap_record(cam.close_gap(end, None)))  # type: ignore[arg-type]
+                gap = cam.finish(end)
+                if gap is not None:
+                    self._gaps.append(gap_record(gap))
             self._stopped_utc = _utc_now()
             self._state = "finalized"
             self._manifest = self._host_manifest(end + 1)
@@ -446,12 +322,7 @@ class SimLocalServer:
             trigger = TriggerRecord(
                 "sim", status.rate_hz or 0.0, status.pulses_emitted, status.counts_pulses
             )
-        cameras = tuple(
-            CameraManifest(
-                c.name, f"SIM-{c.name}", "sim", {}, expected, c.received, gaps=tuple(c.gaps)
-            )
-            for c in self._cameras.values()
-        )
+        cameras = tuple(c.manifest(expected) for c in self._cameras.values())
         return HostManifest(
             self._session or "", self.host, str(self._folder), self._state, self._started_utc, self._stopped_utc,
             metadata, None, None, software_versions(), trigger, cameras,
@@ -481,40 +352,6 @@ class SimLocalServer:
         threading.Thread(target=self._closing.set, daemon=True).start()
         return m.Ack(self._state, "shutting down")
 
-    # -- the trigger port ------------------------------------------------------------------
-
-    def _trigger_arm(self, msg: m.TriggerArm, peer: object) -> m.Message:
-        assert self._bus is not None
-        try:
-            self._bus.configure(TriggerConfig(rate_hz=msg.rate_hz, duty_cycle=msg.duty_cycle))
-        except ValueError as exc:
-            raise CommandFailed(m.ErrorCode.FAILED, f"{self.host}: {exc}") from None
-        self._bus.arm()
-        return m.Ack(self._bus.status().state.value)
-
-    def _trigger_start(self, msg: m.TriggerStart, peer: object) -> m.Message:
-        assert self._bus is not None
-        self._bus.start(msg.pulses)
-        return m.Ack(self._bus.status().state.value)
-
-    def _trigger_stop(self, msg: m.TriggerStop, peer: object) -> m.Message:
-        assert self._bus is not None
-        self._bus.stop()
-        return m.Ack(self._bus.status().state.value)
-
-    def _trigger_status(self, msg: m.TriggerStatusRequest, peer: object) -> m.Message:
-        assert self._bus is not None
-        s = self._bus.status()
-        return m.TriggerStatusReport(
-            s.state.value,
-            s.rate_hz,
-            s.pulses_requested,
-            s.pulses_emitted,
-            s.counts_pulses,
-            tuple(s.errors),
-            s.detail,
-        )
-
     # -- lifetime --------------------------------------------------------------------------
 
     def wait_closed(self, timeout_s: float | None = None) -> bool:
@@ -540,16 +377,6 @@ class SimLocalServer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _gap_record(gap: Gap) -> m.GapRecord:
-    return m.GapRecord(
-        gap.camera,
-        gap.kind.value,
-        gap.first_index,
-        gap.last_index,
-        f"{gap.frames_lost} lost, {gap.pulses_missed} missed",
-    )
 
 
 def _utc_now() -> str:
