@@ -28,25 +28,8 @@ import numpy as np
 from acquisition.rigfile import load_rig_file
 from global_server.cli.errors import CommandError, operator_input
 from global_server.cli.progress import add_quiet_option
-from inference.calibration import (
-    BoardKind,
-    CheckThresholds,
-    Verdict,
-    calibrate_extrinsics,
-    calibrate_intrinsics,
-    check_calibration,
-    detect_views,
-    load_view_folder,
-    parse_board,
-)
 from inference.calibration.board import SPEC_FORMS
-from inference.calibration.report import format_rig_report, rig_report_rows, save_rig_picture
-from inference.calibration.studio_frame import (
-    frame_from_floor_board,
-    frame_from_points,
-    transform_cameras,
-    triangulate_marks,
-)
+from inference.calibration.check import CheckThresholds
 from inference.calibration.views import IMAGE_SUFFIXES, VIDEO_SUFFIXES
 from inference.geometry import Camera
 from inference.geometry.calibration_file import load_calibration_with_metadata, save_calibration
@@ -290,6 +273,7 @@ def _existing(path: pathlib.Path) -> tuple[list[Camera], dict]:
 
 
 def run_intrinsics(args: argparse.Namespace) -> int:
+    from inference.calibration import calibrate_intrinsics, detect_views, parse_board
     board = parse_board(args.board)
     paths = _expand_images(args.images)
     size, views = detect_views(args.camera, paths, board, video_step=args.video_step)
@@ -384,6 +368,14 @@ def _marks(path: pathlib.Path) -> dict[str, dict[str, np.ndarray]]:
 
 
 def run_extrinsics(args: argparse.Namespace) -> int:
+    from inference.calibration import BoardKind, calibrate_extrinsics, load_view_folder, parse_board
+    from inference.calibration.report import format_rig_report, rig_report_rows, save_rig_picture
+    from inference.calibration.studio_frame import (
+        frame_from_floor_board,
+        frame_from_points,
+        transform_cameras,
+        triangulate_marks,
+    )
     board = parse_board(args.board)
     if board.kind is not BoardKind.CHARUCO:
         raise CommandError(
@@ -479,6 +471,7 @@ def _distance_marks(
 
 
 def run_sfm(args: argparse.Namespace) -> int:
+    from inference.calibration.report import format_rig_report, rig_report_rows, save_rig_picture
     from inference.calibration.sfm import calibrate_from_features
     from inference.calibration.views import image_files
 
@@ -534,6 +527,8 @@ def run_sfm(args: argparse.Namespace) -> int:
 
 
 def run_check(args: argparse.Namespace) -> int:
+    from inference.calibration import Verdict, check_calibration, load_view_folder, parse_board
+    from inference.calibration.report import save_rig_picture
     cameras, metadata = load_calibration_with_metadata(args.calibration)
     spec = args.board or metadata.get("board")
     if not spec:

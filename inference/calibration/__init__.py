@@ -7,18 +7,30 @@ results are written with :mod:`inference.geometry.calibration_file`.
 
 from __future__ import annotations
 
-from inference.calibration.board import Board, BoardKind, Detection, parse_board
-from inference.calibration.camera_graph import DisconnectedCamerasError
-from inference.calibration.check import CheckResult, CheckThresholds, Verdict, check_calibration
-from inference.calibration.extrinsics import ExtrinsicsResult, calibrate_extrinsics
-from inference.calibration.intrinsics import (
-    IntrinsicsResult,
-    View,
-    calibrate_intrinsics,
-    detect_views,
-)
-from inference.calibration.observations import ObservationSet
-from inference.calibration.views import load_view_folder
+import importlib
+from typing import Any
+
+# Exports load on first use: `oms` builds every subcommand's parser at start-up, and the
+# solvers pull in scipy.optimize (~0.25 s) that only `oms calibrate` needs.
+_EXPORTS = {
+    "Board": "board", "BoardKind": "board", "Detection": "board", "parse_board": "board",
+    "DisconnectedCamerasError": "camera_graph",
+    "CheckResult": "check", "CheckThresholds": "check", "Verdict": "check", "check_calibration": "check",
+    "ExtrinsicsResult": "extrinsics", "calibrate_extrinsics": "extrinsics",
+    "IntrinsicsResult": "intrinsics", "View": "intrinsics", "calibrate_intrinsics": "intrinsics",
+    "detect_views": "intrinsics",
+    "ObservationSet": "observations",
+    "load_view_folder": "views",
+}  # fmt: skip
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'inference.calibration' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"inference.calibration.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "Board",

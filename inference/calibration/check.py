@@ -17,7 +17,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from inference.calibration.board import Board
-from inference.calibration.bundle_adjustment import bundle_adjust, pose_to_vectors
 from inference.calibration.camera_graph import rotation_angle_deg
 from inference.calibration.observations import ObservationSet, board_pose
 from inference.calibration.projection import compose, invert, pack_intrinsics, project_rows, rotate
@@ -89,6 +88,10 @@ def _fit_boards(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rvecs, tvecs, placed) board-to-world of the views where ``views`` (mask), from the
     observations of the cameras where ``use``, every camera held fixed."""
+    from inference.calibration.bundle_adjustment import (  # scipy: only when a check runs
+        bundle_adjust,
+        pose_to_vectors,
+    )
     n_views = len(observations.view_names)
     placing = np.zeros(n_views, dtype=np.int64)
     for o in observations.observations:
@@ -146,6 +149,9 @@ def _refit_one(
     excluded: np.ndarray,
 ) -> _Refit:
     """Camera ``camera`` against boards placed by every other camera not ``excluded``."""
+    from inference.calibration.bundle_adjustment import (
+        bundle_adjust,  # scipy: only when a check runs
+    )
     flat = observations.flat(board)
     ci, vi, local, px = flat
     mine = ci == camera
@@ -193,6 +199,9 @@ def _refit_all(
 ) -> list[_Refit]:
     """Every camera against boards placed once by all cameras not ``excluded`` (its own
     pull on a board is 1/n of its error with n cameras a view, see LEAVE_ONE_OUT_BELOW)."""
+    from inference.calibration.bundle_adjustment import (
+        bundle_adjust,  # scipy: only when a check runs
+    )
     ci, vi, local, px = observations.flat(board)
     board_r, board_t, placed = _fit_boards(
         cams, board, observations, ~excluded, np.ones(len(observations.view_names), bool)
