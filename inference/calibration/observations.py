@@ -83,6 +83,20 @@ class ObservationSet:
         return seen @ seen.T
 
 
+def camera_at_origin(camera: Camera) -> Camera:
+    """``camera``'s lens at the origin of its own frame (no rotation, no translation): it
+    projects points given in camera coordinates."""
+    return Camera(
+        camera.name,
+        camera.size,
+        camera.matrix,
+        camera.distortion,
+        np.zeros(3),
+        np.zeros(3),
+        camera.fisheye,
+    )
+
+
 def board_pose(
     camera: Camera, board: Board, detection: Detection
 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -99,15 +113,7 @@ def board_pose(
     )
     r = rodrigues_to_matrix(rvec.reshape(3))
     t = tvec.reshape(3)
-    free = Camera(
-        camera.name,
-        camera.size,
-        camera.matrix,
-        camera.distortion,
-        np.zeros(3),
-        np.zeros(3),
-        camera.fisheye,
-    )
+    free = camera_at_origin(camera)
     residual = free.project(obj @ r.T + t) - detection.corners
     if not np.all(np.isfinite(residual)):
         return r, t, np.inf

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from inference.calibration.board import Board, BoardKind, Detection
+from inference.calibration.observations import camera_at_origin
 from inference.geometry import Camera, Rig, rodrigues_to_matrix
 
 Pose = tuple[np.ndarray, np.ndarray]
@@ -79,15 +80,7 @@ def _outline_pixels(camera: Camera, pose: Pose, polygon: np.ndarray) -> np.ndarr
         edges.append(a + s * (b - a))
     plane = np.concatenate(edges)
     cam = np.hstack([plane, np.zeros((plane.shape[0], 1))]) @ r.T + t
-    world_free = Camera(
-        camera.name,
-        camera.size,
-        camera.matrix,
-        camera.distortion,
-        np.zeros(3),
-        np.zeros(3),
-        camera.fisheye,
-    )
+    world_free = camera_at_origin(camera)
     return world_free.project(cam)
 
 
@@ -183,15 +176,7 @@ def project_board(
     cos_angle = float(normal @ centre) / float(np.linalg.norm(centre))
     if cos_angle < np.cos(np.radians(MAX_VIEW_ANGLE_DEG)) or np.any(points[:, 2] <= 0.05):
         return None
-    free = Camera(
-        camera.name,
-        camera.size,
-        camera.matrix,
-        camera.distortion,
-        np.zeros(3),
-        np.zeros(3),
-        camera.fisheye,
-    )
+    free = camera_at_origin(camera)
     pixels = free.project(points)
     width, height = camera.size
     margin = 10.0
@@ -236,15 +221,7 @@ def intrinsic_views(
 ) -> list[Pose]:
     """Board-to-camera poses of a board waved in front of one camera: spread over the image,
     at 0.5-1.6 m, tilted up to 45 degrees, every corner in view."""
-    free = Camera(
-        camera.name,
-        camera.size,
-        camera.matrix,
-        camera.distortion,
-        np.zeros(3),
-        np.zeros(3),
-        camera.fisheye,
-    )
+    free = camera_at_origin(camera)
     width, height = camera.size
     centre_offset = board.object_points.mean(axis=0)
     poses: list[Pose] = []
