@@ -26,6 +26,7 @@ from importlib import metadata as importlib_metadata
 from typing import Any
 
 from acquisition.local_server.sync_records import Gap
+from inference.geometry.atomic_write import write_text_atomic
 
 MANIFEST_FORMAT = "oms-session-manifest"
 MANIFEST_VERSION = 1
@@ -114,12 +115,7 @@ class HostManifest:
     def write(self, folder: str | os.PathLike[str]) -> pathlib.Path:
         """Write ``folder/session-manifest.json`` atomically (a reader never sees half a manifest)."""
         path = pathlib.Path(folder) / MANIFEST_FILE
-        tmp = path.with_name(f".{MANIFEST_FILE}.tmp")
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(self.to_json())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        write_text_atomic(path, self.to_json())
         return path
 
 

@@ -14,7 +14,6 @@ server add their own keys later (readers ignore keys they do not know).
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 import re
 import time
@@ -23,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from acquisition.storage.format import FORMAT_VERSION, StorageFormatError
+from inference.geometry.atomic_write import atomic_write
 
 MANIFEST = "manifest.json"
 CAMERAS = "cameras"
@@ -49,19 +49,9 @@ def camera_folder(session: pathlib.Path, camera: str) -> pathlib.Path:
 
 def write_json_atomically(path: pathlib.Path, document: dict[str, Any]) -> None:
     """Write, fsync, rename, fsync the folder: a reader sees the old or the new file, whole."""
-    path = pathlib.Path(path)
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(temporary, "w", encoding="utf-8") as handle:
+    with atomic_write(path, binary=False) as handle:
         json.dump(document, handle, indent=2, sort_keys=True)
         handle.write("\n")
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(temporary, path)
-    folder = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(folder)
-    finally:
-        os.close(folder)
 
 
 @dataclass(frozen=True)
