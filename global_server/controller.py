@@ -74,6 +74,7 @@ from global_server.session_state import (
     SessionStateMachine,
 )
 from global_server.sync_health import SyncHealth
+from inference.geometry.atomic_write import write_text_atomic
 from trigger.observe import Listeners, Subscription
 
 logger = logging.getLogger(__name__)
@@ -1023,6 +1024,4 @@ def _mkdir(path: pathlib.Path) -> pathlib.Path:
 
 
 def _write_json(path: pathlib.Path, data: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(data, indent=2) + "\n", durable=False)
