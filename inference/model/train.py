@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from inference.geometry.atomic_write import atomic_write
 from inference.geometry.skeleton import MACAQUE
 from inference.model.export import MEAN, STD, export_onnx, torch_vs_onnxruntime
 from inference.model.networks import STRIDE, PoseMachine, PoseMachineConfig, demo_config
@@ -214,9 +215,8 @@ def train(
             "elapsed_s": elapsed_s,
             "losses": losses,
         }
-        tmp = checkpoint.with_name(checkpoint.name + ".tmp")
-        torch.save(state, tmp)
-        os.replace(tmp, checkpoint)
+        with atomic_write(checkpoint, durable=False) as handle:
+            torch.save(state, handle)
 
     net.train()
     bar = tqdm(
