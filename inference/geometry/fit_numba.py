@@ -126,6 +126,29 @@ def inliers(
 
 
 @nb.njit(cache=CACHE, fastmath=SIMD, error_model="numpy")
+def solve_normal_equations(
+    m00: float, m01: float, m02: float, m11: float, m12: float, m22: float,
+    b0: float, b1: float, b2: float, point: np.ndarray,
+) -> bool:
+    """Solve the symmetric 3x3 system M point = b (upper triangle of M given) by its
+    adjugate; leaves ``point`` alone and returns False when M is (nearly) singular."""
+    i00 = m11 * m22 - m12 * m12
+    i01 = m02 * m12 - m01 * m22
+    i02 = m01 * m12 - m02 * m11
+    i11 = m00 * m22 - m02 * m02
+    i12 = m01 * m02 - m00 * m12
+    i22 = m00 * m11 - m01 * m01
+    det = m00 * i00 + m01 * i01 + m02 * i02
+    mean_eigenvalue = (m00 + m11 + m22) / 3.0
+    if not det > MIN_RELATIVE_DETERMINANT * mean_eigenvalue**3:
+        return False
+    point[0] = (i00 * b0 + i01 * b1 + i02 * b2) / det
+    point[1] = (i01 * b0 + i11 * b1 + i12 * b2) / det
+    point[2] = (i02 * b0 + i12 * b1 + i22 * b2) / det
+    return True
+
+
+@nb.njit(cache=CACHE, fastmath=SIMD, error_model="numpy")
 def inliers_and_refit(
     cols: np.ndarray,
     xs: np.ndarray,
@@ -179,19 +202,8 @@ def inliers_and_refit(
         b2 += g * (a2 * ba + c2 * bc)
     if count < 2:
         return 0
-    i00 = m11 * m22 - m12 * m12
-    i01 = m02 * m12 - m01 * m22
-    i02 = m01 * m12 - m02 * m11
-    i11 = m00 * m22 - m02 * m02
-    i12 = m01 * m02 - m00 * m12
-    i22 = m00 * m11 - m01 * m01
-    det = m00 * i00 + m01 * i01 + m02 * i02
-    mean_eigenvalue = (m00 + m11 + m22) / 3.0
-    if not det > MIN_RELATIVE_DETERMINANT * mean_eigenvalue**3:
+    if not solve_normal_equations(m00, m01, m02, m11, m12, m22, b0, b1, b2, point):
         return 0
-    point[0] = (i00 * b0 + i01 * b1 + i02 * b2) / det
-    point[1] = (i01 * b0 + i11 * b1 + i12 * b2) / det
-    point[2] = (i02 * b0 + i12 * b1 + i22 * b2) / det
     return count
 
 
@@ -238,20 +250,7 @@ def refit_masked(
         b0 += g * (a0 * ba + c0 * bc)
         b1 += g * (a1 * ba + c1 * bc)
         b2 += g * (a2 * ba + c2 * bc)
-    i00 = m11 * m22 - m12 * m12
-    i01 = m02 * m12 - m01 * m22
-    i02 = m01 * m12 - m02 * m11
-    i11 = m00 * m22 - m02 * m02
-    i12 = m01 * m02 - m00 * m12
-    i22 = m00 * m11 - m01 * m01
-    det = m00 * i00 + m01 * i01 + m02 * i02
-    mean_eigenvalue = (m00 + m11 + m22) / 3.0
-    if not det > MIN_RELATIVE_DETERMINANT * mean_eigenvalue**3:
-        return False
-    point[0] = (i00 * b0 + i01 * b1 + i02 * b2) / det
-    point[1] = (i01 * b0 + i11 * b1 + i12 * b2) / det
-    point[2] = (i02 * b0 + i12 * b1 + i22 * b2) / det
-    return True
+    return solve_normal_equations(m00, m01, m02, m11, m12, m22, b0, b1, b2, point)
 
 
 @nb.njit(cache=CACHE, error_model="numpy")
