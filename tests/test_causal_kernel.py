@@ -182,11 +182,66 @@ def test_a_limb_is_no_prior_until_seen_in_enough_frames() -> None:
     assert np.isfinite(refiner._limb_prior()).all()
 
 
-def test_warming_up_the_refiner_compiles_the_kernels_a_live_frame_runs() -> None:
-    # the pose server warms up before its first frame (a fresh install compiled for seconds mid-stream)
-    from inference.geometry import causal_kernel
-    from inference.geometry.causal_refine import warm_up_refiner
+_WARM_UP_SCRIPT = """
+from types import SimpleNamespace
+import numba
+import numpy as np
+from inference.geometry import causal_kernel
+from inference.geometry.causal_refine import CausalRefiner, warm_up_refiner
+from inference.geometry.skeleton import MACAQUE
+from inference.geometry.studio_rig import studio_rig
+from inference.geometry.triangulation import triangulate
+from inference.geometry.triangulation_synthetic import macaque_motion, observe_motion
 
-    assert warm_up_refiner() > 0
-    assert causal_kernel.solve_window.signatures  # compiled (or loaded from the cache)
-    assert causal_kernel.frame_evidence_into.signatures
+def signatures():
+    return {
+        name: tuple(value.signatures)
+        for name, value in vars(causal_kernel).items()
+        if isinstance(value, numba.core.registry.CPUDispatcher)
+    }
+
+before = signatures()
+assert before and not any(before.values()), before  # a fresh interpreter: nothing compiled or loaded yet
+seconds = warm_up_refiner()
+assert seconds > 0
+warmed = signatures()
+assert warmed["solve_window"] and warmed["frame_evidence_into"], warmed
+# a live stream as the pose server refines it: another rig, its own lag, a bridged gap
+rng = np.random.default_rng(3)
+rig = studio_rig(8)
+truth = macaque_motion(rng, 20, wander_m=(0.2, 0.2, 0.05), wander_sigma_frames=10.0)
+points2d, _ = observe_motion(rig, truth, rng, noise_px=1.0, outlier_fraction=0.0, outlier_offset_px=(20.0, 200.0))
+confidence = rng.uniform(0.3, 1.0, points2d.shape[:3])
+initial = triangulate(points2d, rig)
+refiner = CausalRefiner(rig, lag_frames=2, window_frames=15, skeleton=MACAQUE)
+for f in range(len(truth)):
+    if f == 12:
+        refiner.push(np.full(points2d[f].shape, np.nan), np.full((MACAQUE.n_landmarks, 3), np.nan))
+    else:
+        frame = SimpleNamespace(points3d=initial.points3d[f], inliers=initial.inliers[f], swapped=initial.swapped[f])
+        refiner.push(points2d[f], frame, confidence[f])
+live = signatures()
+assert live == warmed, {k: (warmed[k], live[k]) for k in live if live[k] != warmed[k]}
+print("ok")
+"""
+
+
+def test_warming_up_the_refiner_compiles_the_kernels_a_live_frame_runs() -> None:
+    # the pose server warms up before its first frame (a fresh install compiled for seconds
+    # mid-stream). In a fresh interpreter no kernel has a signature until warm-up compiles it
+    # (or loads it from numba's cache); after warm-up a live stream adds none.
+    import os
+    import pathlib
+    import subprocess
+    import sys
+
+    repo = pathlib.Path(__file__).resolve().parents[1]
+    done = subprocess.run(
+        [sys.executable, "-c", _WARM_UP_SCRIPT],
+        env={**os.environ, "PYTHONPATH": str(repo)},
+        capture_output=True,
+        text=True,
+        timeout=100,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["ok"], done.stdout
