@@ -199,7 +199,10 @@ def test_rendered_files_have_the_usual_mode(tmp_path: pathlib.Path) -> None:
         assert run_cli([*TINY, "--cameras", "2", "--frames", "1", "--out", str(tmp_path / "r")]) == 0
     finally:
         os.umask(previous)
-    for path in (tmp_path / "r").rglob("*"):
-        if path.is_file():
-            assert stat.S_IMODE(path.stat().st_mode) == 0o644, path
+    files = [path for path in (tmp_path / "r").rglob("*") if path.is_file()]
+    assert sorted(path.relative_to(tmp_path / "r").as_posix() for path in files) == [
+        "calibration.toml", "cam_1/000000.png", "cam_2/000000.png", "ground_truth.npz",
+    ]  # fmt: skip
+    for path in files:
+        assert stat.S_IMODE(path.stat().st_mode) == 0o644, path
     assert not list((tmp_path / "r").rglob(".*.tmp"))
