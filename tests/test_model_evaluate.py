@@ -88,9 +88,10 @@ def test_evaluate_model_reports_every_figure_of_the_issue(tmp_path):
     for key in ("pck_strict", "pck_swap_agnostic", "per_landmark_median_error_m"):
         assert set(report[key]) == set(MACAQUE.landmarks)
     assert report["views_evaluated"] > 0 and report["input_size"] == 32
+    # every landmark is seen in this seeded held-out set: each has a PCK to check
+    assert None not in report["pck_strict"].values()
     for name, value in report["pck_strict"].items():
-        if value is not None:
-            assert 0.0 <= value <= report["pck_swap_agnostic"][name] <= 1.0
+        assert 0.0 <= value <= report["pck_swap_agnostic"][name] <= 1.0
     assert "median_error_m" in report and "without_swap_resolution" in report
     assert (
         report["goals"]["pck_limbs_strict_ge_0.75"] is False
