@@ -59,14 +59,14 @@ def test_falls_back_to_a_private_folder_under_the_temporary_directory(
     assert cached == "True"
     assert folder == str(tmp_path / f"oms-numba-cache-{os.geteuid()}")
     assert (tmp_path / f"oms-numba-cache-{os.geteuid()}").stat().st_mode & 0o777 == 0o700
-    assert int(valid) > 0
+    assert int(valid) == 2 * 13  # two noiseless frames: every landmark triangulated
 
 
 def test_runs_uncached_when_nothing_is_writable(tmp_path: pathlib.Path) -> None:
     done = _run("/dev/null/no-tmp")
     assert done.returncode == 0, done.stderr
     assert done.stdout.split()[0] == "False"
-    assert int(done.stdout.split()[2]) > 0
+    assert int(done.stdout.split()[2]) == 2 * 13
     assert "the triangulation kernels compile in every process" in done.stderr
 
 
