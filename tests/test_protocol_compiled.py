@@ -126,6 +126,18 @@ def test_the_fast_encoder_accepts_only_what_the_reference_accepts_and_packs_the_
     assert _same(fast, reference)
 
 
+def test_every_message_type_takes_the_fast_path_both_ways() -> None:
+    # the two properties above return early on Irregular: without this they would pass
+    # for a fast path that refused everything
+    from tests.test_protocol_codec import _build
+
+    for kind, cls in MESSAGE_TYPES.items():
+        message = _build(cls)
+        body = _plain(message)
+        assert _same(encoder(cls)(message), body), kind
+        assert _same(decoder(cls)(body), cls(**_decode_fields(cls, body, cls.TYPE))), kind
+
+
 def test_the_fast_path_builds_frozen_equal_hashable_messages() -> None:
     cams = tuple(m.CameraTelemetry(f"cam_{i}", 1000, 30.0, 0, 0, 999, 0, "ok", drift_ppm=1.5) for i in range(11))
     sent = m.Telemetry("local1", 5, None, "recording", cams, 100.0, 0.5, 10.0, 20.0, "synchronised")
