@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from inference.geometry import Camera, Rig, studio_rig, triangulate, warm_up
+from inference.geometry import Camera, Rig, studio_rig, triangulate
 
 BACKENDS = ("numba", "numpy")
 X = np.array([0.1, -0.2, 1.0])
@@ -98,8 +98,56 @@ def test_dlt_mode_uses_every_present_view(backend: str) -> None:
     assert np.linalg.norm(clean.points3d[0] - X) < 1e-9
 
 
+_WARM_UP_SCRIPT = """
+import sys
+import numba
+import numpy as np
+from inference.geometry import studio_rig, triangulate, warm_up
+from inference.geometry.skeleton import MACAQUE
+from inference.geometry.triangulation_synthetic import synthetic_detections
+
+def signatures():
+    return {
+        (module, name): tuple(value.signatures)
+        for module in list(sys.modules)
+        if module.startswith("inference.")
+        for name, value in vars(sys.modules[module]).items()
+        if isinstance(value, numba.core.registry.CPUDispatcher)
+    }
+
+before = signatures()
+assert not any(before.values()), before  # a fresh interpreter: nothing compiled or loaded yet
+assert warm_up() > 0
+warmed = signatures()
+assert any(warmed.values()), warmed
+rig = studio_rig(4)
+point = np.array([0.1, -0.2, 1.0])
+assert triangulate(rig.project(point[None])[:, 0][:, None], rig).valid.all()
+data = synthetic_detections(studio_rig(8), 5, seed=2, noise_px=1.0)
+confidence = np.random.default_rng(2).uniform(0.3, 1.0, data.points2d.shape[:-1])
+triangulate(data.points2d, studio_rig(8), confidence, skeleton=MACAQUE)
+triangulate(data.points2d, studio_rig(8), confidence, mode="dlt")
+used = signatures()
+assert used == warmed, {k: (warmed.get(k), v) for k, v in used.items() if warmed.get(k) != v}
+print("ok")
+"""
+
+
 def test_warm_up_compiles_what_triangulate_uses() -> None:
-    seconds = warm_up()
-    assert seconds > 0.0
-    result = triangulate(_pixels(studio_rig(4), X)[:, None], studio_rig(4))
-    assert result.valid.all()
+    # in a fresh interpreter no kernel has a signature before warm_up (compiled or loaded
+    # from numba's cache); after it, triangulating other rigs, frames and modes adds none
+    import os
+    import pathlib
+    import subprocess
+    import sys
+
+    repo = pathlib.Path(__file__).resolve().parents[1]
+    done = subprocess.run(
+        [sys.executable, "-c", _WARM_UP_SCRIPT],
+        env={**os.environ, "PYTHONPATH": str(repo)},
+        capture_output=True,
+        text=True,
+        timeout=100,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["ok"], done.stdout
