@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import datetime
 import enum
-import json
 import logging
 import os
 import pathlib
@@ -38,9 +37,7 @@ import threading
 import time
 import tomllib
 from collections.abc import Callable
-from dataclasses import dataclass, replace
-
-import psutil
+from dataclasses import replace
 
 from acquisition.cameras.protocol import CameraBackend, CameraError
 from acquisition.livetap import host_tap_prefix
@@ -52,6 +49,9 @@ from acquisition.local_server.host_manifest import (
     metadata_from,
 )
 from acquisition.local_server.host_recorder import HostRecorder
+from acquisition.local_server.session_marker import SessionMarker
+from acquisition.local_server.telemetry import TelemetryBuilder, sync_record_batches
+from acquisition.local_server.trigger_port import TriggerPort
 from acquisition.manifest import (
     MANIFEST_FILE,
     HostManifest,
@@ -64,7 +64,6 @@ from acquisition.manifest import (
 from acquisition.rig_model import CameraBackendKind, RigFile, TriggerDevice
 from acquisition.rigfile import load_rig_file, parse_rig
 from acquisition.storage import VolumeFull
-from acquisition.storage.session_folder import write_json_atomically
 from global_server.protocol.control import CommandFailed, ControlClient, ControlTimeout, RemoteError
 from global_server.protocol.curve import load_client_keys
 from global_server.protocol.messages import (
@@ -73,10 +72,8 @@ from global_server.protocol.messages import (
     Arm,
     Armed,
     CameraReport,
-    CameraTelemetry,
     Configure,
     ErrorCode,
-    GapRecord,
     HostStatus,
     Preflight,
     PreflightReport,
@@ -88,22 +85,13 @@ from global_server.protocol.messages import (
     Start,
     Status,
     Stop,
-    SyncRecord,
-    SyncRecords,
-    Telemetry,
     TriggerArm,
     TriggerStart,
     TriggerStatusReport,
     TriggerStatusRequest,
     TriggerStop,
 )
-from trigger.protocol import (
-    TriggerConfig,
-    TriggerError,
-    TriggerGenerator,
-    TriggerState,
-    TriggerStatus,
-)
+from trigger.protocol import TriggerGenerator
 
 log = logging.getLogger(__name__)
 
@@ -120,12 +108,6 @@ class DaemonState:
     ARMED = "armed"
     RECORDING = "recording"
     STOPPED = "stopped"
-
-
-@dataclass
-class _Disk:
-    last_bytes: int = 0
-    last_ns: int = 0
 
 
 def sim_backend_for(rig: RigFile, host: str, pulses) -> CameraBackend:
@@ -203,7 +185,6 @@ class LocalServer:
         self.host = host
         # keys first: a bad key folder must fail before any wire, bus or camera is opened
         keys = load_client_keys(keys_dir) if keys_dir is not None else None
-        self.owns_trigger = self.rig.trigger.host == host
         self.volume = self.rig.volume_of(host)
         self.volume.mkdir(parents=True, exist_ok=True)
         self._ring_overrides = ring_overrides or {}
@@ -216,10 +197,9 @@ class LocalServer:
         self._registered = False
         self._registered_on = -1  # the client's connection count at the last registration
         self._telemetry_s = telemetry_interval_s
-        self._disk = _Disk()
-        self._clock_state = pf.clock_sync_state()
+        self._telemetry_builder = TelemetryBuilder(host, self.volume, pf.clock_sync_state())
         self._alarms: list[str] = []
-        self._trigger_lock = threading.Lock()  # the generator's port: commands vs the count poll
+        self._marker = SessionMarker(self.volume, host)
         self._facts: SessionFacts | None = None  # the session's metadata, rig and calibration digests
         self._received_base: dict[str, int] = {}  # frames on the volume when a session was resumed
         self._manifest: HostManifest | None = None  # the last session's final manifest
@@ -227,9 +207,8 @@ class LocalServer:
         self._manifest_final: str | None = None  # the session whose final manifest is written
         sim = all(c.backend is CameraBackendKind.SIM for c in self.rig.cameras_on(host))
         self.ttl_endpoint = ttl_wire or self.rig.trigger.wire or f"ipc://{self.volume}/.oms-ttl-wire"
-        self._wire_publisher = None
+        self.trigger: TriggerPort | None = None
         self._wire_receiver = None
-        self.generator: TriggerGenerator | None = None
         self.backend: CameraBackend | None = None
         try:
             self._open_parts(host, sim, backend, keys, heartbeat_interval_s)
@@ -243,19 +222,28 @@ class LocalServer:
         self._manifest_thread.start()
         # The generator's count is read on its own thread: a serial status query (seconds
         # on a 33120A) must never hold back the sync records the telemetry loop sends.
-        self._count_thread = threading.Thread(target=self._trigger_count_loop, name="trigger-count", daemon=True)
+        self._count_thread = threading.Thread(
+            target=self.trigger.count_loop, name="trigger-count", daemon=True,
+            args=(self._done, self._telemetry_s, self._recording, self._note_trigger_count, self._alarm))
         self._count_thread.start()
+
+    @property
+    def owns_trigger(self) -> bool:
+        return self.rig.trigger.host == self.host
+
+    @property
+    def generator(self) -> TriggerGenerator | None:
+        return None if self.trigger is None else self.trigger.generator
+
+    @generator.setter
+    def generator(self, generator: TriggerGenerator | None) -> None:
+        assert self.trigger is not None
+        self.trigger.generator = generator
 
     def _open_parts(self, host: str, sim: bool, backend: CameraBackend | None, keys: object,
                     heartbeat_interval_s: float) -> None:
         """The trigger bus and its wire, the camera backend, the control client."""
-        if self.owns_trigger and self.rig.trigger.device is TriggerDevice.SIM:
-            from trigger.sim_bus import SimulatedTriggerBus
-            from trigger.ttl_wire import TtlWirePublisher
-
-            self.generator = SimulatedTriggerBus()
-            self._wire_publisher = TtlWirePublisher(self.ttl_endpoint)
-            self._wire_publisher.attach(self.generator)
+        self.trigger = TriggerPort(self.rig, host, self.ttl_endpoint)
         if backend is None:
             if not sim:
                 from acquisition.cameras import create_backend
@@ -282,31 +270,22 @@ class LocalServer:
     def _close_parts(self) -> None:
         if getattr(self, "client", None) is not None:
             self.client.close()
-        if self.generator is not None:
-            self.generator.close()
-        for wire in (self._wire_publisher, self._wire_receiver):
-            if wire is not None:
-                wire.close()
+        if self.trigger is not None:
+            self.trigger.close()
+        if self._wire_receiver is not None:
+            self._wire_receiver.close()
         if self.backend is not None and hasattr(self.backend, "close"):
             self.backend.close()
 
-    # --- the active-session marker ----------------------------------------------------
-    @property
-    def _marker(self) -> pathlib.Path:
-        return self.volume / f".{self.host}.active.json"
-
+    # --- resuming the session of the active marker ------------------------------------
     def _folder(self, session: str) -> pathlib.Path:
-        return self.volume / session / self.host
+        return self._marker.folder(session)
 
     def _resume(self) -> None:
-        try:
-            marker = json.loads(self._marker.read_text())
-            session = marker["session"]
-        except FileNotFoundError:
+        found = self._marker.read()
+        if found is None:
             return
-        except (ValueError, KeyError, TypeError) as exc:
-            log.error("%s: unreadable (%s); not resuming", self._marker, exc)
-            return
+        session, facts = found
         folder = self._folder(session)
         log.warning("resuming session %s from %s (the previous daemon did not stop it)", session, folder)
         try:
@@ -317,22 +296,17 @@ class LocalServer:
             self._alarm(f"session {session}: cannot resume from {folder}: {exc}")
             self.recorder = None
             return
-        try:
-            self._facts = SessionFacts.from_dict(marker.get("facts") or {"session": session})
-        except (KeyError, TypeError, ValueError) as exc:
-            log.error("%s: unreadable session facts (%s); the manifest will lack metadata", self._marker, exc)
-            self._facts = SessionFacts(session, metadata_from({}), None, None)
+        self._facts = facts
         self.session, self.state = session, DaemonState.RECORDING
         self._alarm(f"session {session}: resumed after a restart; the indices missed are 'down' gaps")
 
     def _new_recorder(self, folder: pathlib.Path) -> HostRecorder:
         from acquisition.storage import RingConfig
 
-        rig = self.rig
-        ring = replace(RingConfig(mode=rig.storage.mode, encoding=rig.storage.encoding,
-                                  jpeg_quality=rig.storage.jpeg_quality), **self._ring_overrides)
-        pulses = self._wire_receiver
-        return HostRecorder(rig, self.host, self.backend, folder, pulses=pulses, ring=ring,
+        storage = self.rig.storage
+        ring = replace(RingConfig(mode=storage.mode, encoding=storage.encoding, jpeg_quality=storage.jpeg_quality),
+                       **self._ring_overrides)
+        return HostRecorder(self.rig, self.host, self.backend, folder, pulses=self._wire_receiver, ring=ring,
                             live_tap_prefix=host_tap_prefix(self.host), live_tap_directory=self.tap_dir,
                             manifest={"rig": str(self.rig_path)})
 
@@ -364,8 +338,7 @@ class LocalServer:
             except (CameraError, VolumeFull, ValueError, OSError) as exc:
                 shutil.rmtree(folder, ignore_errors=True)  # it did not exist: leave no half-made rings
                 raise CommandFailed(ErrorCode.FAILED, f"configure: {exc}") from exc
-            write_json_atomically(self._marker, {"session": message.session, "folder": str(folder),
-                                                 "facts": facts.to_dict()})
+            self._marker.write(facts)
             self.recorder, self.session, self.state = recorder, message.session, DaemonState.CONFIGURED
             self._facts, self._received_base, self._manifest = facts, {}, None
             return Ack(self.state, f"{len(recorder.grabbers)} cameras configured; session folder {folder}")
@@ -422,7 +395,7 @@ class LocalServer:
             self._check_session(message.session)
             if self._facts is not None and self._facts.started_utc is None:
                 self._facts = replace(self._facts, started_utc=_utc_now())
-                self._update_marker()
+                self._marker.write(self._facts)
             self.state = DaemonState.RECORDING
             return Ack(self.state)
 
@@ -434,16 +407,13 @@ class LocalServer:
             pulses = None if message.last_trigger_index is None else message.last_trigger_index + 1
             if pulses is None:
                 pulses = self.recorder.timeline.pulses_emitted(time.monotonic_ns())
-            if self.state != DaemonState.CONFIGURED:
-                drained = self.recorder.stop(pulses)
-            else:
-                drained = True
+            drained = self.recorder.stop(pulses) if self.state != DaemonState.CONFIGURED else True
             self._flush_sync_records()
             status = self.recorder.status()
             manifest = self._finish_manifest("finalized", pulses, message.last_trigger_index is not None)
             self.recorder.close()
             self.recorder = None
-            self._marker.unlink(missing_ok=True)
+            self._marker.remove()
             self.state = DaemonState.STOPPED
             frames = sum(s.committed for s in status)
             unwritten = "" if manifest is not None else "; no session manifest (see the alarms)"
@@ -451,11 +421,6 @@ class LocalServer:
                        + unwritten)
 
     # --- the session manifest ---------------------------------------------------------
-    def _update_marker(self) -> None:
-        if self.session is not None and self._facts is not None:
-            write_json_atomically(self._marker, {"session": self.session, "folder": str(self._folder(self.session)),
-                                                 "facts": self._facts.to_dict()})
-
     def _trigger_record(self, pulses: int | None) -> TriggerRecord:
         t = self.rig.trigger
         counts = t.device in (TriggerDevice.TRIGGERBOX, TriggerDevice.SIM)  # the 33120A does not count
@@ -518,85 +483,37 @@ class LocalServer:
                              {self.host: manifest.folder}, manifest.to_dict())
 
     def _status(self, message: Status, peer) -> HostStatus:
-        return HostStatus(self.host, self.state, self.session, self._camera_telemetry(1.0), self._alarms[-32:])
+        return HostStatus(self.host, self.state, self.session, self._telemetry_builder.cameras(self.recorder, 1.0),
+                          self._alarms[-32:])
 
     def _shutdown(self, message: Shutdown, peer) -> Ack:
         self._done.set()
         return Ack("shutting_down")
 
     # --- the trigger generator (the host [trigger] names) ---------------------------
-    def _generator(self) -> TriggerGenerator:
-        if not self.owns_trigger:
-            raise CommandFailed(ErrorCode.UNSUPPORTED, f"host {self.host} does not own the trigger (host {self.rig.trigger.host!r} does)")
-        if self.generator is None:
-            from trigger.factory import open_generator
-
-            t = self.rig.trigger
-            try:
-                self.generator = open_generator(t.device.value, port=t.port)
-            except (TriggerError, OSError, ValueError) as exc:
-                raise CommandFailed(ErrorCode.FAILED, f"trigger {t.device.value} on {t.port}: {exc}") from exc
-        return self.generator
-
     def _trigger_arm(self, message: TriggerArm, peer) -> Ack:
-        generator = self._generator()
-        try:
-            config = TriggerConfig(rate_hz=message.rate_hz, duty_cycle=message.duty_cycle)
-            generator.configure(config)
-            generator.arm()
-        except (TriggerError, ValueError) as exc:
-            raise CommandFailed(ErrorCode.FAILED, f"trigger arm: {exc}") from exc
+        self.trigger.arm(message.rate_hz, message.duty_cycle)
         return Ack("trigger_armed")
 
     def _trigger_start(self, message: TriggerStart, peer) -> Ack:
-        generator = self._generator()
-        if self._wire_publisher is not None:
-            self._wire_publisher.wait_for_subscribers(1, 2.0)
-        try:
-            generator.start(message.pulses)
-        except (TriggerError, ValueError) as exc:
-            raise CommandFailed(ErrorCode.FAILED, f"trigger start: {exc}") from exc
+        self.trigger.start(message.pulses)
         return Ack("trigger_running")
 
     def _trigger_stop(self, message: TriggerStop, peer) -> Ack:
-        try:
-            self._generator().stop()
-        except TriggerError as exc:
-            raise CommandFailed(ErrorCode.FAILED, f"trigger stop: {exc}") from exc
+        self.trigger.stop()
         return Ack("trigger_stopped")
 
     def _trigger_status(self, message: TriggerStatusRequest, peer) -> TriggerStatusReport:
-        generator = self._generator()
-        try:
-            s = self._read_trigger(generator)
-        except TriggerError as exc:
-            raise CommandFailed(ErrorCode.FAILED, f"trigger status: {exc}") from exc
-        return TriggerStatusReport(s.state.value, s.rate_hz, s.pulses_requested, s.pulses_emitted, s.counts_pulses,
-                                   list(s.errors), s.detail)
+        return self.trigger.report(self._note_trigger_count)
 
-    def _read_trigger(self, generator: TriggerGenerator) -> TriggerStatus:
-        """The generator's status; a counting box's count while it runs is fed to this
-        host's pulse timeline (its count is authoritative, DESIGN.md)."""
-        with self._trigger_lock:
-            asked = time.monotonic_ns()
-            status = generator.status()
-            answered = time.monotonic_ns()
+    def _recording(self) -> bool:
+        return self.recorder is not None and self.state == DaemonState.RECORDING
+
+    def _note_trigger_count(self, emitted: int, asked_ns: int, answered_ns: int) -> None:
+        """A counting box's count while recording goes to this host's pulse timeline."""
         recorder = self.recorder
-        if (recorder is not None and status.counts_pulses and status.pulses_emitted is not None
-                and status.state is TriggerState.RUNNING and self.state == DaemonState.RECORDING):
-            recorder.note_trigger_count(status.pulses_emitted, asked, answered)
-        return status
-
-    def _poll_trigger_count(self) -> TriggerStatus | None:
-        """The box's count, fed to the timeline while recording (on the trigger host)."""
-        generator = self.generator
-        if generator is None or self.recorder is None or self.state != DaemonState.RECORDING:
-            return None
-        try:
-            return self._read_trigger(generator)
-        except TriggerError as exc:
-            self._alarm(f"trigger status: {exc}")
-            return None
+        if recorder is not None and self.state == DaemonState.RECORDING:
+            recorder.note_trigger_count(emitted, asked_ns, answered_ns)
 
     # --- telemetry, registration ------------------------------------------------------
     def _alarm(self, text: str) -> None:
@@ -604,56 +521,12 @@ class LocalServer:
         self._alarms.append(text)
         del self._alarms[:-256]
 
-    def _camera_telemetry(self, interval_s: float) -> list[CameraTelemetry]:
-        recorder = self.recorder
-        if recorder is None:
-            return []
-        out = []
-        previous = getattr(self, "_previous_frames", {})
-        now = {}
-        for s in recorder.status():
-            now[s.camera] = s.frames
-            h = s.health
-            health = "none" if h is None else (
-                f"{'lost' if h.lost else 'streaming' if h.streaming else 'idle'} delivered={h.frames_delivered} "
-                f"lost={h.frames_lost} incomplete={h.frames_incomplete} resends={h.packet_resends} "
-                f"temp={h.temperature_c} link={h.link_speed_mbps}")
-            fps = max(0, s.frames - previous.get(s.camera, s.frames)) / interval_s
-            out.append(CameraTelemetry(s.camera, s.frames, fps, s.lost + s.dropped, s.gaps, s.last_trigger_index,
-                                       s.queue_depth, f"{s.state}; {health}", s.drift_ppm, s.lag_ns))
-        self._previous_frames = now
-        return out
-
-    def _telemetry(self, interval_s: float) -> Telemetry:
-        recorder = self.recorder
-        written = sum(s.bytes_written for s in recorder.status()) if recorder else 0
-        now = time.monotonic_ns()
-        disk = self._disk
-        mb_s = 0.0
-        if disk.last_ns and written >= disk.last_bytes:
-            mb_s = (written - disk.last_bytes) / 1e6 / ((now - disk.last_ns) / 1e9)
-        disk.last_bytes, disk.last_ns = written, now
-        usage = psutil.disk_usage(str(self.volume))
-        alarms = recorder.recent_alarms()[-16:] if recorder else []
-        return Telemetry(self.host, now, self.session, self.state, self._camera_telemetry(interval_s), mb_s,
-                         usage.percent / 100, psutil.cpu_percent(None), psutil.virtual_memory().percent,
-                         self._clock_state, alarms)
-
     def _flush_sync_records(self) -> None:
         recorder = self.recorder
         if recorder is None or self.session is None or not self.client.server_alive:
             return
-        entries, gaps = recorder.take_sync_records()
-        if not entries and not gaps:
-            return
-        records = [SyncRecord(e.camera, e.trigger_index, e.frame_id, e.host_time_ns, e.device_time_ns, e.exposure_ns)
-                   for e in entries]
-        gap_records = [GapRecord(g.camera, _gap_kind(g, reason), g.first_index, g.last_index, reason)
-                       for g, reason in gaps]
-        batch = 5000  # keeps a message far under the 4 MiB limit
-        for i in range(0, max(len(records), 1), batch):
-            self.client.send(SyncRecords(self.host, self.session, records[i:i + batch],
-                                         gap_records if i == 0 else []))
+        for message in sync_record_batches(self.host, self.session, recorder):
+            self.client.send(message)
 
     def _telemetry_loop(self) -> None:
         """Every 0.1 s: the server's presence and connection are watched (an absence of
@@ -675,27 +548,13 @@ class LocalServer:
                     continue  # nothing goes to a server that has not accepted this host
                 with self._lock:
                     self._flush_sync_records()
-                    telemetry = self._telemetry(interval) if now >= next_ns else None
+                    telemetry = (self._telemetry_builder.telemetry(self.recorder, self.session, self.state, interval)
+                                 if now >= next_ns else None)
                 if telemetry is not None:
                     next_ns = max(next_ns + int(interval * 1e9), now)
                     self.client.send(telemetry)
             except Exception:  # telemetry never stops the daemon
                 log.exception("telemetry failed")
-
-    def _trigger_count_loop(self) -> None:
-        """Every telemetry interval on the trigger host, while recording: the generator's
-        count. A device that says it cannot count (the 33120A) is not asked again."""
-        counts: bool | None = None
-        while not self._done.wait(self._telemetry_s):
-            if counts is False:
-                continue
-            try:
-                status = self._poll_trigger_count()
-            except Exception:  # the count poll never stops the daemon
-                log.exception("trigger count poll failed")
-                continue
-            if status is not None:
-                counts = status.counts_pulses
 
     def _register(self) -> None:
         cameras = [c.name for c in self.rig.cameras_on(self.host)]
@@ -732,7 +591,7 @@ class LocalServer:
                 self._finish_manifest("aborted", pulses, False)  # stopped by a signal, not by the global server
                 self.recorder.close()
                 self.recorder = None
-                self._marker.unlink(missing_ok=True)
+                self._marker.remove()
         self._close_parts()
 
 
@@ -774,14 +633,6 @@ def rig_difference(rig: RigFile, host: str, rig_toml: str) -> str | None:
 
 def _shown(value) -> str:
     return repr(value.value) if isinstance(value, enum.Enum) else repr(value)
-
-
-def _gap_kind(gap, reason: str) -> str:
-    if reason.startswith("down"):
-        return "down"
-    if reason.startswith("dropped"):
-        return "dropped"
-    return {"mixed": "transport_loss", "undelivered": "transport_loss"}.get(gap.kind.value, gap.kind.value)
 
 
 Factory = Callable[..., LocalServer]
