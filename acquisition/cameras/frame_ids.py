@@ -43,22 +43,25 @@ class FrameIdUnwrapper:
         self._newest: int | None = None
         self._newest_raw = -1  # the device id behind the newest value
 
-    def unwrap(self, frame_id: int) -> int:
+    def peek(self, frame_id: int) -> int:
+        """The value :meth:`unwrap` would give ``frame_id``, without taking it as seen."""
         newest = self._newest
         if newest is not None and frame_id == self._newest_raw + 1 and (
             frame_id <= GIGE_BLOCK_ID_MAX or newest == self._newest_raw
         ):  # the common case, one frame after the newest: no candidates to weigh
-            self._newest, self._newest_raw = newest + 1, frame_id
             return newest + 1
         if frame_id < 0:
             raise ValueError(f"frame ids must be >= 0, got {frame_id}")
         if newest is None or frame_id == 0 or frame_id > GIGE_BLOCK_ID_MAX:
-            value = frame_id  # first id, or a counter that does not wrap at 16 bits
-        else:  # id n of cycle c is c * 65535 + n; take the cycle nearest the newest id
-            cycle = max(newest - 1, 0) // GIGE_BLOCK_ID_MAX
-            candidates = [(cycle + k) * GIGE_BLOCK_ID_MAX + frame_id for k in (-1, 0, 1) if cycle + k >= 0]
-            value = min(candidates, key=lambda c: abs(c - newest))
-        if newest is None or value > newest:
+            return frame_id  # first id, or a counter that does not wrap at 16 bits
+        # id n of cycle c is c * 65535 + n; take the cycle nearest the newest id
+        cycle = max(newest - 1, 0) // GIGE_BLOCK_ID_MAX
+        candidates = [(cycle + k) * GIGE_BLOCK_ID_MAX + frame_id for k in (-1, 0, 1) if cycle + k >= 0]
+        return min(candidates, key=lambda c: abs(c - newest))
+
+    def unwrap(self, frame_id: int) -> int:
+        value = self.peek(frame_id)
+        if self._newest is None or value > self._newest:
             self._newest, self._newest_raw = value, frame_id
         return value
 

@@ -51,20 +51,18 @@ class FrameAccounting:
             self.incomplete += 1
         self.last_frame_id = frame_id
         previous_ns, self.last_frame_host_ns = self.last_frame_host_ns, host_receive_ns
-        unwrapper_state = (self._unwrapper._newest, self._unwrapper._newest_raw)
-        value = self._unwrapper.unwrap(frame_id)
+        value = self._unwrapper.peek(frame_id)  # taken as seen below, unless not believed
+        if self._newest is not None and value - self._newest - 1 > self._plausible_gap(previous_ns, host_receive_ns):
+            if self._suspect != value - 1:  # one implausible id: not believed yet
+                self._suspect = value
+            else:
+                self._reanchor(frame_id)  # the next frame follows it: the counter jumped
+            return
+        self._unwrapper.unwrap(frame_id)
         if self._newest is None or self._first is None:
             self._first = self._newest = value
         elif value > self._newest:
-            gap = value - self._newest - 1
-            if gap > self._plausible_gap(previous_ns, host_receive_ns):
-                if self._suspect != value - 1:  # one implausible id: not believed yet
-                    self._suspect = value
-                    self._unwrapper._newest, self._unwrapper._newest_raw = unwrapper_state
-                    return
-                self._reanchor(frame_id)  # the next frame follows it: the counter jumped
-                return
-            self.lost += gap
+            self.lost += value - self._newest - 1
             self._newest = value
         elif value in self._recent_set:
             return  # a duplicate delivery
