@@ -14,11 +14,10 @@ run into what the unsharded run writes. Formats: docs/infer.md.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import pathlib
 
-from acquisition.manifest import MANIFEST_FILE
+from acquisition.manifest import MANIFEST_FILE, sha256_of
 from global_server.cli.errors import CommandError, operator_input
 from global_server.cli.progress import add_quiet_option, progress_bar
 from inference.geometry import Rig
@@ -107,8 +106,8 @@ def main(args: argparse.Namespace) -> int:
         with SessionFrames(session, rig) as frames:
             the_plan = plan(frames, shard, settings.chunk_size)
             sources = {
-                "model_sha256": _sha256(args.model),
-                "calibration_sha256": _sha256(calibration_path),
+                "model_sha256": sha256_of(args.model),
+                "calibration_sha256": sha256_of(calibration_path),
             }
             identity = run_identity(frames, the_plan, settings, sources)
             checkpoint = Checkpoint(checkpoint_folder(args.output), identity)
@@ -178,7 +177,7 @@ def _recorded_calibration(session: pathlib.Path) -> pathlib.Path:
         raise CommandError(
             f"{session}: the recorded calibration {path} does not exist; pass --calibration CAL.toml"
         )
-    if _sha256(path) != recorded.get("sha256"):
+    if sha256_of(path) != recorded.get("sha256"):
         raise CommandError(
             f"{session}: the calibration {path} has changed since the session was recorded (sha256 differs); "
             "pass --calibration CAL.toml"
@@ -186,12 +185,6 @@ def _recorded_calibration(session: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def _sha256(path: pathlib.Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _providers() -> list[str]:
