@@ -51,7 +51,7 @@ def _child(session: pathlib.Path, write_fd: int, sync_after: int | None, config=
 
 
 def _run_and_kill(session: pathlib.Path, delay_s: float, sync_after: int | None = None,
-                  config=CONFIG) -> list[tuple[int, int]]:
+                  config=CONFIG, after_records: int = 0) -> list[tuple[int, int]]:
     read_fd, write_fd = os.pipe()
     pid = os.fork()
     if pid == 0:
@@ -64,6 +64,10 @@ def _run_and_kill(session: pathlib.Path, delay_s: float, sync_after: int | None 
             chunk = os.read(read_fd, 16)
             assert chunk, "the writer child died before its sync point"
             raw += chunk
+    while len(raw) < 16 * after_records:  # kill only once the child acknowledged this many
+        chunk = os.read(read_fd, 1 << 16)
+        assert chunk, "the writer child died before it wrote enough"
+        raw += chunk
     time.sleep(delay_s)
     os.kill(pid, signal.SIGKILL)
     _, status = os.waitpid(pid, 0)
@@ -116,6 +120,26 @@ def test_kill_minus_nine_at_random_points_loses_no_acknowledged_record(tmp_path)
     with CameraWriter.open(session, "cam", CONFIG) as writer:
         assert writer.recovery.torn_records == 0
     print(f"{KILLS} kills, {len(acknowledged)} acknowledged records, {torn_or_tail} torn or uncommitted tails dropped")
+
+
+def test_a_sync_point_lagging_more_than_a_ring_reports_overwritten_not_torn(tmp_path):
+    """On a loaded disk the background sync can fall more than one ring behind the writer;
+    the old records past the sync point that the ring has since reused are overwritten,
+    not torn (CI saw 1-200 such "torn" records after a kill)."""
+    session = tmp_path / "s"
+    config = small_config(ring_bytes=256 * 3 * 400, index_entries=4096, sync_interval_s=3600.0)
+    SessionWriter.create(session, ["cam"], config).close()
+    reports = _run_and_kill(session, 0.0, config=config, after_records=1200)  # 3 rings unsynced
+    files = RingFiles(camera_folder(session, "cam"))
+    try:
+        assert int(files.live["synced_seq"][0]) <= 1
+        report = recover(files)
+    finally:
+        files.close()
+    assert report.torn_records == 0, report
+    assert report.overwritten > 400 and 395 <= report.frames <= 400, report
+    newest = max(k for k, _ in reports)
+    _check_everything_reads_intact(session, {k: s for k, s in reports if k > newest - 50})
 
 
 def _garble(path: pathlib.Path, start: int, end: int, rng: random.Random) -> None:

@@ -110,6 +110,15 @@ def recover(files: RingFiles, *, verify_all: bool = False) -> RecoveryReport:
     bad_oldest: list[int] = []  # overwritten by the torn tail: their slots are cleared
     if files.layout is Layout.RING and frame.any():
         frontier = head + (files.block + round_up(int(tail["payload_bytes"]), files.block) if uncommitted else files.block)
+        published = int(files.live["head"][0])  # the writer publishes it before each write
+        if head <= published <= head + files.capacity_bytes:  # a garbled live page is ignored
+            frontier = max(frontier, published)
+        # A record that failed its checksum where the ring has since written was
+        # overwritten, not torn: the sync point can lag the writer by more than one ring
+        # on a loaded disk, so such old records are among those verified.
+        reused = [i for i in bad if int(entries["offset"][i]) + files.capacity_bytes < frontier]
+        bad = sorted(set(bad) - set(reused))
+        bad_oldest.extend(reused)
         stale = frame & (entries["offset"] + files.capacity_bytes < frontier)
         # Those the torn tail reached (past the committed head) are cleared from the
         # index, so that a reader never judges them by a frontier that moved back.
@@ -121,7 +130,7 @@ def recover(files: RingFiles, *, verify_all: bool = False) -> RecoveryReport:
             if not record_intact(files, entries[i]):
                 stale[i] = True
                 bad_oldest.append(int(i))
-        overwritten = int(stale.sum())
+        overwritten = int(stale.sum()) + len(reused)
         frame &= ~stale
         valid &= ~stale
     newest = int(entries["trigger_index"][valid].max()) if valid.any() else None
