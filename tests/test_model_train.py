@@ -102,12 +102,32 @@ def test_training_refuses_a_mismatched_or_missing_checkpoint(tmp_path, tiny_set)
         match=r"a checkpoint .*m\.onnx\.ckpt exists: pass --resume to continue it, or delete it$",
     ):
         train(tiny_set, out, recipe, config=TINY_NET, progress=False)
-    other = dataclasses.replace(recipe, steps=3)
+    other = dataclasses.replace(recipe, learning_rate=1e-3)
     with pytest.raises(
         ValueError,
-        match=r"m\.onnx\.ckpt: its recipe is \{'steps': 2, .*this run's is \{'steps': 3, ",
+        match=r"m\.onnx\.ckpt: its recipe is \{'steps': 2, .*'learning_rate': 0\.002.*this run's is "
+        r"\{'steps': 2, .*'learning_rate': 0\.001",
     ):
         train(tiny_set, out, other, config=TINY_NET, progress=False, resume=True)
+    with pytest.raises(ValueError, match=r"^--steps 1: the checkpoint .*m\.onnx\.ckpt is already at "
+                                         r"step 1; to extend its run pass more steps than that$"):
+        train(tiny_set, out, dataclasses.replace(recipe, steps=1), config=TINY_NET, progress=False,
+              resume=True)
+
+
+def test_a_finished_run_is_extended_to_more_steps_and_its_record_says_so(tmp_path, tiny_set):
+    recipe = TrainingRecipe(steps=2, batch_size=4, checkpoint_every=1, warmup_steps=1)
+    out = tmp_path / "m.onnx"
+    train(tiny_set, out, recipe, config=TINY_NET, progress=False)
+    before = _outputs(out)
+    longer = dataclasses.replace(recipe, steps=4)
+    report = train(tiny_set, out, longer, config=TINY_NET, progress=False, resume=True)
+    assert report.steps == 4 and report.record["steps_planned"] == 4
+    assert report.record["extended"] == [{"from_steps": 2, "at_step": 2, "to_steps": 4}]
+    assert not np.array_equal(before, _outputs(out))  # it trained on from the checkpoint
+    again = train(tiny_set, out, dataclasses.replace(recipe, steps=5), config=TINY_NET,
+                  progress=False, resume=True)
+    assert [e["to_steps"] for e in again.record["extended"]] == [4, 5] and again.steps == 5
 
 
 def test_cli_train_refuses_bad_arguments(tmp_path, capsys):

@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="without --data: looks/camera sets to render (>= 1)",
     )
     add("--threads", default="1", metavar="T", help="torch threads (>= 1)")
-    add("--resume", action="store_true", help="continue from the checkpoint")
+    add("--resume", action="store_true", help="continue from the checkpoint; with more --steps than it planned, extend its run (a warm restart of the learning-rate schedule, recorded)")
     add(
         "--export-checkpoint",
         action="store_true",

@@ -180,10 +180,26 @@ def train(
         net.parameters(), lr=recipe.learning_rate, weight_decay=recipe.weight_decay
     )
     start, elapsed_s, losses = 0, 0.0, []
+    extended: list[dict] = []  # earlier runs this one extends (from_steps, at_step, to_steps)
     if resume:
         if not checkpoint.is_file():
             raise ValueError(f"--resume: no checkpoint at {checkpoint}")
         state = torch.load(checkpoint, weights_only=False)
+        saved_recipe = dict(state.get("recipe") or {})
+        extended = list(state.get("extended", []))
+        if saved_recipe.get("steps") != recipe.steps and "steps" in saved_recipe:
+            # Extending a run: every other setting must match, and the new total must
+            # lie past the checkpoint. The schedule becomes that of the new total, a warm
+            # restart of the cosine (recorded in the training record).
+            if recipe.steps <= state["step"]:
+                raise ValueError(
+                    f"--steps {recipe.steps}: the checkpoint {checkpoint} is already at step "
+                    f"{state['step']}; to extend its run pass more steps than that"
+                )
+            extended = [*extended, {"from_steps": saved_recipe["steps"], "at_step": state["step"],
+                                    "to_steps": recipe.steps}]
+            saved_recipe["steps"] = recipe.steps
+            state["recipe"] = saved_recipe
         for key, now in (
             ("format", CHECKPOINT_FORMAT),
             ("recipe", dataclasses.asdict(recipe)),
@@ -214,6 +230,7 @@ def train(
             "step": step,
             "elapsed_s": elapsed_s,
             "losses": losses,
+            "extended": extended,
         }
         with atomic_write(checkpoint, durable=False) as handle:
             torch.save(state, handle)
@@ -269,7 +286,7 @@ def train(
     save(done)
     if done < recipe.steps:
         return None
-    return _finish(net, out, recipe, manifest, data, losses, elapsed_s)
+    return _finish(net, out, recipe, manifest, data, losses, elapsed_s, extended)
 
 
 def export_checkpoint(data_dir: Path, out: Path, checkpoint: Path | None = None) -> TrainingReport:
@@ -290,7 +307,8 @@ def export_checkpoint(data_dir: Path, out: Path, checkpoint: Path | None = None)
     net.load_state_dict(state["model"])
     recipe = TrainingRecipe(**state["recipe"])
     manifest, data = load_training_set(Path(data_dir))
-    return _finish(net, out, recipe, manifest, data, state["losses"], state["elapsed_s"])
+    return _finish(net, out, recipe, manifest, data, state["losses"], state["elapsed_s"],
+                   state.get("extended", []))
 
 
 def _jsonable(value):
@@ -318,6 +336,7 @@ def _finish(
     data: CropBatch,
     losses: list[float],
     elapsed_s: float,
+    extended: list[dict] | tuple = (),
 ) -> TrainingReport:
     """Export, check torch against ONNX Runtime, and write the training record."""
     record = {
@@ -331,6 +350,7 @@ def _finish(
         },
         "steps": len(losses),
         "steps_planned": recipe.steps,
+        "extended": list(extended),  # each a warm restart of the schedule at at_step
         "final_loss_mean_last_100": float(np.mean(losses[-100:])),
         "training_wall_s": round(elapsed_s, 1),
         "machine": machine_description(),
