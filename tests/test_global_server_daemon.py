@@ -22,6 +22,10 @@ from global_server.protocol.control import ControlClient
 from global_server.session_state import SessionState
 
 pytestmark = pytest.mark.system
+# These tests check the pipeline, not this shared CI machine's scheduling: with both cores
+# busy a frame can reach sync health more than the default 500 ms after its pulse (then a
+# "missing" alarm and a late frame, seen in CI), so frames may take 2.5 s here.
+SYNC_SECTION = "\n[sync]\nskew_alarm_ms = 3.0\nframe_wait_ms = 2500.0\n"
 
 
 def test_a_session_over_two_daemon_processes(tmp_path: pathlib.Path) -> None:
@@ -30,8 +34,7 @@ def test_a_session_over_two_daemon_processes(tmp_path: pathlib.Path) -> None:
     text = rig_path.read_text().replace(
         'source = "pattern"', 'source = "pattern"\nwidth = 64\nheight = 48', 1
     )
-    # the default frame_wait_ms (500 ms): the daemon sends its sync records every 0.1 s
-    rig_path.write_text(text + "\n[sync]\nskew_alarm_ms = 3.0\n")
+    rig_path.write_text(text + SYNC_SECTION)
     rig = load_rig_file(rig_path)
     env = {**os.environ, "PYTHONPATH": str(pathlib.Path(__file__).resolve().parents[1])}
     with SessionController(rig, tmp_path / "global", drain_timeout_s=5.0) as controller:
@@ -80,7 +83,7 @@ def test_sync_check_on_a_rig_of_daemon_processes(tmp_path: pathlib.Path, capsys:
     assert main(["sim", "rig", "--cameras", "4", "--hosts", "2", "--out", str(tmp_path)]) == 0
     rig_path = tmp_path / "RIG.toml"
     text = rig_path.read_text().replace('source = "pattern"', 'source = "pattern"\nwidth = 64\nheight = 48', 1)
-    rig_path.write_text(text + "\n[sync]\nskew_alarm_ms = 3.0\n")
+    rig_path.write_text(text + SYNC_SECTION)
     capsys.readouterr()
     env = {**os.environ, "PYTHONPATH": str(pathlib.Path(__file__).resolve().parents[1])}
     cmd = [sys.executable, "-m", "global_server.cli", "local-server", "--rig", str(rig_path), "--ring-mb", "16"]
@@ -104,7 +107,7 @@ def _small_sim_rig(tmp_path: pathlib.Path, cameras: int, hosts: int) -> pathlib.
     assert main(["sim", "rig", "--cameras", str(cameras), "--hosts", str(hosts), "--out", str(tmp_path)]) == 0
     rig_path = tmp_path / "RIG.toml"
     text = rig_path.read_text().replace('source = "pattern"', 'source = "pattern"\nwidth = 64\nheight = 48', 1)
-    rig_path.write_text(text + "\n[sync]\nskew_alarm_ms = 3.0\n")
+    rig_path.write_text(text + SYNC_SECTION)
     return rig_path
 
 
