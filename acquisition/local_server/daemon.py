@@ -9,7 +9,7 @@ host's cameras, create the session folder ``VOLUME/SESSION/HOST``), ``preflight`
 ``trigger_start``, ``trigger_stop`` and ``trigger_status``; ``session_report_request``
 is answered with the host's session manifest (``host_manifest.py``), rewritten every few
 seconds while recording and from the volume at ``stop``. Every 0.1 s it sends the
-``sync_records`` filed since the last, every second ``telemetry``.
+``sync_records`` filed since the last; every second, from a thread of its own, ``telemetry``.
 
 It records whether or not the global server is there: when the server goes, frames keep
 going to the ring; when it comes back (or on any new connection, however quick the
@@ -214,6 +214,11 @@ class LocalServer:
             self._close_parts()  # nothing half-opened stays behind (threads, sockets, cameras)
             raise
         self._resume()
+        self._link_thread = threading.Thread(target=self._link_loop, name="sync-records", daemon=True)
+        self._link_thread.start()
+        # Telemetry is built on a thread of its own: it reads every camera's health (each read
+        # waits for the camera's lock, held by a grab thread waiting for its next frame), and
+        # the sync records must never wait for that (they left in one-second bursts: stalls).
         self._telemetry_thread = threading.Thread(target=self._telemetry_loop, name="telemetry", daemon=True)
         self._telemetry_thread.start()
         self._manifest_thread = threading.Thread(target=self._manifest_loop, name="manifest", daemon=True)
@@ -526,31 +531,43 @@ class LocalServer:
         for message in sync_record_batches(self.host, self.session, recorder):
             self.client.send(message)
 
-    def _telemetry_loop(self) -> None:
+    def _link_loop(self) -> None:
         """Every 0.1 s: the server's presence and connection are watched (an absence of
         more than the heartbeat timeout, 1.5 s, is never missed, nor a global server that
         restarted faster: a new connection means a new registration), and the sync records
-        filed since the last tick are sent. Telemetry every interval."""
-        interval = self._telemetry_s
-        next_ns = time.monotonic_ns() + int(interval * 1e9)
+        filed since the last tick are sent. Nothing slow runs here (telemetry has its own loop)."""
         while not self._done.wait(SYNC_RECORDS_INTERVAL_S):
             try:
-                now = time.monotonic_ns()
-                if not self.client.server_alive or self.client.connections != self._registered_on:
-                    self._registered = False
-                if not self.client.server_alive:
-                    continue
-                if not self._registered:
-                    self._register()
-                if not self._registered:
+                if not self._linked():
                     continue  # nothing goes to a server that has not accepted this host
                 with self._lock:
                     self._flush_sync_records()
-                    telemetry = (self._telemetry_builder.telemetry(self.recorder, self.session, self.state, interval)
-                                 if now >= next_ns else None)
-                if telemetry is not None:
-                    next_ns = max(next_ns + int(interval * 1e9), now)
-                    self.client.send(telemetry)
+            except Exception:  # the sync records never stop the daemon
+                log.exception("sync records failed")
+
+    def _linked(self) -> bool:
+        """Registered with the server on the present connection (registering where not)."""
+        if not self.client.server_alive or self.client.connections != self._registered_on:
+            self._registered = False
+        if not self.client.server_alive:
+            return False
+        if not self._registered:
+            self._register()
+        return self._registered
+
+    def _telemetry_loop(self) -> None:
+        """Telemetry every interval to a server that registered this host. It is built
+        outside the command lock (as ``status`` is): the sync records flushed under that lock
+        must not wait for it."""
+        interval = self._telemetry_s
+        while not self._done.wait(interval):
+            try:
+                if not (self._registered and self.client.server_alive
+                        and self.client.connections == self._registered_on):
+                    continue  # the link loop registers; nothing goes to a server that has not accepted this host
+                with self._lock:
+                    recorder, session, state = self.recorder, self.session, self.state
+                self.client.send(self._telemetry_builder.telemetry(recorder, session, state, interval))
             except Exception:  # telemetry never stops the daemon
                 log.exception("telemetry failed")
 
@@ -579,6 +596,7 @@ class LocalServer:
     def close(self) -> None:
         """Stop recording cleanly (a signal or ``shutdown``): the session is stopped."""
         self._done.set()
+        self._link_thread.join()
         self._telemetry_thread.join()
         self._manifest_thread.join()
         self._count_thread.join()
