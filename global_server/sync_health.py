@@ -9,7 +9,9 @@ frame for it then raises a missing-frame alarm (once per run of missing indices)
 the spread of the delivered cameras' exposure times is checked against
 ``skew_alarm_ms``. An index *retires* from the bounded window ``window`` pulses later;
 a missing frame that no gap record explained by then counts as unexplained. Cameras
-that deliver nothing for ``stall_timeout_s`` while pulses run are stalled; a device
+that deliver nothing for ``stall_timeout_s`` while pulses run are stalled: counted from
+a camera's newest frame, or, for one that has delivered nothing yet, from the advance
+that first took in any frame (see :meth:`SyncHealth._check_stalls`); a device
 frame counter that got ahead of the pulses, or stays behind them by more than the
 missed pulses its gap records explain (for ``gap_report_timeout_s``), raises an alarm.
 
@@ -33,6 +35,7 @@ from acquisition.rig_model import SyncSettings
 
 _MISSED_KINDS = (GapKind.MISSED_PULSE, GapKind.MIXED)
 _NO_ALARMS: tuple[SyncAlarm, ...] = ()
+_NEVER = np.iinfo(np.int64).min  # the receive time of a camera that has delivered nothing
 
 
 @dataclass(frozen=True)
@@ -178,7 +181,7 @@ class SyncHealth:
         self._gap_indices = np.zeros(n, np.int64)
         self._gap_records = np.zeros((n, len(GapKind)), np.int64)
         self._last_index = np.full(n, -1, np.int64)
-        self._last_recv = np.full(n, np.iinfo(np.int64).min, np.int64)
+        self._last_recv = np.full(n, _NEVER, np.int64)
         self._lag = np.full(n, np.nan)
         self._drift = np.full(n, np.nan)
         self._was_missing = np.zeros(n, bool)
@@ -196,7 +199,7 @@ class SyncHealth:
         self._out_of_window = 0
         self._alarm_counts = {k.value: 0 for k in AlarmKind}
         self._recent_alarms: deque[SyncAlarm] = deque(maxlen=keep_alarms)
-        self._started_ns: int | None = None
+        self._started_ns: int | None = None  # now_ns of the advance that first took in frames
         self._pulse_total: int | None = None  # set by end_pulses: the generator stopped
         self._checked_ns: int | None = None  # last stall/counter check (they run every CHECK_NS)
         self._queue: list[
@@ -266,8 +269,6 @@ class SyncHealth:
             with_ids = [(q[0], q[1], q[4]) for q in queue if q[4] is not None]
         n = len(self.names)
         edge = self.timeline.first_edge_ns + np.round(k * self.timeline.period_ns)
-        if self._started_ns is None:
-            self._started_ns = int(recv.min())
         k_low, k_high = int(k.min()), int(k.max())
         if k_low <= self._final:
             self._late += np.bincount(cols[k <= self._final], minlength=n)
@@ -353,6 +354,12 @@ class SyncHealth:
             return _NO_ALARMS
         alarms = self._alarms_pending + self._take_in()
         self._alarms_pending = []
+        if self._started_ns is None and self._last_recv.max() > _NEVER:
+            # On this clock, when the first frames were heard: no frame can be heard sooner
+            # than its host's young-segment hold (reorder_window_pulses - 1 periods) after
+            # its receive time, so the first frame's receive time is no reference for a
+            # camera whose first frames are merely a moment behind (another host's, say).
+            self._started_ns = now_ns
         if final > self._final:
             while final > self._final:  # in steps that never overrun the window
                 upto = min(final, self._base + self.window - 1)
@@ -538,7 +545,8 @@ class SyncHealth:
         if self._started_ns is None:
             return
         timeout_ns = round(self.settings.stall_timeout_s * 1e9)
-        since = np.maximum(self._last_recv, self._started_ns)
+        # a camera's newest frame (its receive time), else when the session's first frames were heard
+        since = np.where(self._last_recv > _NEVER, self._last_recv, self._started_ns)
         emitted_now = self.timeline.emitted_by(now_ns)
         if self._pulse_total is not None:
             emitted_now = min(emitted_now, self._pulse_total)

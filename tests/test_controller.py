@@ -153,6 +153,23 @@ def test_a_burst_that_ends_raises_no_stall_while_a_camera_that_stops_mid_burst_d
         s.close()
 
 
+def test_a_camera_of_the_trigger_host_that_never_delivers_is_stalled(
+    tmp_path: pathlib.Path,
+) -> None:
+    # cam_1 is on local1, the host that owns the trigger: not one of its frames arrives
+    s = Studio(tmp_path, faults=[Fault(FaultKind.DROP, "cam_1", k) for k in range(120)])
+    try:
+        assert s.rig.trigger.host == "local1" and s.rig.camera("cam_1").host == "local1"
+        assert s.controller.wait_for_hosts(10)
+        s.controller.start(m.SessionStart("silent", pulses=120))
+        assert s.controller.wait_for_state(FINAL, 30)
+        stalls = [a for a in s.alerts if "delivered nothing" in a]
+        assert len(stalls) == 1 and stalls[0].startswith("sync: camera 'cam_1' "), s.alerts
+        assert s.controller.report("silent")["sync"]["alarms"]["stalled"] == 1
+    finally:
+        s.close()
+
+
 def test_the_report_carries_the_sessions_exposure_spread(studio: Studio) -> None:
     c = studio.controller
     c.start(m.SessionStart("spread", pulses=30))

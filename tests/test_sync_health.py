@@ -108,6 +108,61 @@ def test_a_stalled_camera_alarms_once_and_clears_when_it_delivers():
     assert not h.snapshot().cameras[1].stalled
 
 
+DEMO_P = 1e9 / 5  # oms demo: 5 Hz, cam_1 and cam_2 on local1 (the trigger host), cam_3 on local2
+
+
+def demo_health() -> SyncHealth:
+    return SyncHealth(CAMS, PulseTimeline(T0, DEMO_P), SyncSettings(), window=1024)
+
+
+def demo_frames(h: SyncHealth, camera: str, ks) -> None:
+    ks = np.asarray(ks)
+    at = T0 + np.round(ks * DEMO_P)
+    h.record_frames(camera, ks, at, at.astype(np.int64) + 7_000_000)  # received 7 ms after the edge
+
+
+def stalls(alarms):
+    return [(a.camera, a.trigger_index) for a in alarms if a.kind is AlarmKind.STALLED]
+
+
+def test_a_host_whose_first_frames_arrive_a_moment_after_anothers_is_not_stalled():
+    # Each host holds its first 8 frames (reorder_window_pulses) until the 8th: 1.4 s at 5 Hz.
+    # In oms demo local2's arrived 1.82 s after pulse 0's frame was received, local1's 0.3 s
+    # later: 2.1 s after that frame, which was the stall clock's start for local1's cameras.
+    h = demo_health()
+    seen = []
+    demo_frames(h, "cam_3", range(9))
+    for t_ms in range(1820, 2130, 100):
+        seen += stalls(h.advance(T0 + t_ms * 1_000_000))
+    demo_frames(h, "cam_1", range(11))
+    demo_frames(h, "cam_2", range(11))
+    demo_frames(h, "cam_3", range(9, 11))
+    for t_ms in range(2130, 4000, 100):
+        seen += stalls(h.advance(T0 + t_ms * 1_000_000))
+    assert seen == []
+    assert not any(c.stalled for c in h.snapshot().cameras)
+
+
+def test_a_camera_that_never_delivers_is_stalled_timeout_after_the_first_frames_are_heard():
+    # the other hosts' frames are heard at 1.8 s; cam_1 (the trigger host's) sends nothing
+    h = demo_health()
+    heard_ns = T0 + 1_800_000_000
+    demo_frames(h, "cam_2", range(9))
+    demo_frames(h, "cam_3", range(9))
+    assert stalls(h.advance(heard_ns)) == []
+    now, found = heard_ns, []
+    while not found and now < heard_ns + 5_000_000_000:
+        now += 100_000_000
+        k = int((now - T0) // DEMO_P)
+        demo_frames(h, "cam_2", [k])
+        demo_frames(h, "cam_3", [k])
+        found = [a for a in h.advance(now) if a.kind is AlarmKind.STALLED]
+    assert stalls(found) == [("cam_1", None)]
+    assert (now - heard_ns) / 1e9 == pytest.approx(2.1, abs=1e-9)  # first check past 2 s
+    assert found[0].value == pytest.approx(2.1) and found[0].threshold == 2.0
+    assert h.snapshot().cameras[0].stalled
+
+
 def test_a_frame_counter_running_ahead_of_the_pulses_alarms():
     h = health()
     deliver(h, "cam_1", range(10), ids=np.arange(10) + 100)
