@@ -270,9 +270,11 @@ def test_a_rebooted_camera_that_answers_again_is_lost(
         one_fake.kill()
         fake_host[0] = FakeCameraProcess(one_fake.spec)
         fake_host[0].start()  # back within a probe interval: only the control check sees it
+        # ... unless Aravis's own heartbeat noticed the loss first (a loaded machine: seen in
+        # a full run); either way the camera is lost with its reason named.
         with pytest.raises(DeviceLost, match=(
-            r"^camera OMS-FAKE-0 at 127\.0\.0\.2 is lost: the device answers but no longer "
-            r"has us in control \(rebooted\?\)$"
+            r"^camera OMS-FAKE-0 at 127\.0\.0\.2 is lost: (the device answers but no longer "
+            r"has us in control \(rebooted\?\)|Aravis reported the control connection lost)$"
         )):
             for _ in range(100):
                 camera.try_fetch(0.1)

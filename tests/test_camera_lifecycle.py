@@ -7,8 +7,10 @@ frame-id accounting of ``health()``, and a pulse source that is not the sim bus.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import threading
 import time
 
 import pytest
@@ -184,3 +186,49 @@ def test_one_implausible_frame_id_is_not_counted_as_thousands_of_lost_frames() -
     accounting.record(1, FrameStatus.COMPLETE, 0)
     accounting.record(302, FrameStatus.COMPLETE, 10_000_000_000)
     assert accounting.lost == 300
+
+
+def test_health_from_another_thread_waits_at_most_one_slice_of_a_waiting_fetch(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A fetch re-takes the camera lock between its slices; Python's locks are not fair, so
+    without the turnstile a health read waited many slices (86 ms median at 5 Hz)."""
+    with manual_studio(1) as (_bus, backend):
+        camera = started(backend, "cam_1")  # a manual bus that never pulses: the fetch waits
+        slices = [0]
+        pop = camera._device_pop
+
+        def counted_pop(timeout_s: float):
+            slices[0] += 1
+            time.sleep(min(timeout_s, 0.005))  # a short slice: many chances to re-take the lock
+            return pop(0.0)
+
+        granted: list[int] = []
+        device_health = camera._device_health
+
+        def noted_health():
+            granted.append(slices[0])
+            return device_health()
+
+        monkeypatch.setattr(camera, "_device_pop", counted_pop)
+        monkeypatch.setattr(camera, "_device_health", noted_health)
+        def fetch_until_stopped() -> None:
+            with contextlib.suppress(CameraError):  # stop() ends the fetch: "cannot fetch"
+                camera.try_fetch(3.0)
+
+        fetching = threading.Thread(target=fetch_until_stopped)
+        fetching.start()
+        try:
+            while slices[0] < 3:
+                time.sleep(0.001)
+            waited = []
+            for _ in range(40):
+                asked = slices[0]
+                camera.health()
+                waited.append(granted[-1] - asked)
+                time.sleep(0.002)
+        finally:
+            camera.stop()
+            fetching.join(5.0)
+            camera.close()
+        assert max(waited) <= 1, waited  # granted before the fetch's next slice but one

@@ -7,6 +7,11 @@ in slices of at most ``FETCH_SLICE_S`` with the lock released in between (so ``s
 from another thread never waits out a fetch timeout), and ``close`` always tells the
 backend the serial is free, even when stopping or destroying the device raised.
 
+The lock is taken through a turnstile: Python's locks are not fair, and a fetch loop that
+re-takes the lock the moment it lets go of it kept ``health()`` from the daemon's
+telemetry thread waiting for many slices (86 ms median a read at 5 Hz). A thread that
+asks for the lock now gets it before the fetch's next slice.
+
 A backend implements the ``_device_*`` hooks: write a configuration, gather pre-flight
 inputs, start and stop the stream, pop one frame within a short wait, read health
 features, release the device. ``match_device`` is the shared open-by-serial-or-user-id.
@@ -19,7 +24,8 @@ import math
 import threading
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 from acquisition.cameras.health import FrameAccounting
 from acquisition.cameras.lifecycle import CameraState, Lifecycle
@@ -81,9 +87,28 @@ class BaseCamera(ABC):
         self._label = label if label is not None else f"camera {info.serial}"
         self._life = Lifecycle(lifecycle_id if lifecycle_id is not None else info.serial)
         self._lock = threading.RLock()
+        self._turnstile = threading.Lock()  # held only while waiting for _lock: first come, first served
+        self._owner: int | None = None  # thread holding _lock (a nested verb skips the turnstile)
         self._settings: CameraSettings | None = None
         self._accounting = FrameAccounting()
         self._on_close = on_close
+
+    @contextmanager
+    def _locked(self) -> Iterator[None]:
+        """Hold the camera's lock, queueing fairly behind threads that asked before."""
+        me = threading.get_ident()
+        if self._owner == me:  # nested in a verb of this thread: it already holds the lock
+            with self._lock:
+                yield
+            return
+        with self._turnstile:
+            self._lock.acquire()
+        self._owner = me
+        try:
+            yield
+        finally:
+            self._owner = None
+            self._lock.release()
 
     # -- the device hooks ---------------------------------------------------------------
 
@@ -132,14 +157,14 @@ class BaseCamera(ABC):
         self._life.check(verb)
 
     def configure(self, settings: CameraSettings) -> None:
-        with self._lock:
+        with self._locked():
             self._check("configure")
             self._device_configure(settings)
             self._settings = settings
             self._life.advance("configure")
 
     def preflight(self, trigger_rate_hz: float) -> PreflightReport:
-        with self._lock:
+        with self._locked():
             self._check("preflight")
             settings = self._settings
             assert settings is not None  # configured, by the lifecycle check
@@ -147,7 +172,7 @@ class BaseCamera(ABC):
         return judge_preflight(inputs)
 
     def start(self) -> None:
-        with self._lock:
+        with self._locked():
             self._check("start")
             settings = self._settings
             assert settings is not None  # the lifecycle allows start only once configured
@@ -157,7 +182,7 @@ class BaseCamera(ABC):
 
     def stop(self) -> None:
         """Stop acquiring (legal once lost, too); a fetch waiting in another thread ends."""
-        with self._lock:
+        with self._locked():
             self._life.check("stop")
             state = self._life.state
             try:
@@ -175,7 +200,7 @@ class BaseCamera(ABC):
     def try_fetch(self, timeout_s: float = 0.0) -> Frame | None:
         deadline = time.monotonic() + check_timeout(self._label, timeout_s)
         while True:
-            with self._lock:
+            with self._locked():
                 self._check("fetch")
                 wait_s = min(max(deadline - time.monotonic(), 0.0), FETCH_SLICE_S)
                 try:
@@ -190,7 +215,7 @@ class BaseCamera(ABC):
                 return None
 
     def health(self) -> CameraHealth:
-        with self._lock:
+        with self._locked():
             state = self._life.state
             device = DeviceHealth() if state in (CameraState.LOST, CameraState.CLOSED) else self._read_device_health()
             accounting = self._accounting
@@ -216,7 +241,7 @@ class BaseCamera(ABC):
             return DeviceHealth()
 
     def close(self) -> None:
-        with self._lock:
+        with self._locked():
             state = self._life.state
             if not self._life.close():
                 return
