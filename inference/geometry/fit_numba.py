@@ -68,6 +68,7 @@ def msac(
     x32: np.ndarray,
     y32: np.ndarray,
     w32: np.ndarray,
+    o32: np.ndarray,
     usable: np.ndarray,
     point: np.ndarray,
     t2: np.float32,
@@ -75,7 +76,9 @@ def msac(
     """MSAC cost (float32 terms, float64 sum) and inlier count of one hypothesis.
 
     Residuals are normalised (undistorted image at focal length 1, i.e. radians for small
-    angles); ``t2`` is the squared angular threshold.
+    angles); ``t2`` is the squared angular threshold. An inlier view costs its confidence
+    ``w32`` times its squared residual, an outlier ``o32`` times ``t2`` (plain MSAC:
+    ``o32`` is ``w32``; step 4b of ransac_common makes it dearer to leave out a trusted view).
     """
     q0 = np.float32(point[0])
     q1 = np.float32(point[1])
@@ -91,8 +94,8 @@ def msac(
         e2 = ex * ex + ey * ey
         d2 = p2 * p2
         inside = (p2 > 0) & (e2 < t2 * d2)
-        term = e2 / d2 if inside else t2
-        cost += np.float64(w32[v] * term)
+        term = w32[v] * (e2 / d2) if inside else o32[v] * t2
+        cost += np.float64(term)
         count += np.int64(inside) * np.int64(usable[v])
     return cost, count
 
@@ -315,6 +318,7 @@ def ransac(
     x32: np.ndarray,
     y32: np.ndarray,
     w32: np.ndarray,
+    o32: np.ndarray,
     usable: np.ndarray,
     t2: float,
     max_hypotheses: int,
@@ -325,7 +329,7 @@ def ransac(
 
     Hypotheses are ranked by their number of inlier views first and by MSAC cost among
     equal counts, so a consensus of many views with ordinary residuals beats a pair that
-    only fits itself.
+    only fits itself. ``o32`` is each view's MSAC outlier weight (see ``msac``).
     """
     n_valid = 0
     for v in range(usable.shape[0]):
@@ -349,7 +353,7 @@ def ransac(
         drawn += 1
         if not midpoint(cam, a, xs[a], ys[a], b, xs[b], ys[b], scratch):
             continue
-        cost, count = msac(scoring, x32, y32, w32, usable, scratch, t2f)
+        cost, count = msac(scoring, x32, y32, w32, o32, usable, scratch, t2f)
         if count > best_count or (count == best_count and cost < best_cost):
             best_cost = cost
             best_count = count

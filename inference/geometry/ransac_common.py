@@ -64,6 +64,18 @@ MAX_HYPOTHESIS_NORM_M = 1.0e4
 # separated and are tried first.
 WELL_SEPARATED_DEGREES = (35.0, 145.0)
 PAIR_ORDER_SEED = 20200101
+# The frame's evidence about each view (step 4b). A view rejected from
+# SUSPECT_MIN_REJECTIONS or more of the frame's landmarks that FRAME_EVIDENCE_MIN_INLIERS
+# or more views support is suspect in that frame (a detector glitch, an occluder, a second
+# animal spoils several landmarks of one view at once). Where a landmark was fitted on two
+# views though three or more saw it, its hypotheses are ranked again with leaving out a
+# view that is not suspect made dearer by TRUSTED_VIEW_PENALTY (in units of the truncated
+# squared threshold, added to MSAC's outlier term): of two pairs that each fit only
+# themselves, the one that leaves out the suspect view wins
+# (benchmarks/shift_variants_bench.py).
+FRAME_EVIDENCE_MIN_INLIERS = 3
+SUSPECT_MIN_REJECTIONS = 3
+TRUSTED_VIEW_PENALTY = 1.0
 
 
 @dataclass(frozen=True, eq=False)

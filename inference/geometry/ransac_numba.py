@@ -23,7 +23,12 @@ from inference.geometry.packed_cameras import (
     COL_T,
     COL_WIDTH,
 )
-from inference.geometry.ransac_common import IMAGE_MARGIN_FRACTION
+from inference.geometry.ransac_common import (
+    FRAME_EVIDENCE_MIN_INLIERS,
+    IMAGE_MARGIN_FRACTION,
+    SUSPECT_MIN_REJECTIONS,
+    TRUSTED_VIEW_PENALTY,
+)
 
 
 @nb.njit(cache=CACHE, fastmath=SIMD, error_model="numpy")
@@ -101,6 +106,10 @@ def triangulate_frames(
     counts = np.zeros(n_joints, dtype=np.int64)
     required = np.zeros(n_joints, dtype=np.int64)
     scratch = np.zeros(3)
+    trial = np.zeros(3)
+    trial_mask = np.zeros(n_views, dtype=np.bool_)
+    o32 = np.zeros(n_views, dtype=np.float32)
+    rejected = np.zeros(n_views, dtype=np.int64)
     pair_costs = np.zeros((4, n_views))
     radial_only = np.zeros(n_views, dtype=np.bool_)
     low_u = np.empty(n_views)
@@ -162,6 +171,7 @@ def triangulate_frames(
                 x32[j],
                 y32[j],
                 w32[j],
+                w32[j],
                 usable[j],
                 t2,
                 max_hypotheses,
@@ -171,6 +181,36 @@ def triangulate_frames(
                 counts[j] = local_optimise(
                     cols, xs[j], ys[j], ws[j], usable[j], fitted[j], t2, masks[j], required[j]
                 )
+        if not all_views:
+            # Step 4b: the frame's evidence about each view, then the two-view fits of
+            # landmarks that more views saw, ranked again with it.
+            rejected[:] = 0
+            for j in range(n_joints):
+                if counts[j] >= FRAME_EVIDENCE_MIN_INLIERS:
+                    for v in range(n_views):
+                        rejected[v] += np.int64(usable[j, v] and not masks[j, v])
+            for j in range(n_joints):
+                if counts[j] != 2:
+                    continue
+                present = 0
+                for v in range(n_views):
+                    present += np.int64(usable[j, v])
+                if present < 3:
+                    continue
+                for v in range(n_views):
+                    trusted = usable[j, v] and rejected[v] < SUSPECT_MIN_REJECTIONS
+                    o32[v] = w32[j, v] + np.float32(TRUSTED_VIEW_PENALTY if trusted else 0.0)
+                if ransac(
+                    cam, scoring, pairs, xs[j], ys[j], x32[j], y32[j], w32[j], o32, usable[j],
+                    t2, max_hypotheses, trial, scratch,
+                ):  # fmt: skip
+                    count = local_optimise(
+                        cols, xs[j], ys[j], ws[j], usable[j], trial, t2, trial_mask, required[j]
+                    )
+                    if count > 0:
+                        counts[j] = count
+                        fitted[j, :] = trial
+                        masks[j, :] = trial_mask
         for s in range(swap_pairs.shape[0]):
             r = swap_pairs[s, 0]
             left = swap_pairs[s, 1]

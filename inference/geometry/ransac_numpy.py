@@ -15,6 +15,7 @@ import numpy as np
 from inference.geometry.lens_numpy import project, to_camera, undistort
 from inference.geometry.packed_cameras import COL_CENTER, COL_FOCAL, COL_HEIGHT, COL_T, COL_WIDTH
 from inference.geometry.ransac_common import (
+    FRAME_EVIDENCE_MIN_INLIERS,
     IMAGE_MARGIN_FRACTION,
     LOCAL_OPTIMISATION_ROUNDS,
     MAX_HYPOTHESIS_NORM_M,
@@ -22,6 +23,8 @@ from inference.geometry.ransac_common import (
     MIN_RAY_SIN_SQ,
     MIN_RELATIVE_DETERMINANT,
     SUCCESS_PROBABILITY,
+    SUSPECT_MIN_REJECTIONS,
+    TRUSTED_VIEW_PENALTY,
     RigArrays,
 )
 from inference.geometry.swaps import choose_swaps
@@ -109,8 +112,12 @@ def _msac(
     usable: np.ndarray,
     points: np.ndarray,
     t2: np.float32,
+    outlier_w32: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised ``fit_numba.msac`` over R hypotheses: (R,) cost and (R,) inlier count."""
+    """Vectorised ``fit_numba.msac`` over R hypotheses: (R,) cost and (R,) inlier count.
+
+    ``outlier_w32`` (R, V) weighs each view's truncated term when it is an outlier
+    (default ``w32``, the confidence: plain MSAC)."""
     q = points.astype(np.float32)
     q0, q1, q2 = q[:, 0:1], q[:, 1:2], q[:, 2:3]
     s = scoring
@@ -123,8 +130,9 @@ def _msac(
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ratio = e2 / (p2 * p2)
     inside = (p2 > 0) & (ratio < t2)
-    term = np.where(inside, ratio, t2)
-    cost = (w32 * term).astype(np.float64).sum(axis=1)
+    outlier_w32 = w32 if outlier_w32 is None else outlier_w32
+    term = np.where(inside, w32 * ratio, outlier_w32 * t2)
+    cost = term.astype(np.float64).sum(axis=1)
     return cost, (inside & usable).sum(axis=1)
 
 
@@ -253,13 +261,15 @@ def ransac(
     usable: np.ndarray,
     t2: float,
     max_hypotheses: int,
+    outlier_weights: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Best two-view hypothesis per problem (most inliers, then least MSAC cost): (M, 3)
-    points and (M,) found."""
+    points and (M,) found. ``outlier_weights`` (M, V): see ``_msac``."""
     cam, pairs = arrays.cameras, arrays.pairs
     n_rows = xs.shape[0]
     n_valid = usable.sum(1)
     x32, y32, w32 = xs.astype(np.float32), ys.astype(np.float32), ws.astype(np.float32)
+    o32 = w32 if outlier_weights is None else outlier_weights.astype(np.float32)
     t2f = np.float32(t2)
     chosen, filled = _first_valid_pairs(usable, pairs, max_hypotheses)
     best = np.zeros((n_rows, 3))
@@ -275,7 +285,7 @@ def ransac(
         points, ok = _midpoints(cam, a, xs[rows, a], ys[rows, a], b, xs[rows, b], ys[rows, b])
         rows, points = rows[ok], points[ok]
         cost, count = _msac(
-            arrays.scoring, x32[rows], y32[rows], w32[rows], usable[rows], points, t2f
+            arrays.scoring, x32[rows], y32[rows], w32[rows], usable[rows], points, t2f, o32[rows]
         )
         better = (count > best_count[rows]) | ((count == best_count[rows]) & (cost < best_cost[rows]))
         rows, points, cost, count = rows[better], points[better], cost[better], count[better]
@@ -315,6 +325,55 @@ def _fit_chunk(
         )
         out_points[rows], out_mask[rows], out_count[rows] = p, m, c
     return out_points, out_mask, out_count
+
+
+def frame_outlier_weights(
+    usable: np.ndarray, masks: np.ndarray, counts: np.ndarray
+) -> np.ndarray:
+    """(F, V) the extra MSAC outlier weight of each view in each frame (ransac_common, 4b):
+    TRUSTED_VIEW_PENALTY where the view was rejected from fewer than
+    SUSPECT_MIN_REJECTIONS of the frame's well-supported landmarks, else 0."""
+    support = (counts >= FRAME_EVIDENCE_MIN_INLIERS)[..., None] & usable  # (F, J, V)
+    rejected = (support & ~masks).sum(axis=1)
+    return np.where(rejected < SUSPECT_MIN_REJECTIONS, TRUSTED_VIEW_PENALTY, 0.0)
+
+
+def _frame_prior_refit(
+    arrays: RigArrays,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    ws: np.ndarray,
+    usable: np.ndarray,
+    fitted: np.ndarray,
+    masks: np.ndarray,
+    counts: np.ndarray,
+    t2: float,
+    max_hypotheses: int,
+    min_inliers: int,
+) -> None:
+    """Redraw the two-view fits of landmarks that more views saw, with the frame's evidence
+    about each view (ransac_common, step 4b). Arrays are in (F, J, V) layout, updated in place.
+    """
+    weights = frame_outlier_weights(usable, masks, counts)
+    frames, joints = np.nonzero((counts == 2) & (usable.sum(axis=2) >= 3))
+    if frames.size == 0:
+        return
+    x, y, w, ok = xs[frames, joints], ys[frames, joints], ws[frames, joints], usable[frames, joints]
+    # float32 as the compiled kernel adds them, so that both backends rank alike
+    outlier_weights = np.where(
+        ok, w.astype(np.float32) + weights[frames].astype(np.float32), np.float32(0.0)
+    )
+    points, found = ransac(arrays, x, y, w, ok, t2, max_hypotheses, outlier_weights)
+    rows = np.flatnonzero(found)
+    if rows.size == 0:
+        return
+    p, m, c = local_optimise(
+        arrays.cameras, x[rows], y[rows], w[rows], ok[rows], points[rows], t2,
+        required_inliers(ok[rows], min_inliers),
+    )  # fmt: skip
+    keep = c > 0
+    f, j = frames[rows[keep]], joints[rows[keep]]
+    fitted[f, j], masks[f, j], counts[f, j] = p[keep], m[keep], c[keep]
 
 
 def _resolve_pair(
@@ -426,6 +485,10 @@ def triangulate_frames(
     fitted = fitted.reshape(n_frames, n_joints, 3)
     masks = masks.reshape(n_frames, n_joints, n_views)
     counts = counts.reshape(n_frames, n_joints)
+    if not all_views:
+        _frame_prior_refit(
+            arrays, xs, ys, ws, usable, fitted, masks, counts, t2, max_hypotheses, min_inliers
+        )
     source = np.broadcast_to(np.arange(n_joints)[None, :, None], xs.shape).copy()
     for right, left in swap_pairs:
         _resolve_pair(
