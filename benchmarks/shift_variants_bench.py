@@ -18,6 +18,9 @@ backends) only once it is shown to meet every goal:
 - a lower threshold (16 mrad), trimming the worst inlier of a 4+-view consensus, and
   Cauchy reweighting of the inliers (IRLS): aimed at the 6-camera rings, where the shifted
   view is taken into the consensus;
+- leave-one-out: where 4 or more views agree, the inlier whose residual at the fit of the
+  other inliers is largest is dropped if that residual exceeds a limit (a shifted view
+  that pulled the fit toward itself far enough to pass the threshold);
 - 3-view fallback: where the best fit has 2 inliers but 3 or more views are present, the
   best 3-view subset whose residuals are all under k x the threshold replaces it
   (``else NaN``: and a pair with no such subset is dropped); ``ambiguous-pair``: only
@@ -25,6 +28,10 @@ backends) only once it is shown to meet every goal:
   resolve.
 
 Figures per data set as in ``real_rig_bench.py``; the summary says which goals hold.
+``oracle`` is not a method: the defaults with the shifted detections removed instead of
+shifted, i.e. the move that even a perfect detection of the shifted view leaves (the fit
+loses that view's evidence); where it is above the Pose2Sim-style method's p95, no
+rejection rule on top of our estimator can get under it.
 """
 
 from __future__ import annotations
@@ -99,6 +106,56 @@ def _focals(rig) -> np.ndarray:
 
 def defaults(rig, skeleton, p, c, **kwargs):
     return triangulate(p, rig, c, skeleton=skeleton, **kwargs).points3d
+
+
+@contextlib.contextmanager
+def _patched(**constants):
+    """Step 4b's constants changed in the NumPy backend for the duration."""
+    saved = {name: getattr(ransac_numpy, name) for name in constants}
+    for name, value in constants.items():
+        setattr(ransac_numpy, name, value)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            setattr(ransac_numpy, name, value)
+
+
+def step_4b(**constants):
+    def method(rig, skeleton, p, c):
+        with _patched(**constants):
+            return defaults(rig, skeleton, p, c, backend="numpy")
+
+    return method
+
+
+def leave_one_out(limit_mrad):
+    """Where 4 or more views agree, drop the inlier whose residual at the fit of the other
+    inliers is largest, if it exceeds ``limit_mrad``, and refit."""
+
+    def method(rig, skeleton, p, c):
+        first = triangulate(p, rig, c, skeleton=skeleton)
+        p2, c2 = first.relabel(p), first.relabel(c)
+        focals = _focals(rig)
+        worst = np.full(first.n_inliers.shape, -1.0)
+        worst_view = np.zeros(first.n_inliers.shape, dtype=np.int64)
+        for v in range(p.shape[1]):
+            others = first.inliers.copy()
+            others[:, v] = False
+            fitted = triangulate(p2, rig, np.where(others, c2, 0.0), mode="dlt").points3d
+            residual = bench._view_errors(fitted, p2, rig)[:, v] / focals[v] * 1000.0
+            residual = np.where(first.inliers[:, v] & (first.n_inliers >= 4), residual, -1.0)
+            larger = residual > worst
+            worst = np.where(larger, residual, worst)
+            worst_view = np.where(larger, v, worst_view)
+        drop = worst > limit_mrad
+        mask = first.inliers.copy()
+        frames, joints = np.nonzero(drop)
+        mask[frames, worst_view[frames, joints], joints] = False
+        refitted = triangulate(p2, rig, np.where(mask, c2, 0.0), mode="dlt").points3d
+        return np.where(drop[..., None], refitted, first.points3d)
+
+    return method
 
 
 def lo_in_loop(min_inliers):
@@ -221,6 +278,13 @@ def cauchy_irls(scale_mrad, rounds=3):
 
 VARIANTS = {
     "defaults": defaults,
+    "before step 4b": step_4b(TRUSTED_VIEW_PENALTY=0.0),
+    "4b penalty 0.5": step_4b(TRUSTED_VIEW_PENALTY=0.5),
+    "4b penalty 2": step_4b(TRUSTED_VIEW_PENALTY=2.0),
+    "4b suspect at 2": step_4b(SUSPECT_MIN_REJECTIONS=2),
+    "4b suspect at 4": step_4b(SUSPECT_MIN_REJECTIONS=4),
+    "leave-one-out > 20 mrad": leave_one_out(20.0),
+    "leave-one-out > 25 mrad": leave_one_out(25.0),
     "min_inliers=3": lambda rig, s, p, c: defaults(rig, s, p, c, min_inliers=3),
     "threshold 16 mrad": lambda rig, s, p, c: defaults(rig, s, p, c, threshold_mrad=16.0),
     "trim worst > 10 mrad": trim_worst_inlier(10.0),
@@ -260,6 +324,14 @@ def run(n_frames: int) -> None:
     print("p95 move (mm) per data set; Pose2Sim-style first")
     print(f"{'variant':24s} " + " ".join(f"{n:>17s}" for n in names))
     print(f"{'Pose2Sim-style':24s} " + " ".join(f"{f['move_p95_mm']:17.1f}" for f in pose2sim))
+    oracle = []
+    for _name, rig, skeleton, truth, p, c, shifted in data:
+        present = np.isfinite(p[..., 0]) & (c > 0)
+        removed = np.where(np.any(shifted != p, axis=-1) & present, 0.0, c)
+        clean_out = defaults(rig, skeleton, p, c)
+        removed_out = defaults(rig, skeleton, p, removed)
+        oracle.append(bench.figures(skeleton, rig, truth, (p, c), shifted, clean_out, removed_out))
+    print(f"{'oracle':24s} " + " ".join(f"{f['move_p95_mm']:17.1f}" for f in oracle))
     summary = []
     for label, method in VARIANTS.items():
         started = time.process_time()

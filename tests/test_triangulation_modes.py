@@ -151,3 +151,45 @@ def test_warm_up_compiles_what_triangulate_uses() -> None:
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["ok"], done.stdout
+
+
+def _ambiguous_frame(rig: Rig, glitching: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One frame, 4 views x (glitching + 1) landmarks. Landmark 0 is seen by views 0-2;
+    view 0's detection of it lies on the epipolar line of view 1, so the pairs (0, 1) and
+    (1, 2) each fit only themselves, (0, 1) at the wrong depth. View 0's detections of
+    landmarks 1..glitching are 100 px off (a detector glitch in that view)."""
+    truth = X + np.array(
+        [[0.0, 0.0, 0.0]] + [[0.08 * k, -0.05 * k, 0.1] for k in range(1, glitching + 1)]
+    )
+    points2d = rig.project(truth)  # (V, J, 2)
+    ray = truth[0] - rig[1].center
+    wrong = truth[0] + 0.3 * ray / np.linalg.norm(ray)  # same pixel in view 1
+    points2d[0, 0] = _pixels(rig, wrong)[0]
+    points2d[3, 0] = np.nan
+    points2d[0, 1:] += 100.0
+    confidence = np.ones(points2d.shape[:-1])
+    confidence[0, 0], confidence[2, 0] = 0.9, 0.8  # plain MSAC would leave out view 2
+    return points2d, confidence, wrong
+
+
+def test_the_frames_evidence_about_a_view_settles_an_ambiguous_pair(backend: str) -> None:
+    rig = studio_rig(4)
+    points2d, confidence, wrong = _ambiguous_frame(rig, glitching=4)
+    # The wrong point is far from view 2's detection: neither pair takes in the third view.
+    assert np.linalg.norm(_pixels(rig, wrong)[2] - points2d[2, 0]) > 100.0
+    result = triangulate(points2d, rig, confidence, backend=backend)
+    np.testing.assert_array_equal(result.inliers[:, 0], [False, True, True, False])
+    assert np.linalg.norm(result.points3d[0] - X) < 1e-6
+    # View 0 was caught erring in the four other landmarks (seen by all four views).
+    np.testing.assert_array_equal(result.inliers[0, 1:], False)
+    assert (result.n_inliers[1:] == 3).all()
+
+
+def test_without_evidence_against_a_view_the_pair_is_ranked_as_before(backend: str) -> None:
+    # Two glitching landmarks are too few to make view 0 suspect (3 are needed): the pairs
+    # are ranked by plain MSAC, which leaves out the view of lower confidence.
+    rig = studio_rig(4)
+    points2d, confidence, wrong = _ambiguous_frame(rig, glitching=2)
+    result = triangulate(points2d, rig, confidence, backend=backend)
+    np.testing.assert_array_equal(result.inliers[:, 0], [True, True, False, False])
+    assert np.linalg.norm(result.points3d[0] - wrong) < 1e-6

@@ -327,9 +327,7 @@ def _fit_chunk(
     return out_points, out_mask, out_count
 
 
-def frame_outlier_weights(
-    usable: np.ndarray, masks: np.ndarray, counts: np.ndarray
-) -> np.ndarray:
+def frame_outlier_weights(usable: np.ndarray, masks: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """(F, V) the extra MSAC outlier weight of each view in each frame (ransac_common, 4b):
     TRUSTED_VIEW_PENALTY where the view was rejected from fewer than
     SUSPECT_MIN_REJECTIONS of the frame's well-supported landmarks, else 0."""
