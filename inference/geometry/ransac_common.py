@@ -13,6 +13,13 @@ inputs, so they agree to rounding:
    -> inliers -> least squares -> final inliers (fewer than max(2, min(min_inliers,
    views present)): NaN, not valid); ``mode="dlt"`` replaces 2-4 by the weighted least
    squares on every present view;
+4b. the frame's evidence about each view: a view left out of 3 or more of the frame's
+   landmarks that 3 or more views support is *suspect* in that frame. A landmark fitted
+   on two views though three or more saw it is fitted again (steps 2-4) with MSAC's
+   outlier term of every view that is not suspect raised by one truncated threshold²
+   (``TRUSTED_VIEW_PENALTY``): of two pairs that each fit only themselves, the one that
+   leaves out the suspect view wins (a detector glitch spoils several landmarks of a
+   view at once). Kept if it still has enough inliers, else the first fit stands;
 5. left/right swaps (:mod:`inference.geometry.swaps`): per symmetric pair and view, keep
    or exchange the labels, whichever fits the two fitted points better; where anything
    was exchanged, redo step 4 for both landmarks of the pair from their fitted points;

@@ -110,6 +110,7 @@ def triangulate_frames(
     trial_mask = np.zeros(n_views, dtype=np.bool_)
     o32 = np.zeros(n_views, dtype=np.float32)
     rejected = np.zeros(n_views, dtype=np.int64)
+    candidate = np.zeros(n_joints, dtype=np.bool_)
     pair_costs = np.zeros((4, n_views))
     radial_only = np.zeros(n_views, dtype=np.bool_)
     low_u = np.empty(n_views)
@@ -172,6 +173,7 @@ def triangulate_frames(
                 y32[j],
                 w32[j],
                 w32[j],
+                False,
                 usable[j],
                 t2,
                 max_hypotheses,
@@ -181,27 +183,31 @@ def triangulate_frames(
                 counts[j] = local_optimise(
                     cols, xs[j], ys[j], ws[j], usable[j], fitted[j], t2, masks[j], required[j]
                 )
-        if not all_views:
-            # Step 4b: the frame's evidence about each view, then the two-view fits of
-            # landmarks that more views saw, ranked again with it.
+        # Step 4b: the two-view fits of landmarks that more views saw, ranked again with
+        # the frame's evidence about each view (counted only where there is such a fit).
+        n_candidates = 0
+        for j in range(n_joints):
+            candidate[j] = False
+            if counts[j] == 2 and not all_views:
+                present = 0
+                for v in range(n_views):
+                    present += np.int64(usable[j, v])
+                candidate[j] = present >= 3
+                n_candidates += np.int64(candidate[j])
+        if n_candidates > 0:
             rejected[:] = 0
             for j in range(n_joints):
                 if counts[j] >= FRAME_EVIDENCE_MIN_INLIERS:
                     for v in range(n_views):
                         rejected[v] += np.int64(usable[j, v] and not masks[j, v])
             for j in range(n_joints):
-                if counts[j] != 2:
-                    continue
-                present = 0
-                for v in range(n_views):
-                    present += np.int64(usable[j, v])
-                if present < 3:
+                if not candidate[j]:
                     continue
                 for v in range(n_views):
                     trusted = usable[j, v] and rejected[v] < SUSPECT_MIN_REJECTIONS
                     o32[v] = w32[j, v] + np.float32(TRUSTED_VIEW_PENALTY if trusted else 0.0)
                 if ransac(
-                    cam, scoring, pairs, xs[j], ys[j], x32[j], y32[j], w32[j], o32, usable[j],
+                    cam, scoring, pairs, xs[j], ys[j], x32[j], y32[j], w32[j], o32, True, usable[j],
                     t2, max_hypotheses, trial, scratch,
                 ):  # fmt: skip
                     count = local_optimise(
