@@ -53,13 +53,14 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import real_rig_bench as bench  # the benchmark beside this one
 
 
-def _lo_ransac(arrays, xs, ys, ws, usable, t2, max_hypotheses):
+def _lo_ransac(arrays, xs, ys, ws, usable, t2, max_hypotheses, outlier_weights=None):
     """``ransac_numpy.ransac`` with each hypothesis locally optimised before it is scored."""
     r = ransac_numpy
     cam, pairs = arrays.cameras, arrays.pairs
     n_rows = xs.shape[0]
     n_valid = usable.sum(1)
     x32, y32, w32 = xs.astype(np.float32), ys.astype(np.float32), ws.astype(np.float32)
+    o32 = w32 if outlier_weights is None else outlier_weights.astype(np.float32)
     t2f = np.float32(t2)
     chosen, filled = r._first_valid_pairs(usable, pairs, max_hypotheses)
     best = np.zeros((n_rows, 3))
@@ -79,7 +80,7 @@ def _lo_ransac(arrays, xs, ys, ws, usable, t2, max_hypotheses):
         )
         points = np.where((count > 0)[:, None], refined, points)
         cost, count = r._msac(
-            arrays.scoring, x32[rows], y32[rows], w32[rows], usable[rows], points, t2f
+            arrays.scoring, x32[rows], y32[rows], w32[rows], usable[rows], points, t2f, o32[rows]
         )
         better = (count > best_count[rows]) | (
             (count == best_count[rows]) & (cost < best_cost[rows])
