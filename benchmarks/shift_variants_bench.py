@@ -5,10 +5,15 @@
 The data of ``real_rig_bench.py`` (same seed, same six lab-like data sets). Issue 9 asks
 that, when 20 % of one view's detections are shifted 50-150 px, the p95 move at the
 defaults is below the Pose2Sim-style method's, while coverage stays >= 0.99, the median
-move <= 15 mm and bone-length variation and acceleration no worse than plain DLT's. At the
-defaults the p95 is lower on one data set of six. This script measures the candidate
-remedies without changing the library, so that a remedy is put in the kernels (both
-backends) only once it is shown to meet every goal:
+move <= 15 mm and bone-length variation and acceleration no worse than plain DLT's. This
+script measures candidate remedies without changing the library, so that a remedy is put
+in the kernels (both backends) only once it is shown to meet every goal. ``defaults`` is
+the library as it is, with step 4b (the frame's evidence about each view,
+``ransac_common``), the one remedy adopted: the p95 is lower than the Pose2Sim-style
+method's on the four 4-camera data sets. ``before step 4b`` is the library without it
+(the NumPy backend with the step's penalty set to 0, which makes the redraw rank exactly
+as the first pass did); the ``4b ...`` rows patch the step's constants in the NumPy
+backend for the run. The other remedies, tried on top of the defaults:
 
 - ``min_inliers=3``: a 3-view consensus where 3 or more views are present;
 - LO inside the loop: every two-view hypothesis is refined (inliers -> weighted least
