@@ -4,8 +4,10 @@
 detections in every view. ``mode="robust"`` (the default): two-view RANSAC hypotheses
 ranked by how many views agree with them (within an angular threshold, ``threshold_mrad``)
 and then by MSAC cost, a confidence-weighted linear (DLT) least-squares refit on the
-inliers, and at least ``min_inliers`` agreeing views where that many are present.
-``mode="dlt"``: the same weighted least squares on every present view, no rejection.
+inliers, and at least ``min_inliers`` agreeing views where that many are present; a
+two-view fit of a landmark that more views saw is ranked again with the frame's evidence
+about each view (a view left out of several of the frame's other landmarks is the one to
+leave out). ``mode="dlt"``: the same weighted least squares on every present view, no rejection.
 Left/right swaps of the ``skeleton``'s symmetric landmarks are resolved per view before
 the final fit. The algorithm is described in :mod:`inference.geometry.ransac_common`; a
 compiled numba kernel and a pure-NumPy path implement it identically
