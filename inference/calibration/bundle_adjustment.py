@@ -1,9 +1,11 @@
-"""Sparse bundle adjustment of camera poses and board (or point) poses.
+"""Bundle adjustment of camera poses (and lenses) and board (or point) poses.
 
-SciPy's ``least_squares`` (trust-region reflective, LSMR) with a robust loss on pixel
-residuals and the Jacobian's sparsity declared, so finite differences need only a dozen
-residual evaluations a step and the cost grows near linearly with cameras and views.
-One camera's pose is held fixed (the gauge); the board fixes the scale.
+Levenberg-Marquardt on the reduced camera system (:mod:`inference.calibration.
+reduced_camera_system`): analytic Jacobians, the views eliminated block by block, a
+robust (soft-L1) loss on pixel residuals; the time grows near linearly with cameras.
+SciPy's ``least_squares`` (the previous solver, :mod:`inference.calibration.scipy_bundle`)
+stays selectable with ``solver="scipy"`` as the benchmark's baseline and the tests'
+cross-check. One camera's pose is held fixed (the gauge); the board fixes the scale.
 
 Unknowns per camera: 6 (rvec, tvec) and, when ``refine_intrinsics``, fx fy cx cy and the
 lens's distortion coefficients. Unknowns per view: 6 (board-to-world rvec, tvec), or 3
@@ -15,11 +17,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix
 from threadpoolctl import threadpool_limits
 
-from inference.calibration.projection import pack_intrinsics, project_rows, rotate
+from inference.calibration.projection import pack_intrinsics
+from inference.calibration.reduced_camera_system import (
+    ReducedCameraSystem,
+    State,
+    rotation_vectors,
+    rotations,
+)
 from inference.geometry import Camera, matrix_to_rodrigues, rodrigues_to_matrix
 
 ROBUST_LOSS = "soft_l1"
@@ -27,6 +33,7 @@ ROBUST_LOSS = "soft_l1"
 ROBUST_SCALE_PX = 1.0
 MAX_FUNCTION_EVALUATIONS = 200
 SCALE_ANCHOR_WEIGHT = 1e4  # px per metre of drift in the anchored distance
+SOLVERS = ("schur", "scipy")
 
 
 @dataclass(frozen=True)
@@ -35,7 +42,7 @@ class BundleResult:
     view_rvecs: np.ndarray  # (V, 3) board-to-world (or zeros for points)
     view_tvecs: np.ndarray  # (V, 3) board origin in world (or the point)
     residuals_px: np.ndarray  # (P, 2) projected minus measured pixels, per corner
-    iterations: int
+    iterations: int  # residual evaluations
     success: bool
 
 
@@ -59,6 +66,7 @@ def bundle_adjust(
     fixed_cameras: np.ndarray | None = None,
     scale_anchor: tuple[int, int, float] | None = None,
     max_nfev: int = MAX_FUNCTION_EVALUATIONS,
+    solver: str = "schur",
     verbose: int = 0,
 ) -> BundleResult:
     """Jointly refine camera poses (and intrinsics) and view poses.
@@ -68,161 +76,89 @@ def bundle_adjust(
     ``pixels`` (P, 2). Views are board-to-world (``view_rvecs``, ``view_tvecs``) or, with
     ``points_only``, free 3D points in ``view_tvecs``. ``fixed_camera`` and
     ``fixed_cameras`` (mask) hold camera poses; ``fixed_views`` (mask) holds views.
+    ``scale_anchor`` (i, j, distance) holds the distance between two camera centres.
+    ``max_nfev`` bounds the residual evaluations (one per step tried).
     """
-    n_cam, n_view = len(cameras), view_tvecs.shape[0]
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown bundle adjustment solver {solver!r}; expected one of {', '.join(SOLVERS)}")
+    if solver == "scipy":
+        from inference.calibration.scipy_bundle import scipy_bundle_adjust
+
+        return scipy_bundle_adjust(
+            cameras, view_rvecs, view_tvecs, cam_index, view_index, local_points, pixels,
+            fixed_camera=fixed_camera, refine_intrinsics=refine_intrinsics, points_only=points_only,
+            fixed_views=fixed_views, fixed_cameras=fixed_cameras, scale_anchor=scale_anchor,
+            max_nfev=max_nfev, verbose=verbose,
+        )
+    n_cam, n_view = len(cameras), np.asarray(view_tvecs).reshape(-1, 3).shape[0]
     fixed_cam = (
         np.zeros(n_cam, bool) if fixed_cameras is None else np.asarray(fixed_cameras, bool).copy()
     )
     if fixed_camera is not None:
         fixed_cam[fixed_camera] = True
     fixed_view = np.zeros(n_view, bool) if fixed_views is None else np.asarray(fixed_views, bool)
-    intr = np.stack([pack_intrinsics(c) for c in cameras])
-    fisheye = np.array([c.fisheye for c in cameras])
-    cam_r = np.stack([c.rvec for c in cameras])
-    cam_t = np.stack([c.tvec for c in cameras])
+    # Camera columns: rotation 3, translation 3, then fx fy cx cy and the distortion slots.
+    slots = [_distortion_slots(c) for c in cameras]
+    n_intr = 4 + max(slots, default=0) if refine_intrinsics else 0
+    cam_free = np.zeros((n_cam, 6 + n_intr), bool)
+    cam_free[~fixed_cam, :6] = True
+    if refine_intrinsics:
+        for i, s in enumerate(slots):
+            cam_free[i, 6 : 10 + s] = True
+    if not cam_free.any() and fixed_view.all():
+        raise ValueError("bundle adjustment has nothing to adjust: every camera and view is fixed")
     view_r = np.array(view_rvecs, dtype=np.float64).reshape(n_view, 3)
     view_t = np.array(view_tvecs, dtype=np.float64).reshape(n_view, 3)
-
-    # Free-parameter layout: [camera blocks | view blocks]; each block's columns listed.
-    n_intr = [4 + _distortion_slots(c) if refine_intrinsics else 0 for c in cameras]
-    cam_cols: list[np.ndarray] = []
-    col = 0
-    for i in range(n_cam):
-        width = (0 if fixed_cam[i] else 6) + n_intr[i]
-        cam_cols.append(np.arange(col, col + width))
-        col += width
-    view_width = 3 if points_only else 6
-    view_start = np.full(n_view, -1)
-    free_views = np.flatnonzero(~fixed_view)
-    view_start[free_views] = col + view_width * np.arange(free_views.size)
-    n_params = col + view_width * free_views.size
-
-    x0 = np.zeros(n_params)
-    for i in range(n_cam):
-        cols = cam_cols[i]
-        k = 0
-        if not fixed_cam[i]:
-            x0[cols[:3]], x0[cols[3:6]] = cam_r[i], cam_t[i]
-            k = 6
-        if n_intr[i]:
-            x0[cols[k : k + n_intr[i]]] = intr[i, : n_intr[i]]
-    for v in free_views:
-        s = view_start[v]
-        if points_only:
-            x0[s : s + 3] = view_t[v]
-        else:
-            x0[s : s + 3], x0[s + 3 : s + 6] = view_r[v], view_t[v]
-
-    def unpack(x: np.ndarray) -> tuple[np.ndarray, ...]:
-        cr, ct, ki = cam_r.copy(), cam_t.copy(), intr.copy()
-        for i in range(n_cam):
-            cols = cam_cols[i]
-            k = 0
-            if not fixed_cam[i]:
-                cr[i], ct[i] = x[cols[:3]], x[cols[3:6]]
-                k = 6
-            if n_intr[i]:
-                ki[i, : n_intr[i]] = x[cols[k : k + n_intr[i]]]
-        vr, vt = view_r.copy(), view_t.copy()
-        if free_views.size:
-            block = x[view_start[free_views][0] :].reshape(-1, view_width)
-            if points_only:
-                vt[free_views] = block
-            else:
-                vr[free_views], vt[free_views] = block[:, :3], block[:, 3:]
-        return cr, ct, ki, vr, vt
-
-    def project(x: np.ndarray) -> np.ndarray:
-        cr, ct, ki, vr, vt = unpack(x)
-        if points_only:
-            world = vt[view_index]
-        else:
-            world = rotate(vr[view_index], local_points) + vt[view_index]
-        return project_rows(cr[cam_index], ct[cam_index], ki[cam_index], fisheye[cam_index], world)
-
-    def residuals(x: np.ndarray) -> np.ndarray:
-        r = (project(x) - pixels).ravel()
-        if scale_anchor is None:
-            return r
-        # Structure from motion has no board: hold the distance between two camera
-        # centres, or the scale drifts along a flat valley and the solver crawls.
-        cr, ct = unpack(x)[:2]
-        i, j, distance = scale_anchor
-        centres = [_centre(cr[k], ct[k]) for k in (i, j)]
-        gap = float(np.linalg.norm(centres[0] - centres[1])) - distance
-        return np.append(r, SCALE_ANCHOR_WEIGHT * gap)
-
-    # Sparsity: each corner's two residuals depend on its camera's block and its view's.
-    n_res = 2 * cam_index.size + (scale_anchor is not None)
-    row_parts: list[np.ndarray] = []
-    col_parts: list[np.ndarray] = []
-    corner_rows = np.arange(cam_index.size)
-    for i in range(n_cam):
-        if cam_cols[i].size == 0:
-            continue
-        r_i = corner_rows[cam_index == i]
-        r2 = np.concatenate([2 * r_i, 2 * r_i + 1])
-        row_parts.append(np.repeat(r2, cam_cols[i].size))
-        col_parts.append(np.tile(cam_cols[i], r2.size))
-    has_view = view_start[view_index] >= 0
-    r_v = corner_rows[has_view]
-    starts = view_start[view_index[has_view]]
-    for k in range(view_width):
-        for parity in (0, 1):
-            row_parts.append(2 * r_v + parity)
-            col_parts.append(starts + k)
-    if scale_anchor is not None:
-        anchored = np.concatenate([cam_cols[scale_anchor[0]], cam_cols[scale_anchor[1]]])
-        row_parts.append(np.full(anchored.size, n_res - 1))
-        col_parts.append(anchored)
-    all_rows = np.concatenate(row_parts) if row_parts else np.zeros(0, np.intp)
-    all_cols = np.concatenate(col_parts) if col_parts else np.zeros(0, np.intp)
-    sparsity = coo_matrix(
-        (np.ones(all_rows.size, np.int8), (all_rows, all_cols)), shape=(n_res, n_params)
+    anchor = None if scale_anchor is None else (*scale_anchor, SCALE_ANCHOR_WEIGHT)
+    system = ReducedCameraSystem(
+        cam_index, view_index, local_points, pixels, np.array([c.fisheye for c in cameras]),
+        cam_free, ~fixed_view, points_only=points_only, loss_scale=ROBUST_SCALE_PX, anchor=anchor,
     )
-
-    if n_params == 0:
-        raise ValueError("bundle adjustment has nothing to adjust: every camera and view is fixed")
-    # LSMR's steps are vector operations of length 2P: BLAS threads only contend there
-    # (3x slower on two busy cores), so the solve runs single-threaded.
+    start = State(
+        cam_r=rotations(np.stack([c.rvec for c in cameras])),
+        cam_t=np.stack([c.tvec for c in cameras]).astype(np.float64),
+        intr=np.stack([pack_intrinsics(c) for c in cameras]),
+        view_r=np.tile(np.eye(3), (n_view, 1, 1)) if points_only else rotations(view_r),
+        view_t=view_t,
+    )
+    # The per-corner work is vector operations: BLAS threads only contend there (3x
+    # slower on two busy cores), and the reduced system is small, so one thread.
     with threadpool_limits(limits=1, user_api="blas"):
-        solution = _solve(residuals, x0, sparsity, max_nfev, verbose)
-    cr, ct, ki, vr, vt = unpack(solution.x)
+        outcome = system.solve(start, max_nfev)
+    end = outcome.state
+    cam_rvecs = rotation_vectors(end.cam_r)
     out = []
     for i, c in enumerate(cameras):
-        matrix = np.array([[ki[i, 0], 0.0, ki[i, 2]], [0.0, ki[i, 1], ki[i, 3]], [0.0, 0.0, 1.0]])
-        if not refine_intrinsics:
-            matrix = c.matrix
-        dist = ki[i, 4 : 4 + _distortion_slots(c)] if refine_intrinsics else c.distortion
-        out.append(Camera(c.name, c.size, matrix, dist, cr[i], ct[i], c.fisheye))
+        if fixed_cam[i]:
+            rvec, tvec = c.rvec, c.tvec
+        else:
+            rvec, tvec = cam_rvecs[i], end.cam_t[i]
+        matrix, dist = c.matrix, c.distortion
+        if refine_intrinsics:
+            k = end.intr[i]
+            matrix = np.array([[k[0], 0.0, k[2]], [0.0, k[1], k[3]], [0.0, 0.0, 1.0]])
+            dist = k[4 : 4 + slots[i]].copy()
+        out.append(Camera(c.name, c.size, matrix, dist, rvec, tvec, c.fisheye))
+    free_views = ~fixed_view
+    out_r, out_t = view_r.copy(), view_t.copy()
+    out_t[free_views] = end.view_t[free_views]
+    if not points_only and free_views.any():
+        out_r[free_views] = rotation_vectors(end.view_r[free_views])
+    if verbose:
+        print(f"bundle adjustment: {outcome.evaluations} evaluations, converged: {outcome.converged}")
     return BundleResult(
         cameras=tuple(out),
-        view_rvecs=vr,
-        view_tvecs=vt,
-        residuals_px=(project(solution.x) - pixels),  # the anchor row is not a pixel
-        iterations=int(solution.nfev),
-        success=bool(solution.success),
+        view_rvecs=out_r,
+        view_tvecs=out_t,
+        residuals_px=outcome.residuals_px,
+        iterations=outcome.evaluations,
+        success=outcome.converged,
     )
 
 
 def _centre(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     """Optical centre -R^T t of a world-to-camera pose."""
     return -rodrigues_to_matrix(rvec).T @ tvec
-
-
-def _solve(residuals, x0: np.ndarray, sparsity, max_nfev: int, verbose: int):
-    return least_squares(
-        residuals,
-        x0,
-        jac_sparsity=sparsity.tocsr(),
-        method="trf",
-        tr_solver="lsmr",
-        loss=ROBUST_LOSS,
-        f_scale=ROBUST_SCALE_PX,
-        x_scale="jac",
-        max_nfev=max_nfev,
-        verbose=verbose,
-    )
 
 
 def pose_to_vectors(r: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -89,3 +89,85 @@ def compose(
 def invert(r: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(R, t) of the inverse rigid motion."""
     return r.T, -r.T @ t
+
+
+def project_camera_points(
+    cam_points: np.ndarray, intrinsics: np.ndarray, fisheye: np.ndarray
+) -> np.ndarray:
+    """(M, 2) pixels of (M, 3) points already in each row's camera frame."""
+    z = cam_points[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y = cam_points[:, 0] / z, cam_points[:, 1] / z
+    behind = ~(z > 1e-6)  # see project_rows
+    x[behind], y[behind] = 1e3, 1e3
+    return distort_rows(intrinsics, fisheye, x, y)
+
+
+def projection_jacobian(
+    cam_points: np.ndarray, intrinsics: np.ndarray, fisheye: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels and their analytic derivatives for points in each row's camera frame.
+
+    Returns (pixels (M, 2), d pixel / d camera point (M, 2, 3), d pixel / d intrinsics
+    (M, 2, N_INTRINSICS) in :func:`pack_intrinsics` order). A point behind its camera
+    gets the finite stand-in pixel of :func:`project_rows` and zero derivatives.
+    """
+    m = cam_points.shape[0]
+    z = cam_points[:, 2]
+    behind = ~(z > 1e-6)
+    z_safe = np.where(behind, 1.0, z)
+    x, y = cam_points[:, 0] / z_safe, cam_points[:, 1] / z_safe
+    x[behind], y[behind] = 1e3, 1e3
+    fx, fy = intrinsics[:, 0], intrinsics[:, 1]
+    d = intrinsics[:, 4:9]
+    r2 = x * x + y * y
+    # d (xd, yd) / d (x, y) and d (xd, yd) / d distortion slots, pinhole first.
+    radial = 1.0 + r2 * (d[:, 0] + r2 * (d[:, 1] + r2 * d[:, 4]))
+    radial_d = d[:, 0] + r2 * (2.0 * d[:, 1] + 3.0 * r2 * d[:, 4])
+    xd = x * radial + 2.0 * d[:, 2] * x * y + d[:, 3] * (r2 + 2.0 * x * x)
+    yd = y * radial + d[:, 2] * (r2 + 2.0 * y * y) + 2.0 * d[:, 3] * x * y
+    cross = 2.0 * x * y * radial_d + 2.0 * d[:, 2] * x + 2.0 * d[:, 3] * y
+    dxd_dx = radial + 2.0 * x * x * radial_d + 2.0 * d[:, 2] * y + 6.0 * d[:, 3] * x
+    dyd_dy = radial + 2.0 * y * y * radial_d + 6.0 * d[:, 2] * y + 2.0 * d[:, 3] * x
+    dxd_dy, dyd_dx = cross, cross.copy()
+    dist_x = np.stack([x * r2, x * r2 * r2, 2.0 * x * y, r2 + 2.0 * x * x, x * r2**3], axis=1)
+    dist_y = np.stack([y * r2, y * r2 * r2, r2 + 2.0 * y * y, 2.0 * x * y, y * r2**3], axis=1)
+    if np.any(fisheye):
+        f = fisheye
+        xf, yf, df = x[f], y[f], d[f]
+        r = np.sqrt(r2[f])
+        theta = np.arctan(r)
+        t2 = theta * theta
+        poly = 1.0 + t2 * (df[:, 0] + t2 * (df[:, 1] + t2 * (df[:, 2] + t2 * df[:, 3])))
+        poly_d = 1.0 + t2 * (3 * df[:, 0] + t2 * (5 * df[:, 1] + t2 * (7 * df[:, 2] + t2 * 9 * df[:, 3])))
+        small = r < 1e-9
+        r_safe = np.where(small, 1.0, r)
+        scale = np.where(small, 1.0, theta * poly / r_safe)
+        # q = (d scale / d r) / r, finite as r -> 0 (scale is even in r); 0 there.
+        q = np.where(small, 0.0, (poly_d / (1.0 + r2[f]) - scale) / (r_safe * r_safe))
+        xd[f], yd[f] = xf * scale, yf * scale
+        dxd_dx[f] = scale + xf * xf * q
+        dyd_dy[f] = scale + yf * yf * q
+        dxd_dy[f] = dyd_dx[f] = xf * yf * q
+        ratio = np.where(small, 1.0, theta / r_safe)  # theta^(2k+1) / r = ratio * theta^2k
+        powers = ratio[:, None] * t2[:, None] ** np.arange(1, 5)[None, :]
+        dist_x[f] = np.concatenate([xf[:, None] * powers, np.zeros((xf.size, 1))], axis=1)
+        dist_y[f] = np.concatenate([yf[:, None] * powers, np.zeros((yf.size, 1))], axis=1)
+    pixels = np.stack([fx * xd + intrinsics[:, 2], fy * yd + intrinsics[:, 3]], axis=-1)
+    # Chain through x = X / Z, y = Y / Z.
+    inv_z = 1.0 / z_safe
+    d_pixel_d_xy = np.empty((m, 2, 2))
+    d_pixel_d_xy[:, 0, 0], d_pixel_d_xy[:, 0, 1] = fx * dxd_dx, fx * dxd_dy
+    d_pixel_d_xy[:, 1, 0], d_pixel_d_xy[:, 1, 1] = fy * dyd_dx, fy * dyd_dy
+    d_point = np.empty((m, 2, 3))
+    d_point[:, :, 0] = d_pixel_d_xy[:, :, 0] * inv_z[:, None]
+    d_point[:, :, 1] = d_pixel_d_xy[:, :, 1] * inv_z[:, None]
+    d_point[:, :, 2] = -(d_pixel_d_xy[:, :, 0] * x[:, None] + d_pixel_d_xy[:, :, 1] * y[:, None]) * inv_z[:, None]
+    d_intr = np.zeros((m, 2, N_INTRINSICS))
+    d_intr[:, 0, 0], d_intr[:, 1, 1] = xd, yd
+    d_intr[:, 0, 2], d_intr[:, 1, 3] = 1.0, 1.0
+    d_intr[:, 0, 4:] = fx[:, None] * dist_x
+    d_intr[:, 1, 4:] = fy[:, None] * dist_y
+    d_point[behind] = 0.0
+    d_intr[behind] = 0.0
+    return pixels, d_point, d_intr
