@@ -26,7 +26,8 @@ from inference.calibration.observations import MAX_PNP_RMS_PX, ObservationSet, b
 from inference.calibration.projection import compose, invert
 from inference.geometry import Camera, rodrigues_to_matrix
 
-INTRINSICS_REFINE_EVALUATIONS = 8
+# SciPy's solver (the baseline) stops the lens pass early: see calibrate_extrinsics.
+SCIPY_INTRINSICS_REFINE_EVALUATIONS = 8
 
 
 @dataclass(frozen=True)
@@ -71,10 +72,13 @@ def calibrate_extrinsics(
     *,
     root: int = 0,
     refine_intrinsics: bool = False,
+    solver: str = "schur",
 ) -> ExtrinsicsResult:
     """Poses of every camera (world = camera ``root``'s frame) from shared board views.
 
     ``intrinsics`` are the cameras in ``observations.camera_names`` order (poses ignored).
+    ``solver`` is :func:`~inference.calibration.bundle_adjustment.bundle_adjust`'s
+    (``"scipy"``: the previous solver, for comparison).
     """
     started = time.perf_counter()
     names = observations.camera_names
@@ -122,15 +126,18 @@ def calibrate_extrinsics(
 
     subset = ObservationSet(names, observations.view_names, tuple(kept))
     cam_index, view_index, local, pixels = subset.flat(board)
-    common = {"fixed_camera": root, "fixed_views": unseen}
+    common = {"fixed_camera": root, "fixed_views": unseen, "solver": solver}
     result = bundle_adjust(posed, board_r, board_t, cam_index, view_index, local, pixels, **common)
     if refine_intrinsics:
-        # From converged poses, a few steps with the lenses free take most of the gain;
-        # the principal point and the rotation trade off along a shallow valley, where
-        # running to full convergence costs ten times as long for the last few 1/100 px.
+        # Then the lenses are freed, from converged poses. The principal point and the
+        # rotation trade off along a shallow valley: the reduced camera system's direct
+        # solve converges there in about 8 steps, where SciPy's LSMR crawls (running it
+        # to convergence costs ten times as long for the last few 1/100 px), so SciPy's
+        # lens pass is stopped after a few steps, as it always was.
+        limit = {"max_nfev": SCIPY_INTRINSICS_REFINE_EVALUATIONS} if solver == "scipy" else {}
         result = bundle_adjust(
             list(result.cameras), result.view_rvecs, result.view_tvecs, cam_index, view_index, local, pixels,
-            refine_intrinsics=True, max_nfev=INTRINSICS_REFINE_EVALUATIONS, **common,
+            refine_intrinsics=True, **limit, **common,
         )
     rms = per_camera_rms(len(names), cam_index, result.residuals_px)
     return ExtrinsicsResult(
