@@ -1,6 +1,7 @@
 """Calibration figures of the calibration issue (fixed seeds).
 
-    PYTHONPATH=$PWD .venv/bin/python benchmarks/calibration_bench.py [--cameras 8 16 32 62] [--quick]
+    PYTHONPATH=$PWD .venv/bin/python benchmarks/calibration_bench.py [--cameras 8 16 32 62]
+        [--baseline-cameras 8 16 32] [--skip real noise rig fisheye rendered check sfm]
 
 1. Real photographs (Pose2Sim's checkerboard images): focal length and principal point
    against the published calibration (the baseline), goal 1 % and 10 px.
@@ -9,10 +10,13 @@
 3. The studio rig (pinhole and fisheye): per-camera intrinsics from close-up board views,
    then extrinsics by bundle adjustment from ~100 shared board views a camera; intrinsics
    error, camera-centre and rotation error, RMS. Goals: 0.5 %, 5 mm, 0.1 deg, 0.5 px.
-   Timed for 8, 16, 32 and 62 cameras (bundle adjustment should grow near linearly).
+   Timed (wall and CPU) for 8, 16, 32 and 62 cameras with the reduced camera system, and
+   with the previous solver (SciPy least_squares, the baseline) on the same views where it
+   is affordable (8, 16, 32); the growth exponent of each is fitted (near linear is the goal).
 4. Rendered boards through the detector, 8 cameras: the whole pipeline on images.
 5. The morning check on 62 cameras: one camera moved 1 cm, one turned 0.5 deg.
-6. Structure from motion over a textured box (the paper's way), full-size images.
+6. Structure from motion over a textured box (the paper's way), full-size images, with the
+   features weighted by keypoint size and (the baseline) alike.
 """
 
 from __future__ import annotations
@@ -53,7 +57,7 @@ from inference.calibration.synthetic import (  # noqa: E402
     studio_board_poses,
     textured_box,
 )
-from inference.geometry import Camera, studio_rig  # noqa: E402
+from inference.geometry import studio_rig  # noqa: E402
 
 PHOTOS = REPO / "tests" / "data" / "reference" / "pose2sim_intrinsics"
 PUBLISHED = {
@@ -64,6 +68,7 @@ INTRINSIC_BOARD = "checkerboard:9x6:0.05"
 NOISE_PX = 0.3  # per axis, above the detector's measured noise (figure 2)
 INTRINSIC_VIEWS = 25
 VIEWS_PER_CAMERA = 100
+SOLVER_NAMES = {"schur": "reduced camera system", "scipy": "baseline (SciPy least_squares)"}
 
 
 def real_photographs() -> None:
@@ -120,7 +125,10 @@ def _studio_views(rig, board, rng) -> ObservationSet:
     return ObservationSet.from_mapping(rig.names, detections)
 
 
-def studio_rig_figure(n_cameras: int, fisheye: bool, rng: np.random.Generator, *, refine: bool) -> list[Camera]:
+def studio_rig_figure(
+    n_cameras: int, fisheye: bool, rng: np.random.Generator, *, solvers: tuple[str, ...] = ("schur",)
+) -> dict[str, tuple[float, float]]:
+    """Calibrate a studio rig with poses and lenses; {solver: (wall s, CPU s)} of the extrinsics."""
     rig = studio_rig(n_cameras, fisheye=fisheye)
     board_i, board_e = parse_board(INTRINSIC_BOARD), parse_board(STUDIO_BOARD)
     t0 = time.perf_counter()
@@ -134,25 +142,56 @@ def studio_rig_figure(n_cameras: int, fisheye: bool, rng: np.random.Generator, *
         intrinsics.append(r.camera)
     t_intr = time.perf_counter() - t0
     observations = _studio_views(rig, board_e, rng)
-    # The studio views refine the lenses too (a principal point off by 1 px turns a camera
-    # by 0.07 deg, so the close-up intrinsics alone cannot meet the rotation goal).
-    result = calibrate_extrinsics(intrinsics, board_e, observations, refine_intrinsics=refine)
-    truth = transform_cameras(list(rig), rig[0].rotation, rig[0].tvec)
-    centre_mm, turn_deg = _errors(result.cameras, truth)
-    refined_focal = max(float(np.max(np.abs(np.diag(a.matrix)[:2] / np.diag(b.matrix)[:2] - 1))) for a, b in zip(result.cameras, rig, strict=True))
-    refined_pp = max(float(np.max(np.abs(a.matrix[:2, 2] - b.matrix[:2, 2]))) for a, b in zip(result.cameras, rig, strict=True))
     views = observations.views_per_camera()
     corners = sum(o.detection.ids.size for o in observations.observations)
     print(
-        f"  {n_cameras:2d} {'fisheye' if fisheye else 'pinhole'} cameras, {'poses and lenses' if refine else 'poses only'}: intrinsics worst focal {worst_focal * 100:.3f} %, "
-        f"principal point {worst_pp:.2f} px ({t_intr:.1f} s, {INTRINSIC_VIEWS} views each); extrinsics from "
-        f"{len(observations.view_names)} board poses, {int(np.median(views))} views a camera (min {views.min()}), {corners} corners: "
-        f"worst centre {centre_mm:.2f} mm, worst rotation {turn_deg:.4f} deg, rms {result.rms_px:.3f} px, "
-        f"worst camera rms {np.nanmax(result.camera_rms_px):.3f} px; refined intrinsics: focal {refined_focal * 100:.3f} %, "
-        f"principal point {refined_pp:.2f} px; bundle adjustment {result.seconds:.1f} s "
-        f"({result.seconds / n_cameras:.2f} s a camera, {result.iterations} evaluations)"
+        f"  {n_cameras:2d} {'fisheye' if fisheye else 'pinhole'} cameras: close-up intrinsics worst focal {worst_focal * 100:.3f} %, "
+        f"principal point {worst_pp:.2f} px ({t_intr:.1f} s, {INTRINSIC_VIEWS} views each); "
+        f"{len(observations.view_names)} board poses, {int(np.median(views))} views a camera (min {views.min()}), {corners} corners"
     )
-    return list(result.cameras)
+    truth = transform_cameras(list(rig), rig[0].rotation, rig[0].tvec)
+    times = {}
+    for solver in solvers:
+        cpu = time.process_time()
+        # The studio views refine the lenses too (a principal point off by 1 px turns a
+        # camera by 0.07 deg, so the close-up intrinsics alone cannot meet the rotation goal).
+        result = calibrate_extrinsics(intrinsics, board_e, observations, refine_intrinsics=True, solver=solver)
+        cpu = time.process_time() - cpu
+        times[solver] = (result.seconds, cpu)
+        centre_mm, turn_deg = _errors(result.cameras, truth)
+        refined_focal = max(float(np.max(np.abs(np.diag(a.matrix)[:2] / np.diag(b.matrix)[:2] - 1))) for a, b in zip(result.cameras, rig, strict=True))
+        refined_pp = max(float(np.max(np.abs(a.matrix[:2, 2] - b.matrix[:2, 2]))) for a, b in zip(result.cameras, rig, strict=True))
+        print(
+            f"    {SOLVER_NAMES[solver]}: worst centre {centre_mm:.2f} mm, worst rotation {turn_deg:.4f} deg, rms {result.rms_px:.3f} px, "
+            f"worst camera rms {np.nanmax(result.camera_rms_px):.3f} px; refined intrinsics: focal {refined_focal * 100:.3f} %, "
+            f"principal point {refined_pp:.2f} px; extrinsics {result.seconds:.1f} s wall, {cpu:.1f} s CPU "
+            f"({result.seconds / n_cameras:.2f} s a camera, {result.iterations} evaluations in the lens pass)"
+        )
+    return times
+
+
+def growth_exponent(cameras: list[int], seconds: list[float]) -> float:
+    """The slope of log(time) against log(cameras), least squares."""
+    return float(np.polyfit(np.log(cameras), np.log(seconds), 1)[0])
+
+
+def scaling_figure(cameras: list[int], baseline: list[int], rng: np.random.Generator) -> None:
+    times: dict[str, dict[int, tuple[float, float]]] = {"schur": {}, "scipy": {}}
+    for n in cameras:
+        solvers = ("schur", "scipy") if n in baseline else ("schur",)
+        for solver, t in studio_rig_figure(n, False, rng, solvers=solvers).items():
+            times[solver][n] = t
+    for solver, per in times.items():
+        if len(per) < 2:
+            continue
+        ns = sorted(per)
+        wall = growth_exponent(ns, [per[n][0] for n in ns])
+        cpu = growth_exponent(ns, [per[n][1] for n in ns])
+        print(f"  {SOLVER_NAMES[solver]}: time grows as cameras^{wall:.2f} (wall), ^{cpu:.2f} (CPU) over {ns} cameras")
+    shared = sorted(set(times["schur"]) & set(times["scipy"]))
+    if shared:
+        ratios = ", ".join(f"{n}: {times['scipy'][n][0] / times['schur'][n][0]:.0f}x wall, {times['scipy'][n][1] / times['schur'][n][1]:.0f}x CPU" for n in shared)
+        print(f"  speed-up over the baseline: {ratios}")
 
 
 def rendered_pipeline(tmp: pathlib.Path, rng: np.random.Generator) -> None:
@@ -214,22 +253,29 @@ def structure_from_motion(n_cameras: int, rng: np.random.Generator) -> None:
                 out[c.name] = uv + rng.normal(0, 0.5, 2)  # a click is good to half a pixel
         return out
 
-    result = calibrate_from_features(list(rig), images, marks=(marks(a), marks(b), float(np.linalg.norm(a - b))))
-    root = next(i for i, c in enumerate(result.cameras) if np.allclose(c.rvec, 0) and np.allclose(c.tvec, 0))
-    truth = transform_cameras(list(rig), rig[root].rotation, rig[root].tvec)
-    centre_mm, turn_deg = _errors(result.cameras, truth)
-    print(
-        f"  {len(result.points)} object points, rms {result.rms_px:.3f} px: worst centre {centre_mm:.2f} mm, "
-        f"worst rotation {turn_deg:.4f} deg; {result.seconds:.0f} s"
-    )
+    scale = (marks(a), marks(b), float(np.linalg.norm(a - b)))
+    for weighted in (False, True):
+        cpu = time.process_time()
+        result = calibrate_from_features(list(rig), images, marks=scale, weight_by_scale=weighted)
+        cpu = time.process_time() - cpu
+        root = next(i for i, c in enumerate(result.cameras) if np.allclose(c.rvec, 0) and np.allclose(c.tvec, 0))
+        truth = transform_cameras(list(rig), rig[root].rotation, rig[root].tvec)
+        centre_mm, turn_deg = _errors(result.cameras, truth)
+        turns = [float(rotation_angle_deg(e.rotation @ t.rotation.T)) for e, t in zip(result.cameras, truth, strict=True)]
+        print(
+            f"  {'features weighted by keypoint size' if weighted else 'every feature alike (the baseline)'}: "
+            f"{len(result.points)} object points, rms {result.rms_px:.3f} px: worst centre {centre_mm:.2f} mm, "
+            f"worst rotation {turn_deg:.4f} deg (median {np.median(turns):.4f}); {result.seconds:.0f} s wall, {cpu:.0f} s CPU"
+        )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cameras", type=int, nargs="+", default=[8, 16, 32, 62])
+    parser.add_argument("--baseline-cameras", type=int, nargs="*", default=[8, 16, 32], help="where the previous solver runs too")
     parser.add_argument("--sfm-cameras", type=int, default=16)
     parser.add_argument("--fisheye-cameras", type=int, default=62)
-    parser.add_argument("--skip", nargs="*", default=[], choices=["real", "noise", "rig", "scaling", "fisheye", "rendered", "check", "sfm"])
+    parser.add_argument("--skip", nargs="*", default=[], choices=["real", "noise", "rig", "fisheye", "rendered", "check", "sfm"])
     args = parser.parse_args()
     rng = np.random.default_rng(2026)
     started = time.perf_counter()
@@ -238,13 +284,10 @@ def main() -> None:
     if "noise" not in args.skip:
         detector_noise(rng)
     if "rig" not in args.skip:
-        print(f"== 3. studio rig, detection noise {NOISE_PX} px per axis; time against cameras")
-        if "scaling" not in args.skip:
-            for n in args.cameras:
-                studio_rig_figure(n, False, rng, refine=False)
-        studio_rig_figure(max(args.cameras), False, rng, refine=True)
+        print(f"== 3. studio rig, detection noise {NOISE_PX} px per axis, poses and lenses; time against cameras")
+        scaling_figure(args.cameras, args.baseline_cameras, rng)
     if "fisheye" not in args.skip:
-        studio_rig_figure(args.fisheye_cameras, True, rng, refine=True)
+        studio_rig_figure(args.fisheye_cameras, True, rng)
     if "rendered" not in args.skip:
         import tempfile
 

@@ -123,7 +123,7 @@ def test_refined_lenses_reach_at_least_scipys_minimum() -> None:
     assert [c.distortion.size for c in schur.cameras] == [c.distortion.size for c in truth]
 
 
-def test_free_points_with_a_scale_anchor_match_scipy() -> None:
+def test_free_points_with_a_scale_anchor_and_sigmas_match_scipy() -> None:
     rng = np.random.default_rng(11)
     rig = list(small_rig(5))
     points = rng.uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 1.2], (150, 3))
@@ -140,10 +140,11 @@ def test_free_points_with_a_scale_anchor_match_scipy() -> None:
     ]
     xyz = points + rng.normal(0, 0.01, points.shape)
     anchor = (0, 1, float(np.linalg.norm(rig[0].center - rig[1].center)))
+    sigma = rng.uniform(1.0, 3.0, ci.size)  # as SfM weighs keypoints by their size
     runs = {
         solver: bundle_adjust(
             start, np.zeros_like(xyz), xyz, ci, pi, np.zeros((ci.size, 3)), px,
-            points_only=True, scale_anchor=anchor, solver=solver,
+            points_only=True, scale_anchor=anchor, pixel_sigma=sigma, solver=solver,
         )
         for solver in ("schur", "scipy")
     }

@@ -66,6 +66,7 @@ def bundle_adjust(
     fixed_cameras: np.ndarray | None = None,
     scale_anchor: tuple[int, int, float] | None = None,
     max_nfev: int = MAX_FUNCTION_EVALUATIONS,
+    pixel_sigma: np.ndarray | None = None,
     solver: str = "schur",
     verbose: int = 0,
 ) -> BundleResult:
@@ -77,7 +78,9 @@ def bundle_adjust(
     ``points_only``, free 3D points in ``view_tvecs``. ``fixed_camera`` and
     ``fixed_cameras`` (mask) hold camera poses; ``fixed_views`` (mask) holds views.
     ``scale_anchor`` (i, j, distance) holds the distance between two camera centres.
-    ``max_nfev`` bounds the residual evaluations (one per step tried).
+    ``max_nfev`` bounds the residual evaluations (one per step tried). ``pixel_sigma``
+    (P,) is each corner's relative uncertainty: its residual is divided by it (the robust
+    loss then acts on the divided residual).
     """
     if solver not in SOLVERS:
         raise ValueError(f"unknown bundle adjustment solver {solver!r}; expected one of {', '.join(SOLVERS)}")
@@ -88,7 +91,7 @@ def bundle_adjust(
             cameras, view_rvecs, view_tvecs, cam_index, view_index, local_points, pixels,
             fixed_camera=fixed_camera, refine_intrinsics=refine_intrinsics, points_only=points_only,
             fixed_views=fixed_views, fixed_cameras=fixed_cameras, scale_anchor=scale_anchor,
-            max_nfev=max_nfev, verbose=verbose,
+            max_nfev=max_nfev, pixel_sigma=pixel_sigma, verbose=verbose,
         )
     n_cam, n_view = len(cameras), np.asarray(view_tvecs).reshape(-1, 3).shape[0]
     fixed_cam = (
@@ -113,6 +116,7 @@ def bundle_adjust(
     system = ReducedCameraSystem(
         cam_index, view_index, local_points, pixels, np.array([c.fisheye for c in cameras]),
         cam_free, ~fixed_view, points_only=points_only, loss_scale=ROBUST_SCALE_PX, anchor=anchor,
+        pixel_sigma=pixel_sigma,
     )
     start = State(
         cam_r=rotations(np.stack([c.rvec for c in cameras])),

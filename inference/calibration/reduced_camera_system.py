@@ -81,6 +81,7 @@ class ReducedCameraSystem:
     ``cam_free`` (C, Kc) marks each camera's free columns (rotation 3, translation 3, then
     ``Kc - 6`` intrinsics in pack order); ``view_free`` (V,) the free views. ``anchor``
     (i, j, distance, weight) adds the residual ``weight * (|centre_i - centre_j| - distance)``.
+    ``pixel_sigma`` (P,) divides each corner's residual (its relative uncertainty; 1 if None).
     """
 
     def __init__(
@@ -96,6 +97,7 @@ class ReducedCameraSystem:
         points_only: bool,
         loss_scale: float,
         anchor: tuple[int, int, float, float] | None,
+        pixel_sigma: np.ndarray | None = None,
     ) -> None:
         self.ci = np.asarray(cam_index, np.intp)
         self.vi = np.asarray(view_index, np.intp)
@@ -107,6 +109,9 @@ class ReducedCameraSystem:
         self.points_only = points_only
         self.loss_scale = loss_scale
         self.anchor = anchor
+        self.inv_sigma = (
+            np.ones(self.ci.size) if pixel_sigma is None else 1.0 / np.asarray(pixel_sigma, np.float64)
+        )[:, None]
         self.n_cam, self.kc = self.cam_free.shape
         self.n_view = self.view_free.size
         self.kv = 3 if points_only else 6
@@ -183,7 +188,7 @@ class ReducedCameraSystem:
 
     def cost(self, state: State, residuals: np.ndarray) -> float:
         s2 = self.loss_scale**2
-        robust = 2.0 * s2 * (np.sqrt(1.0 + residuals**2 / s2) - 1.0)
+        robust = 2.0 * s2 * (np.sqrt(1.0 + (residuals * self.inv_sigma) ** 2 / s2) - 1.0)
         total = 0.5 * float(np.sum(robust))
         anchor = self._anchor(state)
         if anchor is not None:
@@ -199,7 +204,9 @@ class ReducedCameraSystem:
         w = np.zeros((self.n_obs, kc * kv))
         g_c = np.zeros((self.n_cam, kc))
         g_v = np.zeros((self.n_view, kv))
-        weights = 1.0 / np.sqrt(1.0 + (residuals / self.loss_scale) ** 2)
+        # IRLS weight of each pixel residual: rho' of the scaled residual, times the scale^2.
+        scaled = residuals * self.inv_sigma
+        weights = self.inv_sigma**2 / np.sqrt(1.0 + (scaled / self.loss_scale) ** 2)
         n_intr = kc - 6
         for k, rows in enumerate(self.chunks):
             c = self.ci[rows]

@@ -44,6 +44,7 @@ def scipy_bundle_adjust(
     fixed_cameras: np.ndarray | None = None,
     scale_anchor: tuple[int, int, float] | None = None,
     max_nfev: int = MAX_FUNCTION_EVALUATIONS,
+    pixel_sigma: np.ndarray | None = None,
     verbose: int = 0,
 ) -> BundleResult:
     """Jointly refine camera poses (and intrinsics) and view poses.
@@ -125,8 +126,10 @@ def scipy_bundle_adjust(
             world = rotate(vr[view_index], local_points) + vt[view_index]
         return project_rows(cr[cam_index], ct[cam_index], ki[cam_index], fisheye[cam_index], world)
 
+    inv_sigma = 1.0 if pixel_sigma is None else 1.0 / np.asarray(pixel_sigma, np.float64)[:, None]
+
     def residuals(x: np.ndarray) -> np.ndarray:
-        r = (project(x) - pixels).ravel()
+        r = (inv_sigma * (project(x) - pixels)).ravel()
         if scale_anchor is None:
             return r
         # Structure from motion has no board: hold the distance between two camera

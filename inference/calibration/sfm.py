@@ -33,6 +33,12 @@ OUTLIER_PX = 3.0
 MIN_PAIR_INLIERS = 40
 MIN_PNP_POINTS = 12
 FIRST_PASS_EVALUATIONS = 30
+# SIFT localises a keypoint the worse the larger its scale: on the rendered studio box
+# the error (against the truth) was 0.22 px below size 3.5, 0.32 px at 5-8, 0.49 px at
+# 8-16, 0.82 px above (about hypot(0.2 px, 0.045 size)), and it is systematic (a blob on
+# an oblique face), so it does not average away. Each residual is divided by
+# hypot(1, size / FEATURE_SIZE_KNEE_PX), its uncertainty relative to a small keypoint's.
+FEATURE_SIZE_KNEE_PX = 4.4
 
 
 @dataclass(frozen=True)
@@ -52,15 +58,19 @@ class _Features:
     normalised: np.ndarray  # (K, 2) undistorted normalised coordinates
     pixels: np.ndarray  # (K, 2)
     descriptors: np.ndarray  # (K, 128)
+    sizes: np.ndarray  # (K,) keypoint diameters (px)
 
 
 def _features(camera: Camera, image: np.ndarray, max_features: int) -> _Features:
     sift = cv2.SIFT_create(nfeatures=max_features)
     keypoints, descriptors = sift.detectAndCompute(image, None)
     if descriptors is None or len(keypoints) < MIN_PAIR_INLIERS:
-        return _Features(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 128), np.float32))
+        return _Features(
+            np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 128), np.float32), np.zeros(0)
+        )
     pixels = np.array([k.pt for k in keypoints], dtype=np.float64)
-    return _Features(camera.undistort(pixels), pixels, descriptors)
+    sizes = np.array([k.size for k in keypoints], dtype=np.float64)
+    return _Features(camera.undistort(pixels), pixels, descriptors, sizes)
 
 
 def _match(a: _Features, b: _Features, focal: float) -> np.ndarray:
@@ -153,11 +163,14 @@ def calibrate_from_features(
     marks: tuple[dict[str, np.ndarray], dict[str, np.ndarray], float] | None = None,
     refine_intrinsics: bool = False,
     max_features: int = SIFT_FEATURES,
+    weight_by_scale: bool = True,
 ) -> SfmResult:
     """Poses of every camera from one image each of a textured static object.
 
     ``marks`` = (pixels of point A {camera: (u, v)}, pixels of point B, distance A-B in
     metres) sets the scale; without it the rig is up to scale (first two cameras 1 apart).
+    ``weight_by_scale`` trusts small keypoints more (see FEATURE_SIZE_KNEE_PX); False
+    weighs every feature alike (as before, for comparison).
     """
     started = time.perf_counter()
     cams = list(intrinsics)
@@ -250,6 +263,8 @@ def calibrate_from_features(
     ci = np.array([r[0] for r in rows], dtype=np.intp)
     pi = np.array([r[1] for r in rows], dtype=np.intp)
     px = np.array([r[2] for r in rows])
+    sizes = np.array([feats[c].sizes[kp] for k in order for c, kp in tracks[k].items()])
+    sigma = np.hypot(1.0, sizes / FEATURE_SIZE_KNEE_PX) if weight_by_scale else np.ones(len(rows))
     posed = [
         Camera(
             c.name,
@@ -280,6 +295,7 @@ def calibrate_from_features(
             points_only=True,
             refine_intrinsics=refine_intrinsics,
             scale_anchor=(a, b, float(np.linalg.norm(posed[a].center - posed[b].center))),
+            pixel_sigma=sigma[used],
             **({} if max_nfev is None else {"max_nfev": max_nfev}),
         )
         posed, xyz = list(result.cameras), result.view_tvecs
