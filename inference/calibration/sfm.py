@@ -5,7 +5,8 @@ One image a camera of an object covered in non-repeating texture. SIFT features
 RANSAC on undistorted points), chained into tracks, and the rig is grown incrementally:
 the best-matched pair first (relative pose from the essential matrix), then every other
 camera by PnP on the tracks already triangulated. Everything (camera poses, object
-points, optionally intrinsics) is then bundle-adjusted together with a robust loss, and
+points, optionally intrinsics) is then bundle-adjusted together with a robust loss (each
+residual weighted by its keypoint's size, see FEATURE_SIZE_KNEE_PX), and
 the scale is set from one known distance between two marked points on the object.
 The world is the first registered camera's frame.
 """
