@@ -6,9 +6,11 @@ import json
 import threading
 import time
 
+import cv2
 import numpy as np
 import pytest
 
+from acquisition.cameras.frame_source import PatternSource
 from acquisition.cameras.sim import SimBackend
 from acquisition.cameras.sim_device import SimDeviceModel
 from acquisition.local_server.host_recorder import GAPS_FILE, HostRecorder
@@ -88,11 +90,16 @@ def test_every_pulse_is_filed_and_committed_at_its_index(tmp_path):
     assert gaps == [] and len(entries) == 3 * 120
     # clock-corrected exposure: the pulse edge plus the camera's small offset from its own grid
     assert all(abs(e.exposure_ns - edge(e.trigger_index)) < 1_000_000 for e in entries)
+    # the sim cameras hand out strided views (PatternSource windows): the grab thread's copy
+    # must store exactly the image the camera exposed at each index
+    source = PatternSource(64, 48, n_cameras=3)
     with SessionReader(tmp_path / "session") as reader:
-        for name in rig.camera_names:
+        for camera_index, name in enumerate(rig.camera_names):
             records = list(reader.camera(name).records())
             assert [r.trigger_index for r in records] == list(range(120))
             assert all(r.kind is RecordKind.FRAME for r in records)
+            for r in records[::7]:
+                assert np.array_equal(r.image(), source.frame(camera_index, r.trigger_index)), (name, r.trigger_index)
 
 
 def gap_lines(tmp_path):
@@ -214,6 +221,10 @@ def test_jpeg_frames_decode_to_the_camera_image(tmp_path):
         records = list(reader.camera("cam_1").records())
     assert [r.encoding for r in records] == ["jpeg"] * 5
     assert records[0].image().shape == (48, 64) and records[0].image().dtype == np.uint8
+    source = PatternSource(64, 48)
+    for r in records:  # the stored JPEG is the bare encoder's, byte for byte, of the camera's image
+        ok, expected = cv2.imencode(".jpg", source.frame(0, r.trigger_index), [cv2.IMWRITE_JPEG_QUALITY, 90])
+        assert ok and bytes(r.payload) == expected.tobytes(), r.trigger_index
 
 
 def test_a_host_without_cameras_is_refused(tmp_path):

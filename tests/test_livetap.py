@@ -41,6 +41,17 @@ def test_gather_returns_zero_copy_frames_of_one_trigger_index(tmp_path):
         assert reader.published("a") == 7
 
 
+def test_a_strided_frame_is_published_exactly(tmp_path):
+    wide = np.random.default_rng(3).integers(0, 256, (16, 48), dtype=np.uint8)
+    image = wide[:, 5:37]  # a window of a wider buffer (as a sim camera hands out): rows not contiguous
+    assert not image.flags.c_contiguous
+    with LiveTapWriter("host", "a", slot_bytes=512, n_slots=2, directory=tmp_path) as writer, \
+         LiveTapReader("host", ["a"], directory=tmp_path) as reader:
+        writer.publish(0, image, pixel_format="Mono8", width=32, height=16, stride=32)
+        frame = reader.newest("a", copy=True)
+        assert frame.pixels.shape == (16, 32) and np.array_equal(frame.pixels, image)
+
+
 def test_a_half_written_frame_is_never_returned(tmp_path):
     with LiveTapWriter("host", "a", slot_bytes=512, n_slots=4, directory=tmp_path) as writer, \
          LiveTapReader("host", ["a"], directory=tmp_path) as reader:

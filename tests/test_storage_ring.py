@@ -238,3 +238,36 @@ def test_the_format_doc_matches_the_code():
     for name in fmt.RECORD_HEADER_DTYPE.names + fmt.ENTRY_DTYPE.names + fmt.LIVE_DTYPE.names:
         assert f"| {name} |" in text or f"| {name}," in text or f", {name} |" in text, name
     assert "`OMSRING\\0`" in text and "`OMSINDEX`" in text and "0x46534D4F" in text
+
+
+def test_the_writers_struct_packing_is_the_formats_numpy_layout():
+    """The writer packs record headers and index entries with ``struct`` (cheap per frame);
+    readers and recovery decode them with the dtypes: the bytes must be the same."""
+    from acquisition.storage import format as fmt
+    from acquisition.storage.frame_records import (
+        frame_header_fields,
+        pack_entry,
+        pack_frame_header,
+        read_entry,
+    )
+
+    m = meta("cam_1", 2**40 + 7)
+    m = type(m)(m.camera, m.trigger_index, None, -5, m.host_receive_ns, 32, 16, "Mono8", 32, "incomplete")
+    fields = frame_header_fields(m, "Mono8", "incomplete", EncodingCode.JPEG, 0, 1234, 2**64 - 3, b"S" * 16, b"cam_1")
+    block = bytearray(BLOCK)
+    pack_frame_header(block, fields, seq=99)
+    expected = np.zeros(1, fmt.RECORD_HEADER_DTYPE)
+    expected[0] = (fmt.RECORD_MAGIC, fmt.FORMAT_VERSION, fmt.RECORD_HEADER_BYTES, 99, 2**40 + 7, fmt.NONE_I64, -5,
+                   m.host_receive_ns, 32, 16, 32, 1, 1, 1, 0, 1234, 2**64 - 3, b"S" * 16, b"cam_1", b"", 0)
+    assert bytes(block[: fmt.RECORD_HEADER_BYTES]) == fmt.seal(expected).tobytes()
+    assert not any(block[fmt.RECORD_HEADER_BYTES :])
+
+    index = memoryview(bytearray(2 * fmt.ENTRY_BYTES))
+    pack_entry(index, fmt.ENTRY_BYTES, 7, 2**40 + 7, int(fmt.EntryKind.FRAME), 4096, 8192, 2**62, 2**63 + 1)
+    entry = np.zeros(1, fmt.ENTRY_DTYPE)
+    entry[0] = (7, 2**40 + 7, 1, 4096, 8192, 2**62, 2**63 + 1, 0)
+    assert bytes(index[fmt.ENTRY_BYTES :]) == fmt.seal(entry).tobytes()
+    assert read_entry(index, fmt.ENTRY_BYTES) == (7, 2**40 + 7)
+    assert read_entry(index, 0) is None  # empty
+    index[fmt.ENTRY_BYTES + 20] ^= 0xFF  # torn: the fold check fails
+    assert read_entry(index, fmt.ENTRY_BYTES) is None

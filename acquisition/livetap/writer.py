@@ -64,17 +64,17 @@ class LiveTapWriter:
             raise RuntimeError(f"live tap {self.path} is closed")
         if isinstance(trigger_index, bool) or not isinstance(trigger_index, int | np.integer) or trigger_index < 0:
             raise ValueError(f"live tap {self.path}: trigger index must be an integer >= 0, got {trigger_index!r}")
-        flat = image.reshape(-1) if image.flags.c_contiguous else np.ascontiguousarray(image).reshape(-1)
-        if flat.dtype != np.uint8 or flat.size > self.slot_bytes:
-            raise ValueError(f"live tap {self.path}: frame of {flat.size} {flat.dtype} values does not fit a {self.slot_bytes}-byte uint8 slot")
+        if image.dtype != np.uint8 or image.size > self.slot_bytes:
+            raise ValueError(f"live tap {self.path}: frame of {image.size} {image.dtype} values does not fit a {self.slot_bytes}-byte uint8 slot")
         index = trigger_index % self.n_slots
         slot = self._slots[index]
         seq = int(slot["seq"][0])
         slot["seq"] = seq + 1  # odd: being written
         start = HEADER_BYTES + index * self._stride + 128
-        self._memory[start : start + flat.size] = flat
+        # one copy, straight from the frame's strides (no contiguous temporary of a strided frame)
+        np.copyto(self._memory[start : start + image.size].reshape(image.shape), image)
         number = self._published + 1
-        slot[0] = (seq + 1, number, trigger_index, width, height, stride, pixel_format.encode()[:12], flat.size,
+        slot[0] = (seq + 1, number, trigger_index, width, height, stride, pixel_format.encode()[:12], image.size,
                    NONE_I64 if device_frame_id is None else device_frame_id,
                    NONE_I64 if device_timestamp_ns is None else device_timestamp_ns,
                    host_receive_ns, time.monotonic_ns())

@@ -21,6 +21,8 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from acquisition.cameras.protocol import (
     Camera,
     CameraBackend,
@@ -239,7 +241,9 @@ class CameraGrabber:
             buffer = self._buffers.take()
             job = None
             if buffer is not None:
-                buffer.reshape(-1)[: pixels.size] = pixels.reshape(-1)  # the copy out of the driver's buffer
+                # The copy out of the driver's buffer, straight from its strides: flattening a
+                # strided frame (a sim camera's view, a padded row) first would add a temporary.
+                np.copyto(buffer.reshape(-1)[: pixels.size].reshape(pixels.shape), pixels)
                 job = FrameJob(meta, buffer, self._buffers)
             self._held.append(_Held(index, meta if job is not None else None, job, a.exposure_ns))
             self._release_held(keep=self._hold_limit())

@@ -165,8 +165,9 @@ def fold_check(words: np.ndarray) -> np.ndarray:
     return h
 
 
-def _fold_one(words: tuple[int, ...]) -> int:
-    """fold_check of one row in plain integers: ~10x faster than NumPy for a single row."""
+def fold_one(words: tuple[int, ...] | list[int]) -> int:
+    """fold_check of one row in plain integers (unsigned 64-bit words): ~10x faster than
+    NumPy for a single row, so the writer seals each record and entry with it."""
     h = int(_HASH_SEED)
     prime = int(_HASH_PRIME)
     for w in words:
@@ -179,7 +180,7 @@ def checked(array: np.ndarray) -> np.ndarray:
     """The ``check`` each row of a structured array (last field ``check``) should carry."""
     raw = np.ascontiguousarray(array).view(np.uint64).reshape(array.shape[0], -1)
     if raw.shape[0] == 1:  # the writer's and reader's per-record path
-        return np.array([_fold_one(tuple(raw[0, :-1].tolist()))], dtype=np.uint64)
+        return np.array([fold_one(raw[0, :-1].tolist())], dtype=np.uint64)
     return fold_check(raw[:, :-1])
 
 

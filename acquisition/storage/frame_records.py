@@ -1,25 +1,27 @@
-"""A frame record's stored layout: the shape and stride of its payload, the header row the
-writer stores before it (``docs/storage.md`` "Record"), and page-aligned frame buffers."""
+"""A frame record's stored layout: the shape and stride of its payload, the header the
+writer stores before it and its index entry (``docs/storage.md`` "Record", "Entry"), and
+page-aligned frame buffers."""
 
 from __future__ import annotations
 
 import enum
 import mmap
+import struct
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from acquisition.rig_model import Encoding
-from acquisition.storage.checksum import payload_checksum
 from acquisition.storage.format import (
+    ENTRY_BYTES,
     FORMAT_VERSION,
     NONE_I64,
     PIXEL_FORMAT_CODES,
     RECORD_HEADER_BYTES,
-    RECORD_HEADER_DTYPE,
     RECORD_MAGIC,
     STATUS_CODES,
     EncodingCode,
+    fold_one,
 )
 
 if TYPE_CHECKING:
@@ -63,16 +65,50 @@ def stored_stride(pixel_format: str, width: int) -> int:
     return width * CHANNELS[pixel_format]
 
 
-def frame_header(meta: FrameMeta, pixel_format: str, status: str, encoding: EncodingCode, rows: int,
-                 payload: memoryview | bytes, session_bytes: bytes, name: bytes) -> np.ndarray:
-    """The header row of one frame record, before its seq is set and it is sealed."""
-    header = np.zeros(1, RECORD_HEADER_DTYPE)
-    stride = stored_stride(pixel_format, meta.width)  # the payload's rows are contiguous
-    header[0] = (
-        RECORD_MAGIC, FORMAT_VERSION, RECORD_HEADER_BYTES, 0, int(meta.trigger_index),
-        as_i64(meta.device_frame_id), as_i64(meta.device_timestamp_ns), int(meta.host_receive_ns),
-        meta.width, meta.height, stride, PIXEL_FORMAT_CODES[pixel_format], int(encoding),
-        STATUS_CODES[status], rows, len(payload), payload_checksum(payload), session_bytes,
-        name, b"", 0,
+# The record header and the index entry as the writer packs them, field for field the
+# dtypes of format.py (a test checks they agree): struct packing into the writer's
+# preallocated header block and straight into the mmapped index costs a few µs a frame,
+# where a NumPy structured row to build, seal and copy cost ~10x that.
+RECORD_HEADER_STRUCT = struct.Struct("<IHHQqqqqIIIBBBBQQ16s32s24sQ")
+ENTRY_STRUCT = struct.Struct("<QqQQQqQQ")
+_HEADER_WORDS = struct.Struct(f"<{RECORD_HEADER_BYTES // 8 - 1}Q")  # the words the check covers
+_ENTRY_WORDS = struct.Struct(f"<{ENTRY_BYTES // 8}Q")
+_CHECK = struct.Struct("<Q")
+_U64 = (1 << 64) - 1
+assert RECORD_HEADER_STRUCT.size == RECORD_HEADER_BYTES and ENTRY_STRUCT.size == ENTRY_BYTES
+
+
+def frame_header_fields(meta: FrameMeta, pixel_format: str, status: str, encoding: EncodingCode, rows: int,
+                        payload_bytes: int, payload_xxh3: int, session_bytes: bytes, name: bytes) -> tuple:
+    """A frame record header's fields after its seq (the seq is set at commit, the check last)."""
+    return (
+        int(meta.trigger_index), as_i64(meta.device_frame_id), as_i64(meta.device_timestamp_ns),
+        int(meta.host_receive_ns), meta.width, meta.height,
+        stored_stride(pixel_format, meta.width),  # the payload's rows are contiguous
+        PIXEL_FORMAT_CODES[pixel_format], int(encoding), STATUS_CODES[status], rows, payload_bytes,
+        payload_xxh3, session_bytes, name, b"",
     )
-    return header
+
+
+def pack_frame_header(block: mmap.mmap | memoryview | bytearray, fields: tuple, seq: int) -> None:
+    """Write the sealed 160-byte record header (``fields`` from :func:`frame_header_fields`)
+    at the start of ``block``; the rest of ``block`` is left as it is (zeros)."""
+    RECORD_HEADER_STRUCT.pack_into(block, 0, RECORD_MAGIC, FORMAT_VERSION, RECORD_HEADER_BYTES, seq, *fields, 0)
+    _CHECK.pack_into(block, RECORD_HEADER_BYTES - 8, fold_one(_HEADER_WORDS.unpack_from(block, 0)))
+
+
+def pack_entry(index: memoryview, position: int, seq: int, trigger_index: int, kind: int, offset: int,
+               length: int, host_receive_ns: int, payload_xxh3: int) -> None:
+    """Write one sealed 64-byte index entry at byte ``position`` of ``index``."""
+    check = fold_one((seq, trigger_index & _U64, kind, offset, length, host_receive_ns & _U64, payload_xxh3))
+    ENTRY_STRUCT.pack_into(index, position, seq, trigger_index, kind, offset, length, host_receive_ns,
+                           payload_xxh3, check)
+
+
+def read_entry(index: memoryview, position: int) -> tuple[int, int] | None:
+    """(seq, trigger_index) of the entry at byte ``position``, or None when it is empty or torn."""
+    words = _ENTRY_WORDS.unpack_from(index, position)
+    if words[0] == 0 or words[-1] != fold_one(words[:-1]):
+        return None
+    trigger = words[1] - (1 << 64) if words[1] >> 63 else words[1]
+    return words[0], trigger

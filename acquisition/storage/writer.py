@@ -17,6 +17,7 @@ import logging
 import mmap
 import os
 import pathlib
+import struct
 import threading
 import time
 import uuid
@@ -27,26 +28,29 @@ from typing import Any
 import numpy as np
 
 from acquisition.rig_model import StorageMode
+from acquisition.storage.checksum import payload_checksum
 from acquisition.storage.codecs import Encoder
 from acquisition.storage.format import (
     BLOCK,
+    ENTRY_BYTES,
     ENTRY_DTYPE,
+    LIVE_DTYPE,
     PIXEL_FORMAT_CODES,
-    RECORD_HEADER_BYTES,
     STATUS_CODES,
     EntryKind,
-    checked,
     encode_name,
     round_up,
-    seal,
 )
 from acquisition.storage.frame_records import (
     ENCODING_CODES,
     as_i64,
     enum_value,
     expected_shape,
-    frame_header,
+    frame_header_fields,
+    pack_entry,
+    pack_frame_header,
     page_aligned_empty,
+    read_entry,
     stored_stride,
 )
 from acquisition.storage.recovery import RecoveryReport, recover
@@ -74,6 +78,10 @@ from acquisition.storage.writer_types import (
 )
 
 log = logging.getLogger(__name__)
+
+# The live counters the writer updates on every commit: byte offsets in LIVE_DTYPE.
+_U8, _I8 = struct.Struct("<Q"), struct.Struct("<q")
+_LIVE_NEXT_SEQ, _LIVE_HEAD, _LIVE_NEWEST = (LIVE_DTYPE.fields[k][1] for k in ("next_seq", "head", "newest_trigger"))
 
 
 class CameraWriter:
@@ -105,6 +113,10 @@ class CameraWriter:
         self._header_block = mmap.mmap(-1, BLOCK)  # page-aligned: the header block of every record
         self._zeros = mmap.mmap(-1, BLOCK)  # padding source
         self._fd, self.direct_io = self._open_data_fd()
+        # Byte views of the mmapped index and live counters: entries and counters are packed
+        # straight into them (released before the files close).
+        self._index = memoryview(files.entries.view(np.uint8))
+        self._live = memoryview(files.live.view(np.uint8))
         live = files.live
         live["next_seq"], live["head"], live["writer_pid"] = self._next_seq, self._head, os.getpid()
         live["newest_trigger"] = as_i64(self._newest)
@@ -181,16 +193,18 @@ class CameraWriter:
         status = enum_value(meta.status)
         self._check_meta(meta, pixel_format, status, image)
         payload, rows = self._encoder().encode(image, pixel_format)
-        header = frame_header(meta, pixel_format, status, self._encoding, rows, payload,
-                              self._session_bytes, self._name)
-        return self._commit(int(meta.trigger_index), EntryKind.FRAME, int(meta.host_receive_ns), header, payload)
+        checksum = payload_checksum(payload)
+        fields = frame_header_fields(meta, pixel_format, status, self._encoding, rows, len(payload), checksum,
+                                     self._session_bytes, self._name)
+        return self._commit(int(meta.trigger_index), EntryKind.FRAME, int(meta.host_receive_ns), fields, payload,
+                            checksum)
 
     def write_gap(self, trigger_index: int, kind: GapKind, host_receive_ns: int) -> Commit:
         """Record that ``trigger_index`` has no frame at this camera, and why."""
         if not isinstance(kind, GapKind):
             raise ValueError(f"gap kind must be a GapKind, got {kind!r}")
         self._check_trigger(trigger_index)
-        return self._commit(int(trigger_index), GAP_ENTRY_KINDS[kind], int(host_receive_ns), None, b"")
+        return self._commit(int(trigger_index), GAP_ENTRY_KINDS[kind], int(host_receive_ns), None, b"", 0)
 
     def _check_trigger(self, trigger_index: int) -> None:
         if isinstance(trigger_index, bool) or not isinstance(trigger_index, int | np.integer) or trigger_index < 0:
@@ -209,8 +223,8 @@ class CameraWriter:
             got = f"{image.shape} {image.dtype}" if isinstance(image, np.ndarray) else type(image).__name__
             raise ValueError(f"camera {self.camera}: a {meta.width}x{meta.height} {pixel_format} frame must be a {shape} uint8 array, got {got}")
 
-    def _commit(self, trigger: int, kind: EntryKind, host_ns: int, header: np.ndarray | None,
-                payload: memoryview | bytes) -> Commit:
+    def _commit(self, trigger: int, kind: EntryKind, host_ns: int, fields: tuple | None,
+                payload: memoryview | bytes, checksum: int) -> Commit:
         with self._lock:
             if self._state is not WriterState.OPEN:
                 raise WriterClosed(self._last_error or f"camera {self.camera}: the writer is closed")
@@ -218,36 +232,34 @@ class CameraWriter:
             self._check_slot(trigger, slot)
             seq = self._next_seq
             offset = length = 0
-            if header is not None:
+            live = self._live
+            if fields is not None:
                 block = self.files.block
                 length = block + round_up(len(payload), block)
                 offset = self._allocate(length)
                 # Publish the overwrite frontier before writing: a reader then knows that
                 # records within one ring length behind it may be torn by this write.
-                self.files.live["head"] = offset + length
-                header["seq"] = seq
-                self._write_record(seal(header), payload, length, self.files.physical(offset))
-            entry = np.zeros(1, ENTRY_DTYPE)
-            entry[0] = (seq, trigger, int(kind), offset, length, host_ns,
-                        int(header["payload_xxh3"][0]) if header is not None else 0, 0)
-            self.files.entries[slot : slot + 1] = seal(entry)
+                _U8.pack_into(live, _LIVE_HEAD, offset + length)
+                pack_frame_header(self._header_block, fields, seq)
+                self._write_record(payload, length, self.files.physical(offset))
+            pack_entry(self._index, slot * ENTRY_BYTES, seq, trigger, int(kind), offset, length, host_ns, checksum)
             self._next_seq = seq + 1
-            if header is not None:
+            if fields is not None:
                 self._head = offset + length
                 self._frames += 1
             else:
                 self._gaps += 1
             self._newest = trigger if self._newest is None else max(self._newest, trigger)
-            live = self.files.live
-            live["head"], live["newest_trigger"], live["next_seq"] = self._head, self._newest, seq + 1
+            _U8.pack_into(live, _LIVE_HEAD, self._head)
+            _I8.pack_into(live, _LIVE_NEWEST, self._newest)
+            _U8.pack_into(live, _LIVE_NEXT_SEQ, seq + 1)  # last: readers take next_seq as the newest commit
             return Commit(self.camera, seq, trigger, kind, offset, length, time.monotonic_ns())
 
-    def _write_record(self, header: np.ndarray, payload: memoryview | bytes, length: int, position: int) -> None:
-        """Header block, payload, zero padding: one pwritev without copying the payload
-        where O_DIRECT allows (page-aligned pixels whose size is a block multiple, as
-        :func:`page_aligned_empty` gives), else through the aligned staging buffer."""
+    def _write_record(self, payload: memoryview | bytes, length: int, position: int) -> None:
+        """Header block (packed already), payload, zero padding: one pwritev without copying
+        the payload where O_DIRECT allows (page-aligned pixels whose size is a block multiple,
+        as :func:`page_aligned_empty` gives), else through the aligned staging buffer."""
         block = self.files.block
-        self._header_block[:RECORD_HEADER_BYTES] = header.tobytes()
         n = len(payload)
         aligned = n % block == 0 and np.frombuffer(payload, np.uint8).ctypes.data % BLOCK == 0
         if not self.direct_io or aligned:
@@ -266,18 +278,18 @@ class CameraWriter:
             raise OSError(errno.EIO, f"{self.files.data_path}: short write ({written} of {length} bytes)")
 
     def _check_slot(self, trigger: int, slot: int) -> None:
-        old = self.files.entries[slot : slot + 1]
-        if old["seq"][0] == 0 or old["check"][0] != checked(old)[0]:
+        old = read_entry(self._index, slot * ENTRY_BYTES)
+        if old is None:
             return
-        held = int(old["trigger_index"][0])
+        old_seq, held = old
         if held == trigger:
-            raise ValueError(f"camera {self.camera}: trigger index {trigger} is already written (seq {int(old['seq'][0])})")
+            raise ValueError(f"camera {self.camera}: trigger index {trigger} is already written (seq {old_seq})")
         if held > trigger:
             raise ValueError(
                 f"camera {self.camera}: trigger index {trigger} is older than the index keeps "
                 f"({self.files.index_entries} entries; its slot holds trigger index {held})"
             )
-        if self.config.mode is StorageMode.RECORD and int(old["seq"][0]) >= self._archive_mark(force=True).seq:
+        if self.config.mode is StorageMode.RECORD and old_seq >= self._archive_mark(force=True).seq:
             self._stop_full(f"its index ({self.files.index_entries} entries) holds trigger index {held}, not yet archived")
 
     def _archive_mark(self, *, force: bool = False):
@@ -360,6 +372,8 @@ class CameraWriter:
                 self._state = WriterState.CLOSED
                 os.close(self._fd)
                 self._fd = -1
+                self._index.release()  # the views pin the index map: release them before it closes
+                self._live.release()
                 self.files.close()
                 for buffer in (self._buffer, self._header_block, self._zeros):
                     buffer.close()
