@@ -2,7 +2,7 @@
 bus) through the HostRecorder to the ring buffer on this machine's disk.
 
     .venv/bin/python benchmarks/local_server_bench.py [--seconds 60] [--cameras 1 2 4 8]
-        [--encodings raw jpeg] [--volume /var/tmp/oms-bench]
+        [--encodings raw jpeg] [--volume /var/tmp/oms-bench] [--jpeg-ratios] [--before DIR]
 
 For each encoding, the camera counts are tried in order until one loses a frame:
   - zero loss: every pulse filed and committed at every camera, nothing dropped, no
@@ -11,11 +11,30 @@ For each encoding, the camera counts are tried in order until one loses a frame:
   - grab-to-committed latency p50/p99 (host receive to the writer's commit);
   - live-tap latency p50/p99 (host receive to the frame's publication in the tap, read
     back by a ``LiveTapReader``).
-JPEG frames/s per core against a bare ``cv2.imencode`` loop on the same pattern frame
-(frames per CPU-second), in the same run (goal >= 0.9), two ways: the daemon's
-encode-and-write path alone (``WritePool`` -> ring, checksum and write included) fed as
-fast as it takes frames, and the whole recording process (sim cameras, grab copies, live
-tap and its reader included: a lower bound, since the simulator's cost is in it).
+JPEG frames/s per core through the daemon as a fraction of a bare encode loop (goal
+>= 0.9). Every ratio is CPU seconds (user + system, ``os.times``) a frame of a bare
+``cv2.imencode`` loop / CPU seconds a frame through the daemon, at q90, on the same
+frames: sim camera 1's first 16 pattern exposures (``JPEG_FRAMES``), in turn, each
+1280×1024 Mono8 in a page-aligned buffer. Two bare loops, measured in the same process:
+  - ``bare_same_frames``: imencode of those 16 buffers in turn (the reference: like the
+    daemon, each encode reads a frame that is not the one just encoded);
+  - ``bare_hot``: imencode of one frame (exposure 0) over and over, as the benchmark
+    measured before: that frame stays in the core's cache and is the cheapest of the
+    pattern, so it sets a bar no pipeline of fresh frames reaches (~12 % under the other).
+Two daemon figures:
+  - ``pool``: the encode-and-write path alone: each frame copied into a ``BufferPool``
+    buffer (the grab thread's copy out of the driver's buffer), ``WritePool`` -> the JPEG
+    encode, XXH3 checksum, O_DIRECT ring write and index entry, fed as fast as it takes
+    frames; the whole process's CPU (feeder included) over the frames committed;
+  - ``whole``: the recording process at 30 Hz (sim cameras, grab threads, assigner, live
+    tap, write pool, ring sync, and the benchmark's own tap reader) over the frames
+    committed; ``daemon_threads`` counts the grab, write and sync threads only (the sim
+    camera's fetch is still inside the grab thread: a lower bound either way).
+``--before DIR`` (a checkout of the earlier code, e.g. ``git worktree add``) measures
+these figures for that code and this tree alternately, each run in a fresh process with
+this file as the harness, and prints both with their medians:
+
+    .venv/bin/python benchmarks/local_server_bench.py --before /tmp/before --cameras 4 --seconds 15
 
 The ring is in ring mode (256 MiB a camera, overwriting) so a long run needs no archive.
 """
@@ -23,11 +42,15 @@ The ring is in ring mode (256 MiB a camera, overwriting) so a long run needs no 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import pathlib
 import shutil
+import subprocess
+import sys
 import tempfile
+import threading
 import time
 import uuid
 
@@ -45,6 +68,7 @@ from trigger.sim_bus import SimulatedTriggerBus
 
 SEED = 0
 RATE_HZ = 30.0
+JPEG_FRAMES = 16  # distinct camera frames both sides of the JPEG ratio encode, in turn
 
 
 def write_rig(folder: pathlib.Path, n: int, encoding: str) -> pathlib.Path:
@@ -99,6 +123,7 @@ def run_once(volume: pathlib.Path, n: int, encoding: str, seconds: float) -> dic
             bus.configure(TriggerConfig(rate_hz=RATE_HZ))
             bus.arm()
             pulses = int(seconds * RATE_HZ)
+            threads0 = thread_cpu_by_name()
             cpu0, t0 = os.times(), time.perf_counter()
             bus.start(pulses)
             seen = dict.fromkeys(rig.camera_names, -1)
@@ -110,6 +135,7 @@ def run_once(volume: pathlib.Path, n: int, encoding: str, seconds: float) -> dic
                         tap_latency.append(frame.published_ns - frame.host_receive_ns)
                 time.sleep(0.005)
             time.sleep(0.5)  # the last frames reach the host
+            threads1 = thread_cpu_by_name()  # before stop: its drain and final sync are not per frame
             recorder.stop(pulses_emitted=pulses)
             cpu1, t1 = os.times(), time.perf_counter()
             reader.close()
@@ -124,11 +150,21 @@ def run_once(volume: pathlib.Path, n: int, encoding: str, seconds: float) -> dic
         latencies = np.concatenate([np.fromiter(recorder.pool.stats[s.camera].latency_ns, np.int64) for s in status])
         lost = sum(s.dropped for s in status) + sum(c.lost_no_buffer for c in counters) + sum(
             pulses - s.committed for s in status)
+        groups: dict[str, float] = {}
+        for (name, ident), seconds_used in threads1.items():
+            group = name.split("-")[0] if name.startswith(("grab-", "write-", "ring-sync-")) else name
+            group = "ring-sync" if group == "ring" else group
+            groups[group] = groups.get(group, 0.0) + seconds_used - threads0.get((name, ident), 0.0)
+        per_frame = {g: round(1e3 * v / max(committed, 1), 3) for g, v in sorted(groups.items(), key=lambda x: -x[1])}
         return {
             "cameras": n, "encoding": encoding, "seconds": round(t1 - t0, 1), "pulses": pulses,
             "committed": committed, "lost": int(lost), "zero_loss": lost == 0,
             "cpu_per_camera_percent": round(100 * cpu_s / (t1 - t0) / n, 1),
             "frames_per_cpu_s": round(committed / cpu_s, 1) if cpu_s else None,
+            "cpu_ms_per_frame": round(1e3 * cpu_s / max(committed, 1), 3),
+            # the daemon's own threads: grab (the sim camera's fetch is in it), write pool, ring sync
+            "daemon_threads_ms_per_frame": round(sum(per_frame.get(g, 0.0) for g in ("grab", "write", "ring-sync")), 3),
+            "threads_ms_per_frame": per_frame,
             "commit_latency_ms": {"p50": p(latencies, 50), "p99": p(latencies, 99)},
             "tap_latency_ms": {"p50": p(np.array(tap_latency), 50), "p99": p(np.array(tap_latency), 99),
                                "samples": len(tap_latency)},
@@ -142,48 +178,144 @@ def p(values, q: float) -> float | None:
     return float(np.percentile(values, q) / 1e6) if len(values) else None
 
 
-def bare_jpeg_per_cpu_s(seconds: float = 3.0) -> float:
-    """A bare cv2.imencode loop on the sim pattern frame: frames per CPU-second."""
+def camera_frames(count: int = JPEG_FRAMES) -> list[np.ndarray]:
+    """The frames the JPEG figures encode: sim camera 1's first ``count`` pattern exposures,
+    each in a page-aligned buffer like the write pool's."""
     from acquisition.cameras.frame_source import PatternSource
+    from acquisition.storage.writer import page_aligned_empty
 
-    image = np.ascontiguousarray(PatternSource(1280, 1024).frame(0, 0))  # the frame the cameras send
-    cpu0, t0, n = os.times(), time.perf_counter(), 0
-    while time.perf_counter() - t0 < seconds:
-        cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])
-        n += 1
-    cpu1 = os.times()
-    return n / ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system))
+    source = PatternSource(1280, 1024)
+    frames = []
+    for k in range(count):
+        frame = page_aligned_empty((1024, 1280))
+        frame[...] = source.frame(0, k)
+        frames.append(frame)
+    return frames
 
 
-def pool_jpeg_per_cpu_s(volume: pathlib.Path, frames: int = 600, threads: int = 2) -> float:
-    """The daemon's encode-and-write path alone (WritePool -> CameraWriter, JPEG q90, with its
-    checksum and ring write), fed as fast as it takes frames: committed frames per CPU-second."""
-    from acquisition.cameras.frame_source import PatternSource
+def cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def bare_jpeg_cpu_ms(frames: list[np.ndarray], count: int) -> float:
+    """A bare ``cv2.imencode`` loop (q90) over ``frames`` in turn: CPU ms a frame."""
+    params = [cv2.IMWRITE_JPEG_QUALITY, 90]
+    cv2.imencode(".jpg", frames[0], params)
+    c0 = cpu_s()
+    for i in range(count):
+        cv2.imencode(".jpg", frames[i % len(frames)], params)
+    return 1e3 * (cpu_s() - c0) / count
+
+
+def thread_cpu_by_name() -> dict[tuple[str, int], float]:
+    """CPU seconds so far of each live thread of this process, by (name, ident)."""
+    out = {}
+    for thread in threading.enumerate():
+        if thread.ident is not None:
+            with contextlib.suppress(OSError):  # it ended meanwhile
+                out[(thread.name, thread.ident)] = time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
+    return out
+
+
+def thread_cpu_s(prefixes: tuple[str, ...]) -> float:
+    """CPU seconds so far of this process's threads whose names start with one of ``prefixes``."""
+    return sum(v for (name, _), v in thread_cpu_by_name().items() if name.startswith(prefixes))
+
+
+def pool_jpeg_cpu_ms(volume: pathlib.Path, frames: list[np.ndarray], count: int, threads: int = 2) -> dict:
+    """The daemon's encode-and-write path alone: ``frames`` in turn, each copied into a
+    page-aligned pool buffer (the grab thread's copy) and submitted to the ``WritePool``
+    -> ``CameraWriter`` (JPEG q90, XXH3 checksum, O_DIRECT ring write, index entry), as fast
+    as it takes them. CPU ms a frame: the whole process (feeder included), and the pool's
+    threads alone. The feeder blocks on a semaphore for a free buffer (the daemon's grab
+    thread never waits: it drops with a gap record; a polling feeder would add its own
+    wake-ups to the figure)."""
     from acquisition.local_server.write_pool import BufferPool, FrameJob, WritePool
     from acquisition.storage import CameraWriter, FrameMeta
 
+    class CountedBuffers(BufferPool):
+        def __init__(self, shape, n):
+            super().__init__(shape, n)
+            self.free = threading.Semaphore(n)
+
+        def give(self, buffer):
+            super().give(buffer)
+            self.free.release()
+
     folder = pathlib.Path(tempfile.mkdtemp(prefix="oms-bench-pool-", dir=volume))
-    image = PatternSource(1280, 1024).frame(0, 0)
     ring = RingConfig(mode=StorageMode.RING, encoding=Encoding.JPEG, jpeg_quality=90, ring_bytes=256 << 20,
                       index_entries=1 << 14)
     writer = CameraWriter.create(folder, "cam_1", uuid.uuid4(), ring)
-    buffers = BufferPool(image.shape, 16)
+    buffers = CountedBuffers(frames[0].shape, 16)
     pool = WritePool({"cam_1": writer}, threads=threads)
+    pool_threads = ("write-", "ring-sync-")
     try:
-        cpu0 = os.times()
-        for i in range(frames):
-            while (buffer := buffers.take()) is None:
-                time.sleep(0.0005)
-            buffer[...] = image
+        c0, p0, m0 = cpu_s(), thread_cpu_s(pool_threads), time.thread_time()
+        for i in range(count):
+            buffers.free.acquire()
+            buffer = buffers.take()
+            np.copyto(buffer, frames[i % len(frames)])
             meta = FrameMeta("cam_1", i, i + 1, None, time.monotonic_ns(), 1280, 1024, "Mono8", 1280)
             pool.submit(FrameJob(meta, buffer, buffers))
         pool.drain(60)
-        cpu1 = os.times()
+        c1, p1, m1 = cpu_s(), thread_cpu_s(pool_threads), time.thread_time()
+        committed = pool.stats["cam_1"].committed
     finally:
         pool.close()
         writer.close()
         shutil.rmtree(folder, ignore_errors=True)
-    return frames / ((cpu1.user - cpu0.user) + (cpu1.system - cpu0.system))
+    if committed != count:
+        raise RuntimeError(f"the write pool committed {committed} of {count} frames")
+    return {"process_ms": 1e3 * (c1 - c0) / count, "pool_threads_ms": 1e3 * (p1 - p0) / count,
+            "feeder_ms": 1e3 * (m1 - m0) / count}
+
+
+def jpeg_ratios(volume: pathlib.Path, cameras: int, seconds: float, pool_frames: int = 800,
+                whole: dict | None = None) -> dict:
+    """The JPEG figures of one code tree, in one process (see the module docstring);
+    ``whole``: a JPEG ``run_once`` result already measured (else one is run)."""
+    frames = camera_frames()
+    hot = [np.ascontiguousarray(frames[0])]
+    bare_hot = bare_jpeg_cpu_ms(hot, pool_frames)
+    bare_same = bare_jpeg_cpu_ms(frames, pool_frames)
+    pool = pool_jpeg_cpu_ms(volume, frames, pool_frames)
+    bare_same = (bare_same + bare_jpeg_cpu_ms(frames, pool_frames)) / 2  # either side of the pool run
+    whole = whole or run_once(volume, cameras, "jpeg", seconds)
+    out = {
+        "load_avg": [round(x, 2) for x in os.getloadavg()],
+        "bare_hot_ms": round(bare_hot, 3), "bare_same_frames_ms": round(bare_same, 3),
+        "pool_process_ms": round(pool["process_ms"], 3), "pool_threads_ms": round(pool["pool_threads_ms"], 3),
+        "pool_feeder_ms": round(pool["feeder_ms"], 3),
+        "ratio_pool_vs_bare_same_frames": round(bare_same / pool["process_ms"], 3),
+        "ratio_pool_vs_bare_hot": round(bare_hot / pool["process_ms"], 3),
+        "whole_cameras": whole["cameras"], "whole_lost": whole["lost"],
+        "whole_process_ms": whole["cpu_ms_per_frame"], "whole_daemon_threads_ms": whole["daemon_threads_ms_per_frame"],
+        "whole_threads_ms": whole["threads_ms_per_frame"],
+    }
+    out["ratio_process_vs_bare_same_frames"] = round(bare_same / whole["cpu_ms_per_frame"], 3)
+    out["ratio_daemon_threads_vs_bare_same_frames"] = round(bare_same / whole["daemon_threads_ms_per_frame"], 3)
+    out["ratio_process_vs_bare_hot"] = round(bare_hot / whole["cpu_ms_per_frame"], 3)
+    return out
+
+
+def compare_trees(before: pathlib.Path, args) -> None:
+    """The JPEG figures of the code in ``before`` and of this tree, alternately, each in a
+    fresh process (the benchmark's harness is this file's in both)."""
+    here = pathlib.Path(__file__).resolve().parents[1]
+    runs: dict[str, list[dict]] = {"before": [], "after": []}
+    for _ in range(args.repeats):
+        for label, tree in (("before", before), ("after", here)):
+            env = {**os.environ, "PYTHONPATH": str(tree)}
+            command = [sys.executable, __file__, "--jpeg-ratios", "--cameras", str(args.cameras[0]),
+                       "--seconds", str(args.seconds), "--volume", str(args.volume)]
+            result = subprocess.run(command, env=env, capture_output=True, text=True, check=True)
+            figures = json.loads(result.stdout.strip().splitlines()[-1])
+            runs[label].append(figures)
+            print(json.dumps({"tree": label, **figures}), flush=True)
+    keys = [k for k in runs["after"][0] if isinstance(runs["after"][0][k], float) and k != "load_avg"]
+    summary = {label: {k: round(float(np.median([r[k] for r in rs])), 3) for k in keys} for label, rs in runs.items()}
+    print(json.dumps({"medians": summary}, indent=1))
 
 
 def main() -> None:
@@ -192,9 +324,20 @@ def main() -> None:
     parser.add_argument("--cameras", type=int, nargs="+", default=[1, 2, 4, 8])
     parser.add_argument("--encodings", nargs="+", default=["raw", "jpeg"], choices=["raw", "jpeg"])
     parser.add_argument("--volume", type=pathlib.Path, default=pathlib.Path("/var/tmp/oms-bench"))
+    parser.add_argument("--jpeg-ratios", action="store_true",
+                        help="only the JPEG figures (the whole process at the first --cameras count), as one JSON line")
+    parser.add_argument("--before", type=pathlib.Path,
+                        help="a checkout of the code to compare with: its JPEG figures and this tree's, alternately")
+    parser.add_argument("--repeats", type=int, default=2, help="with --before: runs of each tree")
     args = parser.parse_args()
     args.volume.mkdir(parents=True, exist_ok=True)
     cv2.setNumThreads(1)
+    if args.before is not None:
+        compare_trees(args.before, args)
+        return
+    if args.jpeg_ratios:
+        print(json.dumps(jpeg_ratios(args.volume, args.cameras[0], args.seconds)), flush=True)
+        return
     results = {"cpu_count": os.cpu_count(), "load_avg_at_start": os.getloadavg(), "runs": []}
     for encoding in args.encodings:
         best = None
@@ -206,16 +349,10 @@ def main() -> None:
                 break
             best = n
         results[f"largest_zero_loss_{encoding}"] = best
-    bare = bare_jpeg_per_cpu_s()
-    results["bare_jpeg_frames_per_cpu_s"] = round(bare, 1)
-    through_pool = pool_jpeg_per_cpu_s(args.volume)
-    results["pool_jpeg_frames_per_cpu_s"] = round(through_pool, 1)
-    results["jpeg_ratio_pool_over_bare"] = round(through_pool / bare, 3)
     jpeg = [r for r in results["runs"] if r["encoding"] == "jpeg" and r["frames_per_cpu_s"]]
-    if jpeg:
-        best_jpeg = max(r["frames_per_cpu_s"] for r in jpeg)
-        results["daemon_jpeg_frames_per_cpu_s"] = best_jpeg
-        results["jpeg_ratio_process_over_bare"] = round(best_jpeg / bare, 3)
+    if jpeg:  # the whole-process figure at the camera count that used the least CPU a frame
+        best = min(jpeg, key=lambda r: r["cpu_ms_per_frame"])
+        results["jpeg"] = jpeg_ratios(args.volume, best["cameras"], args.seconds, whole=best)
     print(json.dumps({k: v for k, v in results.items() if k != "runs"}, indent=1))
 
 
