@@ -223,6 +223,49 @@ def thread_cpu_s(prefixes: tuple[str, ...]) -> float:
     return sum(v for (name, _), v in thread_cpu_by_name().items() if name.startswith(prefixes))
 
 
+@contextlib.contextmanager
+def stage_clocks(targets: dict[str, tuple[object, str]]):
+    """Thread CPU ns spent in each ``(owner, attribute)`` callable while the block runs
+    (wrapped for the block, restored after): where a path's CPU goes, by stage."""
+    totals = dict.fromkeys(targets, 0)
+    lock = threading.Lock()
+    originals = []
+    for label, (owner, name) in targets.items():
+        original = getattr(owner, name)
+        originals.append((owner, name, original))
+
+        def timed(*args, _original=original, _label=label, **kwargs):
+            t0 = time.thread_time_ns()
+            try:
+                return _original(*args, **kwargs)
+            finally:
+                spent = time.thread_time_ns() - t0
+                with lock:
+                    totals[_label] += spent
+
+        setattr(owner, name, timed)
+    try:
+        yield totals
+    finally:
+        for owner, name, original in originals:
+            setattr(owner, name, original)
+
+
+def pool_stages_ms(volume: pathlib.Path, frames: list[np.ndarray], count: int) -> dict:
+    """The pool path again with its stages timed (thread CPU ms a frame; the wrappers cost
+    ~1 µs a call): the grab copy, the JPEG encode, the record write (staging copy and
+    O_DIRECT pwrite), and the rest (checks, checksum, header and entry, queues, wake-ups)."""
+    from acquisition.storage.codecs import Encoder
+    from acquisition.storage.writer import CameraWriter
+
+    with stage_clocks({"copy": (np, "copyto"), "encode": (Encoder, "encode"),
+                       "record_write": (CameraWriter, "_write_record")}) as ns:
+        figures = pool_jpeg_cpu_ms(volume, frames, count)
+    stages = {k: round(v / 1e6 / count, 3) for k, v in ns.items()}
+    stages["rest"] = round(figures["process_ms"] - sum(stages.values()), 3)
+    return {"process_ms": round(figures["process_ms"], 3), **stages}
+
+
 def pool_jpeg_cpu_ms(volume: pathlib.Path, frames: list[np.ndarray], count: int, threads: int = 2) -> dict:
     """The daemon's encode-and-write path alone: ``frames`` in turn, each copied into a
     page-aligned pool buffer (the grab thread's copy) and submitted to the ``WritePool``
@@ -281,12 +324,13 @@ def jpeg_ratios(volume: pathlib.Path, cameras: int, seconds: float, pool_frames:
     bare_same = bare_jpeg_cpu_ms(frames, pool_frames)
     pool = pool_jpeg_cpu_ms(volume, frames, pool_frames)
     bare_same = (bare_same + bare_jpeg_cpu_ms(frames, pool_frames)) / 2  # either side of the pool run
+    stages = pool_stages_ms(volume, frames, pool_frames)
     whole = whole or run_once(volume, cameras, "jpeg", seconds)
     out = {
         "load_avg": [round(x, 2) for x in os.getloadavg()],
         "bare_hot_ms": round(bare_hot, 3), "bare_same_frames_ms": round(bare_same, 3),
         "pool_process_ms": round(pool["process_ms"], 3), "pool_threads_ms": round(pool["pool_threads_ms"], 3),
-        "pool_feeder_ms": round(pool["feeder_ms"], 3),
+        "pool_feeder_ms": round(pool["feeder_ms"], 3), "pool_stages_ms": stages,
         "ratio_pool_vs_bare_same_frames": round(bare_same / pool["process_ms"], 3),
         "ratio_pool_vs_bare_hot": round(bare_hot / pool["process_ms"], 3),
         "whole_cameras": whole["cameras"], "whole_lost": whole["lost"],
