@@ -1,44 +1,78 @@
 """Delivery latency of the simulated TTL wire to 3 subscriber processes, against bare PUB/SUB.
 
-Two runs, one after the other, in the same invocation, each to ``--subscribers``
-processes over ``ipc://``:
+Modes, each to ``--subscribers`` processes over ``ipc://``, run **interleaved** in
+``--blocks`` blocks (bare, wire, wire-ordinary, bare, ...) so that a load that changes
+during the run (this host is shared) falls on every mode alike:
 
-- **bare**: the baseline the issue names, a ZeroMQ PUB/SUB loop with no protocol on top:
-  the publisher sends ``time.monotonic_ns()`` at absolute deadlines, each subscriber
-  records receive time minus send time.
-- **wire**: ``trigger.ttl_wire``: the simulated trigger bus (real-time clock) fires
-  ``--pulses`` pulses at ``--rate``, ``TtlWirePublisher`` puts them on the wire, and a
-  ``TtlWireReceiver`` in each subscriber process delivers them to a listener. Reported
-  per pulse: **lateness** (delivered minus the scheduled edge time: what a camera sees,
-  the bus's own wake-up lateness included) and **transport** (delivered minus the
-  moment the publisher sent it: comparable with the bare loop).
+- **bare**: the baseline the issue names, a ZeroMQ PUB/SUB loop with no protocol on top
+  and ordinary scheduling: the publisher sends ``time.monotonic_ns()`` at absolute
+  deadlines (sleep, then spin the last 200 µs), each subscriber records receive time
+  minus send time.
+- **wire**: ``trigger.ttl_wire`` as shipped: the simulated trigger bus (real-time clock)
+  fires the pulses, ``TtlWirePublisher`` puts them on the wire, a ``TtlWireReceiver`` in
+  each subscriber process delivers them to a listener; the pulse, beacon and receiver
+  threads and both ZeroMQ I/O threads ask for ``SCHED_FIFO`` (``trigger.realtime``).
+- **wire-ordinary**: the same with ``OMS_REALTIME=0`` on both ends: what the wire's
+  own code adds to the bare loop, with the same (ordinary) scheduling as the baseline.
 
-Percentiles are over every (pulse, subscriber) pair. Goal: wire lateness p99 <= 0.5 ms on
-an otherwise idle machine. No random input, so nothing to seed; the load of the host
-shows in the figures (run ``uptime`` beside it).
+Reported per (pulse, subscriber) pair: **transport** (delivered minus the moment the
+publisher sent it: comparable with bare), **source delay** (sent minus the scheduled
+edge: the bus thread's wake-up and the publish path) and **lateness** (delivered minus
+the scheduled edge: what a camera sees; the goal is p99 <= 0.5 ms on an idle machine).
+``--gc`` also reports the garbage collections that ran in the subscriber processes and
+the source process during the run. No random input, so nothing to seed; the load shows
+in the figures (``uptime`` before and after is printed).
 
-    .venv/bin/python benchmarks/ttl_wire_bench.py --pulses 1000 --rate 100
+    .venv/bin/python benchmarks/ttl_wire_bench.py --pulses 1000 --rate 100 --gc
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import multiprocessing as mp
 import os
 import struct
 import tempfile
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 
 import numpy as np
 import zmq
 
+from trigger import realtime
 from trigger.protocol import TriggerConfig
 from trigger.sim_bus import SimulatedTriggerBus
-from trigger.ttl_wire import TtlWirePublisher, TtlWireReceiver
+from trigger.ttl_wire import LATENESS_WINDOW, TtlWirePublisher, TtlWireReceiver
 
 STAMP = struct.Struct("<q")
 END = b"end"
+SPIN_NS = 200_000
+MODES = ("bare", "wire", "wire-ordinary")
+
+
+class GcPauses:
+    """Every collection in this process while installed: (generation, pause ns)."""
+
+    def __init__(self) -> None:
+        self.pauses: list[tuple[int, int]] = []
+        self._started = 0
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._started = time.monotonic_ns()
+        else:
+            self.pauses.append((info["generation"], time.monotonic_ns() - self._started))
+
+    def __enter__(self) -> GcPauses:
+        gc.callbacks.append(self)
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        gc.callbacks.remove(self)
 
 
 def _bare_subscriber(endpoint: str, pipe: Connection) -> None:
@@ -59,14 +93,13 @@ def _bare_subscriber(endpoint: str, pipe: Connection) -> None:
 
 
 def _wire_subscriber(endpoint: str, pulses: int, pipe: Connection) -> None:
-    lateness: list[int] = []
-    with TtlWireReceiver(endpoint) as receiver:
-        receiver.subscribe(lambda pulse: lateness.append(pulse.lateness_ns))
+    with GcPauses() as pauses, TtlWireReceiver(endpoint) as receiver:
         receiver.wait_connected(30.0)
         pipe.send("connected")
         receiver.wait_for_pulses(pulses, 60.0 + pulses / 10)
+        lateness, transport = receiver.recent_timings()
         stats = receiver.stats()
-    pipe.send((np.array(lateness, dtype=np.int64), stats))
+    pipe.send((lateness, transport, stats, pauses.pauses))
 
 
 def _start(target, *args) -> tuple[mp.Process, Connection]:
@@ -76,92 +109,191 @@ def _start(target, *args) -> tuple[mp.Process, Connection]:
     return process, parent
 
 
-def run_bare(endpoint: str, subscribers: int, pulses: int, rate_hz: float) -> np.ndarray:
-    context = zmq.Context()
-    sock = context.socket(zmq.XPUB)  # XPUB only to know when every subscriber is in
-    sock.setsockopt(zmq.XPUB_VERBOSE, 1)  # every subscription, not just the first per topic
-    sock.bind(endpoint)
-    children = [_start(_bare_subscriber, endpoint) for _ in range(subscribers)]
-    joined = 0
-    while joined < subscribers:
-        if sock.recv()[:1] == b"\x01":
-            joined += 1
-    period_ns = round(1e9 / rate_hz)
-    t0 = time.monotonic_ns() + period_ns
-    for k in range(pulses):
-        deadline = t0 + k * period_ns
-        remaining = deadline - time.monotonic_ns()
-        if remaining > 200_000:
-            time.sleep((remaining - 200_000) / 1e9)
-        while time.monotonic_ns() < deadline:
-            pass
-        sock.send(STAMP.pack(time.monotonic_ns()))
-    sock.send(END)
-    results = [pipe.recv() for _, pipe in children]
-    for process, _ in children:
-        process.join()
-    sock.close(0)
-    context.term()
-    return np.concatenate(results)
+@contextlib.contextmanager
+def _realtime_env(on: bool) -> Iterator[None]:
+    """``OMS_REALTIME=0`` for what starts inside (threads of this process, child processes)."""
+    old = os.environ.get(realtime.ENV)
+    if not on:
+        os.environ[realtime.ENV] = "0"
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(realtime.ENV, None)
+        else:
+            os.environ[realtime.ENV] = old
 
 
-def run_wire(endpoint: str, subscribers: int, pulses: int, rate_hz: float) -> tuple[np.ndarray, list, str]:
-    bus = SimulatedTriggerBus()
-    with TtlWirePublisher(endpoint) as publisher, publisher.attach(bus):
-        children = [_start(_wire_subscriber, endpoint, pulses) for _ in range(subscribers)]
-        for _, pipe in children:
-            assert pipe.recv() == "connected"
-        assert publisher.wait_for_subscribers(subscribers, 30.0)
-        bus.configure(TriggerConfig(rate_hz=rate_hz))
-        bus.arm()
-        bus.start(pulses)
-        bus.wait_until_stopped(60.0 + pulses / rate_hz)
-        results = [pipe.recv() for _, pipe in children]
-        for process, _ in children:
+class BareLoop:
+    """The baseline: XPUB (only to know when every subscriber is in) and plain SUBs."""
+
+    def __init__(self, endpoint: str, subscribers: int) -> None:
+        self.context = zmq.Context()
+        self.sock = self.context.socket(zmq.XPUB)
+        self.sock.setsockopt(zmq.XPUB_VERBOSE, 1)  # every subscription, not just the first per topic
+        self.sock.bind(endpoint)
+        self.children = [_start(_bare_subscriber, endpoint) for _ in range(subscribers)]
+        joined = 0
+        while joined < subscribers:
+            if self.sock.recv()[:1] == b"\x01":
+                joined += 1
+
+    def block(self, pulses: int, rate_hz: float) -> None:
+        period_ns = round(1e9 / rate_hz)
+        t0 = time.monotonic_ns() + period_ns
+        for k in range(pulses):
+            deadline = t0 + k * period_ns
+            remaining = deadline - time.monotonic_ns()
+            if remaining > SPIN_NS:
+                time.sleep((remaining - SPIN_NS) / 1e9)
+            while time.monotonic_ns() < deadline:
+                pass
+            self.sock.send(STAMP.pack(time.monotonic_ns()))
+
+    def finish(self) -> np.ndarray:
+        self.sock.send(END)
+        results = [pipe.recv() for _, pipe in self.children]
+        for process, _ in self.children:
             process.join()
-    detail = bus.status().detail
-    bus.close()
-    return np.concatenate([r[0] for r in results]), [r[1] for r in results], detail
+        self.sock.close(0)
+        self.context.term()
+        return np.concatenate(results)
+
+
+@dataclass
+class WireResult:
+    lateness: np.ndarray
+    transport: np.ndarray
+    received: int = 0
+    missed: int = 0
+    stale: int = 0
+    bus_detail: str = ""
+    realtime: bool = False
+    gc_pauses: list[tuple[int, int]] = field(default_factory=list)  # subscriber processes
+
+
+class WireLoop:
+    """The sim bus on a TtlWirePublisher, TtlWireReceivers in other processes."""
+
+    def __init__(self, endpoint: str, subscribers: int, total_pulses: int, use_realtime: bool) -> None:
+        self.use_realtime = use_realtime
+        with _realtime_env(use_realtime):
+            self.realtime = realtime.available()
+            self.bus = SimulatedTriggerBus()
+            self.publisher = TtlWirePublisher(endpoint)
+            self.subscription = self.publisher.attach(self.bus)
+            self.children = [_start(_wire_subscriber, endpoint, total_pulses) for _ in range(subscribers)]
+        for _, pipe in self.children:
+            assert pipe.recv() == "connected"
+        assert self.publisher.wait_for_subscribers(subscribers, 30.0)
+        self.details: list[str] = []
+
+    def block(self, pulses: int, rate_hz: float) -> None:
+        with _realtime_env(self.use_realtime):  # the bus starts its pulse thread per run
+            self.bus.configure(TriggerConfig(rate_hz=rate_hz))
+            self.bus.arm()
+            self.bus.start(pulses)
+        assert self.bus.wait_until_stopped(60.0 + pulses / rate_hz)
+        self.details.append(self.bus.status().detail)
+
+    def finish(self) -> WireResult:
+        results = [pipe.recv() for _, pipe in self.children]
+        for process, _ in self.children:
+            process.join()
+        self.subscription.close()
+        self.publisher.close()
+        self.bus.close()
+        return WireResult(
+            lateness=np.concatenate([r[0] for r in results]),
+            transport=np.concatenate([r[1] for r in results]),
+            received=sum(r[2].received for r in results),
+            missed=sum(r[2].missed for r in results),
+            stale=sum(r[2].stale for r in results),
+            bus_detail="; ".join(self.details),
+            realtime=self.realtime,
+            gc_pauses=[pause for r in results for pause in r[3]],
+        )
 
 
 def _summary(name: str, values_ns: np.ndarray) -> str:
     p50, p99 = np.percentile(values_ns, [50, 99]) / 1e3
-    return f"{name:<28} n={values_ns.size:6d}  p50 {p50:8.1f} us  p99 {p99:8.1f} us  max {values_ns.max() / 1e3:8.1f} us"
+    return f"{name:<34} n={values_ns.size:6d}  p50 {p50:8.1f} us  p99 {p99:8.1f} us  max {values_ns.max() / 1e3:8.1f} us"
+
+
+def _gc_summary(name: str, pauses: list[tuple[int, int]]) -> str:
+    if not pauses:
+        return f"{name}: no collection"
+    by_generation = {g: [ns for gen, ns in pauses if gen == g] for g in sorted({g for g, _ in pauses})}
+    return f"{name}: " + ", ".join(
+        f"gen{g} x{len(ns)} max {max(ns) / 1e3:.1f} us" for g, ns in by_generation.items()
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pulses", type=int, default=1000)
+    parser.add_argument("--pulses", type=int, default=1000, help="per mode")
     parser.add_argument("--rate", type=float, default=100.0, help="Hz")
     parser.add_argument("--subscribers", type=int, default=3)
+    parser.add_argument("--blocks", type=int, default=5, help="the modes alternate in this many blocks")
+    parser.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)}")
+    parser.add_argument("--gc", action="store_true", help="report garbage collections during the run")
     args = parser.parse_args()
-    print(f"load average before: {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs)")
-    with tempfile.TemporaryDirectory(prefix="ttl-wire-bench-") as folder:
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    unknown = sorted(set(modes) - set(MODES))
+    if unknown or not modes:
+        parser.error(f"--modes: unknown {', '.join(unknown) or '(none given)'}; expected some of {', '.join(MODES)}")
+    if not 1 <= args.pulses <= LATENESS_WINDOW:
+        parser.error(f"--pulses must be 1..{LATENESS_WINDOW} (a receiver keeps that many samples), got {args.pulses}")
+    if not 1 <= args.blocks <= args.pulses:
+        parser.error(f"--blocks must be 1..--pulses, got {args.blocks}")
+    sizes = [len(part) for part in np.array_split(np.arange(args.pulses), args.blocks)]
+    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} CPUs); "
+          f"real-time scheduling available: {realtime.available()}")  # fmt: skip
+    with tempfile.TemporaryDirectory(prefix="ttl-wire-bench-") as folder, GcPauses() as source_gc:
         started = time.monotonic()
-        bare = run_bare(f"ipc://{folder}/bare", args.subscribers, args.pulses, args.rate)
-        lateness, stats, bus_detail = run_wire(f"ipc://{folder}/wire", args.subscribers, args.pulses, args.rate)
+        loops: dict[str, BareLoop | WireLoop] = {}
+        for mode in modes:
+            endpoint = f"ipc://{folder}/{mode}"
+            loops[mode] = (
+                BareLoop(endpoint, args.subscribers)
+                if mode == "bare"
+                else WireLoop(endpoint, args.subscribers, args.pulses, use_realtime=mode == "wire")
+            )
+        source_gc.pauses.clear()  # set-up (spawning, imports) is not the run
+        for size in sizes:
+            for mode in modes:
+                loops[mode].block(size, args.rate)
+        results = {mode: loop.finish() for mode, loop in loops.items()}
         elapsed = time.monotonic() - started
-    transport = np.array([s.transport_p50_ns for s in stats])
-    print(f"{args.pulses} pulses at {args.rate:g} Hz to {args.subscribers} subscriber processes over ipc ({elapsed:.1f} s)")
-    print(_summary("bare PUB/SUB (baseline)", bare))
-    print(_summary("wire: lateness vs edge", lateness))
     print(
-        "wire: transport, per process: p50 "
-        + ", ".join(f"{s.transport_p50_ns / 1e3:.1f}" for s in stats)
-        + " us; p99 "
-        + ", ".join(f"{s.transport_p99_ns / 1e3:.1f}" for s in stats)
-        + " us (last 4096 pulses each)"
+        f"{args.pulses} pulses per mode at {args.rate:g} Hz to {args.subscribers} subscriber processes over ipc, "
+        f"modes interleaved in {args.blocks} blocks ({elapsed:.1f} s)"
     )
-    print(f"wire: the bus's own wake-up ({bus_detail}) is part of the lateness")
-    print(f"wire: received {sum(s.received for s in stats)}, missed {sum(s.missed for s in stats)}, stale {sum(s.stale for s in stats)}")
-    bare_p50, bare_p99 = np.percentile(bare, [50, 99])
-    wire_p50, wire_p99 = np.percentile(lateness, [50, 99])
-    print(
-        f"ratio wire lateness / bare: p50 {wire_p50 / bare_p50:.2f}x, p99 {wire_p99 / bare_p99:.2f}x; "
-        f"wire transport p50 / bare p50: {np.median(transport) / bare_p50:.2f}x; "
-        f"goal wire p99 <= 500 us: {'met' if wire_p99 <= 500_000 else 'NOT met'}"
-    )
-    print(f"load average after: {os.getloadavg()[0]:.2f}")
+    bare = results.get("bare")
+    if isinstance(bare, np.ndarray):
+        print(_summary("bare PUB/SUB (baseline)", bare))
+    for mode in ("wire", "wire-ordinary"):
+        wire = results.get(mode)
+        if not isinstance(wire, WireResult):
+            continue
+        print(f"{mode} (real-time {'granted' if wire.realtime else 'off'}): received {wire.received}, "
+              f"missed {wire.missed}, stale {wire.stale}")  # fmt: skip
+        print(_summary(f"  {mode} transport (sent->delivered)", wire.transport))
+        print(_summary(f"  {mode} source (edge->sent)", wire.lateness - wire.transport))
+        print(_summary(f"  {mode} lateness (edge->delivered)", wire.lateness))
+        print(f"  {mode} bus thread wake-up per block: {wire.bus_detail}")
+        if isinstance(bare, np.ndarray):
+            bare_p50, bare_p99 = np.percentile(bare, [50, 99])
+            t50, t99 = np.percentile(wire.transport, [50, 99])
+            l99 = np.percentile(wire.lateness, 99)
+            print(f"  {mode}: transport / bare p50 {t50 / bare_p50:.2f}x, p99 {t99 / bare_p99:.2f}x; "
+                  f"lateness p99 / bare p99 {l99 / bare_p99:.2f}x; "
+                  f"goal lateness p99 <= 500 us: {'met' if l99 <= 500_000 else 'NOT met'}")  # fmt: skip
+        if args.gc:
+            print("  " + _gc_summary(f"{mode} GC in the subscriber processes", wire.gc_pauses))
+    if args.gc:
+        print(_gc_summary("GC in the source process (all modes)", source_gc.pauses))
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,11 @@ simulated hardware), not the moment a loaded host got round to calling back.
 
 Two clocks:
 
-- ``clock="realtime"``: a thread emits the pulses on ``time.monotonic_ns``.
+- ``clock="realtime"``: a thread emits the pulses on ``time.monotonic_ns``. It runs
+  ``SCHED_FIFO`` where the host allows (``trigger.realtime``): an ordinary thread on a
+  busy host wakes milliseconds late. It sleeps to ``spin_ns`` before each deadline, then
+  busy-waits the rest (a sleep overshoots by tens of µs even at real-time priority); the
+  spin is capped at a quarter period so a fast train never turns into a busy loop.
 - ``clock="manual"``: nothing runs by itself; ``advance(n_pulses)`` or
   ``advance_time_ns(dt)`` fire pulses synchronously with synthetic times, so tests
   never sleep and are exactly reproducible.
@@ -24,6 +28,7 @@ import threading
 import time
 from typing import Literal
 
+from trigger import realtime
 from trigger.observe import Listeners, Pulse, PulseListener, Subscription
 from trigger.protocol import (
     TriggerConfig,
@@ -150,16 +155,23 @@ class SimulatedTriggerBus:
             self._emitted = 0
             self._max_lateness_ns = 0
             self._t0_ns = self.clock.now_ns()
+            ready: threading.Event | None = None
             if self.clock_mode == "realtime":
                 # A fresh event per run: a late-finishing thread can never see the next run's.
                 self._stop_event = threading.Event()
+                ready = threading.Event()
                 self._thread = threading.Thread(
                     target=self._run_realtime,
-                    args=(self._stop_event,),
+                    args=(self._stop_event, ready),
                     name="sim-trigger-bus",
                     daemon=True,
                 )
                 self._thread.start()
+        if ready is not None:
+            # The run's time 0 is when its thread runs, at its priority: a thread that has
+            # just been created waits for a CPU as an ordinary one (ms on a busy host), and
+            # pulse 0, due at once, would carry that wait.
+            ready.wait()
 
     def stop(self) -> None:
         self._stop_event.set()
@@ -276,12 +288,21 @@ class SimulatedTriggerBus:
             thread.join()
             self._thread = None
 
-    def _run_realtime(self, stop: threading.Event) -> None:
+    def _run_realtime(self, stop: threading.Event, ready: threading.Event) -> None:
+        priority = realtime.PulseThreadPriority(f"{DEVICE} pulse thread")
+        try:
+            priority.start()
+            self._t0_ns = self.clock.now_ns()
+        finally:
+            ready.set()
+        assert self._config is not None  # RUNNING implies configured
+        spin_ns = min(self._spin_ns, round(0.25e9 / self._config.rate_hz))
         while self._state is TriggerState.RUNNING and not stop.is_set():
             deadline_ns = self._pulse_time_ns(self._emitted)
             remaining_ns = deadline_ns - time.monotonic_ns()
-            if remaining_ns > self._spin_ns and stop.wait((remaining_ns - self._spin_ns) / 1e9):
+            if remaining_ns > spin_ns and stop.wait((remaining_ns - spin_ns) / 1e9):
                 break
+            priority.note(overdue=remaining_ns < 0)
             while time.monotonic_ns() < deadline_ns:
                 pass  # the last stretch: a busy wait hits the deadline to a few µs
             lateness_ns = time.monotonic_ns() - deadline_ns

@@ -44,6 +44,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import zmq
 
+from trigger import realtime
 from trigger.observe import EventSource, Listeners, Pulse, PulseListener, Subscription
 
 logger = logging.getLogger(__name__)
@@ -56,6 +57,7 @@ KIND_BEACON = 2
 DEFAULT_BEACON_S = 0.2
 LATENESS_WINDOW = 4096  # the newest deliveries that the lateness percentiles are taken over
 HWM = 10_000  # ~5 min of pulses at 30 Hz queued for a stalled subscriber before they drop
+_RECEIVE_TIMEOUT_MS = 50  # how long the receiver thread may block before it looks at close()
 
 
 class TtlWireError(RuntimeError):
@@ -115,7 +117,7 @@ class TtlWirePublisher:
             raise ValueError(f"{name}: beacon_interval_s must be > 0, got {beacon_interval_s!r}")
         self.name = name
         self._lock = threading.Lock()
-        self._context = zmq.Context()
+        self._context = realtime.wire_context()
         self._socket = self._context.socket(zmq.XPUB)
         self._socket.setsockopt(zmq.LINGER, 0)
         self._socket.setsockopt(zmq.SNDHWM, HWM)
@@ -156,7 +158,8 @@ class TtlWirePublisher:
             self._next_index = pulse.index + 1
             self._last_edge_ns = pulse.edge_time_ns
             self._published += 1
-            self._drain_subscriptions()
+            # (subscriptions are counted by the beacon thread and `subscribers`, not here:
+            # one recv that raises zmq.Again per pulse is the costliest line of the path)
             self._socket.send(_pack(KIND_PULSE, self._run, pulse.index, pulse.edge_time_ns))
 
     # -- the handshake ---------------------------------------------------------------------
@@ -197,6 +200,9 @@ class TtlWirePublisher:
     # -- beacons and lifetime ----------------------------------------------------------------
 
     def _beacons(self) -> None:
+        # real-time like the pulse thread it shares the socket's lock with: an ordinary
+        # thread preempted inside that lock would hold the next pulse up (priority inversion)
+        realtime.make_current_thread_realtime(f"{self.name} beacon thread")
         while not self._closing.wait(self._beacon_interval_s):
             with self._lock:
                 if self._closing.is_set():
@@ -244,7 +250,11 @@ class TtlWireReceiver:
         self._pulses: Listeners[Pulse] = Listeners(f"{name} pulses")
         self._missed_listeners: Listeners[MissedPulses] = Listeners(f"{name} missed pulses")
         self._lock = threading.Lock()
-        self._delivered = threading.Condition(self._lock)  # notified per pulse: wait_for_pulses
+        # wait_for_pulses: notified only once a waiter's count is reached, never per pulse:
+        # a waiter woken per pulse takes the GIL each time, and an ordinary thread preempted
+        # while it holds the GIL delays the (real-time) receiver thread's next stamp
+        self._delivered = threading.Condition(self._lock)
+        self._waiting_for: list[int] = []  # the counts wait_for_pulses callers wait for
         self._connected = threading.Event()
         self._closing = threading.Event()
         self._received = self._missed = self._runs = self._stale = self._malformed = 0
@@ -255,10 +265,11 @@ class TtlWireReceiver:
         self._lateness = np.zeros(LATENESS_WINDOW, dtype=np.int64)
         self._transport = np.zeros(LATENESS_WINDOW, dtype=np.int64)
         self._lateness_max_ns: int | None = None
-        self._context = zmq.Context()
+        self._context = realtime.wire_context()
         self._socket = self._context.socket(zmq.SUB)
         self._socket.setsockopt(zmq.LINGER, 0)
         self._socket.setsockopt(zmq.RCVHWM, HWM)
+        self._socket.setsockopt(zmq.RCVTIMEO, _RECEIVE_TIMEOUT_MS)
         self._socket.setsockopt(zmq.SUBSCRIBE, b"")
         try:
             self._socket.connect(endpoint)
@@ -304,22 +315,36 @@ class TtlWireReceiver:
                 transport_p99_ns=_percentile(transport, 99),
             )
 
+    def recent_timings(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lateness_ns, transport_ns)`` of the newest deliveries (up to ``LATENESS_WINDOW``),
+        oldest first: the samples behind ``stats()``'s percentiles (benchmarks pool them)."""
+        with self._lock:
+            n = min(self._received, LATENESS_WINDOW)
+            start = self._received % LATENESS_WINDOW if self._received > LATENESS_WINDOW else 0
+            order = (np.arange(n) + start) % LATENESS_WINDOW
+            return self._lateness[order], self._transport[order]  # fancy indexing copies
+
     def wait_for_pulses(self, count: int, timeout_s: float) -> bool:
         """Block until ``count`` pulses were delivered (received, not missed); False on timeout."""
         with self._delivered:
-            return self._delivered.wait_for(lambda: self._received >= count, timeout_s)
+            self._waiting_for.append(count)
+            try:
+                return self._delivered.wait_for(lambda: self._received >= count, timeout_s)
+            finally:
+                self._waiting_for.remove(count)
 
     def _receive_loop(self) -> None:
+        realtime.make_current_thread_realtime(f"{self.name} thread")
+        recv, clock, closing = self._socket.recv, self._clock, self._closing
         try:
-            while not self._closing.is_set():
-                if not self._socket.poll(50):
+            while not closing.is_set():
+                # one blocking recv per message (RCVTIMEO bounds it, so close() is seen):
+                # no poll, no recv that raises zmq.Again after each message
+                try:
+                    data = recv()
+                except zmq.Again:
                     continue
-                while True:
-                    try:
-                        data = self._socket.recv(zmq.NOBLOCK)
-                    except zmq.Again:
-                        break
-                    self._on_message(data, self._clock())
+                self._on_message(data, clock())
         except zmq.ZMQError as exc:
             if not self._closing.is_set():
                 logger.error("%s: the wire failed: %s", self.name, exc)
@@ -363,7 +388,8 @@ class TtlWireReceiver:
                     if self._lateness_max_ns is None or now_ns - edge_ns > self._lateness_max_ns:
                         self._lateness_max_ns = now_ns - edge_ns
                     self._received += 1
-                    self._delivered.notify_all()
+                    if self._waiting_for and self._received >= min(self._waiting_for):
+                        self._delivered.notify_all()
         self._connected.set()
         if missed is not None:
             logger.debug("%s: missed pulses %d..%d of run %d", self.name, missed.first_index, missed.last_index, run)

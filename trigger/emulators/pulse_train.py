@@ -6,6 +6,9 @@ when it actually emitted it and calls every subscriber with a ``Pulse`` (the ind
 ``run`` and the emission time: on the emulated line that is the edge). Absolute
 deadlines keep the mean rate exact however late a wake-up is; lateness shows up as
 jitter, as it would on a loaded host. Simulated cameras and the benchmark listen.
+
+The thread runs ``SCHED_FIFO`` where the host allows (``trigger.realtime``), sleeps to
+``SPIN_NS`` before each edge and busy-waits the rest outside the lock.
 """
 
 from __future__ import annotations
@@ -16,11 +19,14 @@ import threading
 import time
 from collections.abc import Iterator
 
+from trigger import realtime
 from trigger.observe import Listeners, Pulse, PulseListener, Subscription
 
 log = logging.getLogger(__name__)
 
 __all__ = ["PulseListener", "PulseTrain", "periodic_deadlines", "repeating_bursts"]
+
+SPIN_NS = 200_000  # busy-wait the last 200 µs before an edge: a timed wait overshoots by tens of µs
 
 
 def periodic_deadlines(
@@ -51,6 +57,8 @@ class PulseTrain:
         self._times_ns: list[int] = []
         self._listeners: Listeners[Pulse] = Listeners(name)
         self._closing = False
+        self._priority = realtime.PulseThreadPriority(f"{name} thread")  # the thread's own
+        self._last_deadline_ns: int | None = None  # the thread's own: the spin is <= 1/4 of a gap
         self._thread = threading.Thread(target=self._emit_loop, name=name, daemon=True)
         self._thread.start()
 
@@ -110,8 +118,8 @@ class PulseTrain:
 
     def _next_pulse(self) -> Pulse | None:
         """Wait for the next deadline; the pulse to report, or None to stop."""
-        with self._cond:
-            while True:
+        while True:
+            with self._cond:
                 while not self._closing and self._schedule is None:
                     self._cond.wait()
                 if self._closing or self._schedule is None:
@@ -122,13 +130,23 @@ class PulseTrain:
                     self._schedule = None
                     self._cond.notify_all()
                     continue
+                # sleep to the spin before the edge (run/halt/close wake it), spin the rest
+                gap_ns = SPIN_NS * 4 if self._last_deadline_ns is None else deadline_ns - self._last_deadline_ns
+                self._last_deadline_ns = deadline_ns
+                spin_ns = max(0, min(SPIN_NS, gap_ns // 4))
+                self._priority.note(overdue=deadline_ns < time.monotonic_ns())
                 while generation == self._generation and not self._closing:
-                    remaining_s = (deadline_ns - time.monotonic_ns()) / 1e9
+                    remaining_s = (deadline_ns - spin_ns - time.monotonic_ns()) / 1e9
                     if remaining_s <= 0:
                         break
                     self._cond.wait(remaining_s)
                 if generation != self._generation or self._closing:
                     continue  # replaced or halted while waiting: that pulse never happened
+            while time.monotonic_ns() < deadline_ns:
+                pass  # outside the lock: run/halt are never held up by the spin
+            with self._cond:
+                if generation != self._generation or self._closing:
+                    continue  # halted during the last stretch
                 now_ns = time.monotonic_ns()
                 index = len(self._times_ns)
                 self._times_ns.append(now_ns)
@@ -136,6 +154,7 @@ class PulseTrain:
                 return Pulse(index, now_ns)
 
     def _emit_loop(self) -> None:
+        self._priority.start()
         while (pulse := self._next_pulse()) is not None:
             # a broken observer must not stop the line the others listen to: Listeners logs it
             self._listeners.emit(pulse)

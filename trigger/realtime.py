@@ -1,0 +1,163 @@
+"""Real-time scheduling for the few threads that carry a pulse: best effort, never required.
+
+A simulated TTL pulse is late by however long its thread waits for a CPU. On an idle host
+that is tens of microseconds; with both cores busy an ordinary (``SCHED_OTHER``) thread
+that wakes at its deadline waits behind the other runnable tasks for milliseconds (the
+wire bench measured the sim bus's pulse thread up to 40 ms late). A ``SCHED_FIFO`` thread
+preempts every ordinary task at once: the same wake-up measured 0.7 µs p99 at load 8.
+
+So the pulse thread of a source (sim bus, emulator pulse train), the TTL wire's receiver
+thread, and the ZeroMQ I/O threads of both wire ends ask for ``SCHED_FIFO`` at a low
+real-time priority (:data:`PRIORITY`). These threads sleep nearly all the time and do a
+few microseconds of work per pulse, so they cannot starve the host (and the kernel's RT
+throttling keeps 5 % of each second for ordinary tasks regardless).
+
+- Where the process may not (no ``CAP_SYS_NICE``, ``RLIMIT_RTPRIO`` below the priority,
+  a cgroup without real-time budget, not Linux) the thread stays ordinary, its timer slack
+  is cut to 1 ns (``prctl``) so at least its sleeps end on time, and one INFO line says so.
+- ``OMS_REALTIME=0`` (or ``off``/``no``/``false``) turns the request off for the process.
+- The policy is set with ``SCHED_RESET_ON_FORK``: a thread or process that a pulse
+  listener starts is an ordinary one again.
+- A pulse thread that falls behind (every deadline already past when it gets to it: a
+  rate beyond what Python can pulse, or a slow listener) would hold a CPU against every
+  ordinary task; :class:`PulseThreadPriority` makes it ordinary again after
+  :data:`BEHIND_LIMIT` overdue pulses in a row, and real-time again once it keeps up.
+- libzmq *aborts the process* when it cannot apply a context's thread priority, so
+  :func:`wire_context` asks only after a probe thread has been granted the same policy.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import logging
+import os
+import sys
+import threading
+
+import zmq
+
+logger = logging.getLogger(__name__)
+
+PRIORITY = 10  # SCHED_FIFO 1..99: above every ordinary task, below the kernel's IRQ threads (50)
+ENV = "OMS_REALTIME"
+_OFF = frozenset({"0", "off", "no", "false"})
+_PR_SET_TIMERSLACK = 29
+BEHIND_LIMIT = 1000  # overdue pulses in a row before a pulse thread gives up real-time priority
+
+_probe_lock = threading.Lock()
+_probed: bool | None = None
+_refusal_logged = False
+
+
+def enabled() -> bool:
+    """True unless ``OMS_REALTIME`` turns real-time scheduling off."""
+    return os.environ.get(ENV, "").strip().lower() not in _OFF
+
+
+def available() -> bool:
+    """Whether threads of this process may run ``SCHED_FIFO`` at :data:`PRIORITY` (probed once,
+    in a throwaway thread, so no thread of the caller changes)."""
+    global _probed
+    if not enabled() or not sys.platform.startswith("linux"):
+        return False
+    with _probe_lock:
+        if _probed is None:
+            granted: list[bool] = []
+            probe = threading.Thread(target=lambda: granted.append(_set_fifo()), name="oms-realtime-probe")
+            probe.start()
+            probe.join()
+            _probed = granted == [True]
+        return _probed
+
+
+def make_current_thread_realtime(what: str) -> bool:
+    """Run the calling thread ``SCHED_FIFO`` at :data:`PRIORITY` where allowed; True if it does.
+
+    Call it first thing in the pulse-carrying thread. Where it is refused, the thread keeps
+    its policy with a 1 ns timer slack, and the first refusal in the process is logged."""
+    if available() and _set_fifo():
+        return True
+    _tighten_timer_slack()
+    _log_refusal(what)
+    return False
+
+
+class PulseThreadPriority:
+    """The scheduling of one pulse thread: ``start()`` first thing in the thread, then
+    ``note(overdue)`` once per pulse (True when its deadline had passed before the thread
+    got to it). Used only from that thread."""
+
+    def __init__(self, what: str) -> None:
+        self.what = what
+        self.realtime = False
+        self._overdue_run = 0
+
+    def start(self) -> bool:
+        self.realtime = make_current_thread_realtime(self.what)
+        self._overdue_run = 0
+        return self.realtime
+
+    def note(self, overdue: bool) -> None:
+        if not overdue:
+            if self._overdue_run >= BEHIND_LIMIT and available():  # demoted, and keeping up again
+                self.realtime = _set_fifo()
+            self._overdue_run = 0
+            return
+        self._overdue_run += 1
+        if self._overdue_run == BEHIND_LIMIT and self.realtime:
+            self.realtime = not _set_ordinary()
+            logger.info(
+                "%s: %d pulses in a row overdue, it cannot keep up; ordinary priority until it does",
+                self.what, BEHIND_LIMIT,
+            )
+
+
+def wire_context() -> zmq.Context:
+    """A ZeroMQ context whose I/O thread runs ``SCHED_FIFO`` where allowed (else a plain one).
+    Create it before its first socket: that is when libzmq starts the thread."""
+    context = zmq.Context()
+    if available():
+        context.set(zmq.THREAD_SCHED_POLICY, os.SCHED_FIFO)
+        context.set(zmq.THREAD_PRIORITY, PRIORITY)
+    return context
+
+
+def _set_fifo() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(PRIORITY))
+    except (OSError, AttributeError):  # EPERM / no RT budget / not Linux
+        return False
+    return True
+
+
+def _set_ordinary() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
+def _tighten_timer_slack() -> None:
+    """A sleeping ordinary thread wakes up to 50 µs (the default slack) after its timeout; ask for 1 ns."""
+    if not sys.platform.startswith("linux"):
+        return
+    with contextlib.suppress(OSError, AttributeError):  # an unusual libc: the default slack stays
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0)
+
+
+def _log_refusal(what: str) -> None:
+    global _refusal_logged
+    with _probe_lock:
+        first, _refusal_logged = not _refusal_logged, True
+    if first:
+        reason = (
+            f"is off ({ENV}={os.environ.get(ENV, '')})"
+            if not enabled()
+            else f"is not permitted (needs CAP_SYS_NICE or RLIMIT_RTPRIO >= {PRIORITY})"
+        )
+        logger.info(
+            "%s runs at ordinary priority: real-time scheduling %s; pulses may be late on a busy host",
+            what, reason,
+        )
