@@ -19,7 +19,9 @@ Reported per (pulse, subscriber) pair: **transport** (delivered minus the moment
 publisher sent it: comparable with bare), **source delay** (sent minus the scheduled
 edge: the bus thread's wake-up and the publish path) and **lateness** (delivered minus
 the scheduled edge: what a camera sees; the goal is p99 <= 0.5 ms on an idle machine).
-``--gc`` also reports the garbage collections that ran in the subscriber processes and
+``--busy-threads N`` runs N pure-Python CPU-bound threads in the source process during the
+run (as a local server's other threads would be): they hold the GIL, which a pulse thread
+must take at its deadline. ``--gc`` also reports the garbage collections that ran in the subscriber processes and
 the source process during the run. No random input, so nothing to seed; the load shows
 in the figures (``uptime`` before and after is printed).
 
@@ -34,7 +36,9 @@ import gc
 import multiprocessing as mp
 import os
 import struct
+import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -52,6 +56,30 @@ STAMP = struct.Struct("<q")
 END = b"end"
 SPIN_NS = 200_000
 MODES = ("bare", "wire", "wire-ordinary")
+
+
+class BusyThreads:
+    """``count`` threads that only compute in Python (they hold the GIL whenever they run)."""
+
+    def __init__(self, count: int) -> None:
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._spin, name=f"busy-{k}", daemon=True) for k in range(count)]
+
+    def _spin(self) -> None:
+        total = 0
+        while not self._stop.is_set():
+            for k in range(1000):
+                total += k * k
+
+    def __enter__(self) -> BusyThreads:
+        for thread in self._threads:
+            thread.start()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join()
 
 
 class GcPauses:
@@ -237,6 +265,7 @@ def main() -> None:
     parser.add_argument("--blocks", type=int, default=5, help="the modes alternate in this many blocks")
     parser.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)}")
     parser.add_argument("--gc", action="store_true", help="report garbage collections during the run")
+    parser.add_argument("--busy-threads", type=int, default=0, help="CPU-bound Python threads in the source process")
     args = parser.parse_args()
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     unknown = sorted(set(modes) - set(MODES))
@@ -248,7 +277,8 @@ def main() -> None:
         parser.error(f"--blocks must be 1..--pulses, got {args.blocks}")
     sizes = [len(part) for part in np.array_split(np.arange(args.pulses), args.blocks)]
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} CPUs); "
-          f"real-time scheduling available: {realtime.available()}")  # fmt: skip
+          f"real-time scheduling available: {realtime.available()}; {args.busy_threads} busy threads in the source "
+          f"process (switch interval {sys.getswitchinterval() * 1e3:g} ms)")  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="ttl-wire-bench-") as folder, GcPauses() as source_gc:
         started = time.monotonic()
         loops: dict[str, BareLoop | WireLoop] = {}
@@ -260,9 +290,10 @@ def main() -> None:
                 else WireLoop(endpoint, args.subscribers, args.pulses, use_realtime=mode == "wire")
             )
         source_gc.pauses.clear()  # set-up (spawning, imports) is not the run
-        for size in sizes:
-            for mode in modes:
-                loops[mode].block(size, args.rate)
+        with BusyThreads(args.busy_threads):
+            for size in sizes:
+                for mode in modes:
+                    loops[mode].block(size, args.rate)
         results = {mode: loop.finish() for mode, loop in loops.items()}
         elapsed = time.monotonic() - started
     print(

@@ -6,6 +6,7 @@ import ctypes
 import logging
 import os
 import pathlib
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -64,6 +65,31 @@ def test_a_thread_that_asks_runs_fifo_where_allowed_else_ordinary_with_a_tight_t
         assert (policy, slack) == (os.SCHED_OTHER, 1)
     assert child_policy == os.SCHED_OTHER  # SCHED_RESET_ON_FORK: what a listener starts is ordinary
     assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the asking thread only, never its process
+
+
+@pytest.fixture
+def switch_interval() -> Iterator[None]:
+    """Start from the interpreter's default switch interval; restore what was there after."""
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(0.005)
+    yield
+    sys.setswitchinterval(before)
+
+
+def test_a_granted_thread_lowers_the_gil_switch_interval_a_refused_one_leaves_it(
+    switch_interval: None, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO, logger="trigger.realtime")
+    granted = _in_thread(lambda: realtime.make_current_thread_realtime("bus thread"))
+    if granted:
+        assert sys.getswitchinterval() == pytest.approx(realtime.SWITCH_INTERVAL_S)
+        assert caplog.records[-1].getMessage() == (
+            "bus thread runs real-time; this process's GIL switch interval lowered from 5 ms to 0.1 ms for it"
+        )
+    monkeypatch.setenv(realtime.ENV, "0")
+    sys.setswitchinterval(0.005)
+    assert _in_thread(lambda: realtime.make_current_thread_realtime("bus thread")) is False
+    assert sys.getswitchinterval() == pytest.approx(0.005)
 
 
 def test_refused_real_time_falls_back_logs_once_and_never_reaches_libzmq(

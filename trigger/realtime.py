@@ -18,6 +18,13 @@ throttling keeps 5 % of each second for ordinary tasks regardless).
 - ``OMS_REALTIME=0`` (or ``off``/``no``/``false``) turns the request off for the process.
 - The policy is set with ``SCHED_RESET_ON_FORK``: a thread or process that a pulse
   listener starts is an ordinary one again.
+- A real-time thread still needs the GIL at its deadline. A thread that wants the GIL
+  waits up to the interpreter's switch interval (5 ms by default) before the holder is
+  made to drop it, so one CPU-bound Python thread elsewhere in the process made every
+  pulse 5 ms late (``ttl_wire_bench.py --busy-threads 1``: source delay p50 5.0 ms). The
+  first granted thread therefore lowers the process's switch interval to
+  :data:`SWITCH_INTERVAL_S` (below the sources' 200 µs final spin, so the GIL is theirs
+  by the edge); the cost, more frequent GIL hand-offs between busy threads, is small.
 - A pulse thread that falls behind (every deadline already past when it gets to it: a
   rate beyond what Python can pulse, or a slow listener) would hold a CPU against every
   ordinary task; :class:`PulseThreadPriority` makes it ordinary again after
@@ -43,6 +50,7 @@ PRIORITY = 10  # SCHED_FIFO 1..99: above every ordinary task, below the kernel's
 ENV = "OMS_REALTIME"
 _OFF = frozenset({"0", "off", "no", "false"})
 _PR_SET_TIMERSLACK = 29
+SWITCH_INTERVAL_S = 100e-6  # the GIL reaches a waiting pulse thread within this (plus the holder's current C call)
 BEHIND_LIMIT = 1000  # overdue pulses in a row before a pulse thread gives up real-time priority
 
 _probe_lock = threading.Lock()
@@ -77,6 +85,7 @@ def make_current_thread_realtime(what: str) -> bool:
     Call it first thing in the pulse-carrying thread. Where it is refused, the thread keeps
     its policy with a 1 ns timer slack, and the first refusal in the process is logged."""
     if available() and _set_fifo():
+        _shorten_switch_interval(what)
         return True
     _tighten_timer_slack()
     _log_refusal(what)
@@ -129,6 +138,18 @@ def _set_fifo() -> bool:
     except (OSError, AttributeError):  # EPERM / no RT budget / not Linux
         return False
     return True
+
+
+def _shorten_switch_interval(what: str) -> None:
+    with _probe_lock:
+        before = sys.getswitchinterval()
+        if before <= SWITCH_INTERVAL_S:
+            return
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+    logger.info(
+        "%s runs real-time; this process's GIL switch interval lowered from %g ms to %g ms for it",
+        what, before * 1e3, SWITCH_INTERVAL_S * 1e3,
+    )
 
 
 def _set_ordinary() -> bool:
