@@ -23,7 +23,8 @@ the scheduled edge: what a camera sees; the goal is p99 <= 0.5 ms on an idle mac
 run (as a local server's other threads would be): they hold the GIL, which a pulse thread
 must take at its deadline. ``--gc`` also reports the garbage collections that ran in the subscriber processes and
 the source process during the run. No random input, so nothing to seed; the load shows
-in the figures (``uptime`` before and after is printed).
+in the figures (the load average before and after is printed, and the CPU time the
+hypervisor stole from this VM: a stolen CPU stalls real-time threads too).
 
     .venv/bin/python benchmarks/ttl_wire_bench.py --pulses 1000 --rate 100 --gc
 """
@@ -56,6 +57,16 @@ STAMP = struct.Struct("<q")
 END = b"end"
 SPIN_NS = 200_000
 MODES = ("bare", "wire", "wire-ordinary")
+
+
+def _steal_s() -> float | None:
+    """CPU time the hypervisor took from this VM's CPUs so far (``/proc/stat`` steal), summed."""
+    try:
+        with open("/proc/stat") as stat:
+            fields = stat.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 class BusyThreads:
@@ -281,6 +292,7 @@ def main() -> None:
           f"process (switch interval {sys.getswitchinterval() * 1e3:g} ms)")  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="ttl-wire-bench-") as folder, GcPauses() as source_gc:
         started = time.monotonic()
+        steal_before = _steal_s()
         loops: dict[str, BareLoop | WireLoop] = {}
         for mode in modes:
             endpoint = f"ipc://{folder}/{mode}"
@@ -296,6 +308,7 @@ def main() -> None:
                     loops[mode].block(size, args.rate)
         results = {mode: loop.finish() for mode, loop in loops.items()}
         elapsed = time.monotonic() - started
+        steal_after = _steal_s()
     print(
         f"{args.pulses} pulses per mode at {args.rate:g} Hz to {args.subscribers} subscriber processes over ipc, "
         f"modes interleaved in {args.blocks} blocks ({elapsed:.1f} s)"
@@ -324,7 +337,12 @@ def main() -> None:
             print("  " + _gc_summary(f"{mode} GC in the subscriber processes", wire.gc_pauses))
     if args.gc:
         print(_gc_summary("GC in the source process (all modes)", source_gc.pauses))
-    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    if steal_before is not None and steal_after is not None:
+        # a VM whose host throttles it stalls every thread, real-time ones included
+        print(f"CPU steal by the hypervisor during the run: {(steal_after - steal_before) * 1e3:.0f} ms "
+              f"over {elapsed:.1f} s x {os.cpu_count()} CPUs")  # fmt: skip
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "
+          f"switch interval {sys.getswitchinterval() * 1e3:g} ms")  # fmt: skip
 
 
 if __name__ == "__main__":
