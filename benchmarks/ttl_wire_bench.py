@@ -8,10 +8,12 @@ during the run (this host is shared) falls on every mode alike:
   and ordinary scheduling: the publisher sends ``time.monotonic_ns()`` at absolute
   deadlines (sleep, then spin the last 200 µs), each subscriber records receive time
   minus send time.
-- **wire**: ``trigger.ttl_wire`` as shipped: the simulated trigger bus (real-time clock)
-  fires the pulses, ``TtlWirePublisher`` puts them on the wire, a ``TtlWireReceiver`` in
-  each subscriber process delivers them to a listener; the pulse, beacon and receiver
-  threads and both ZeroMQ I/O threads ask for ``SCHED_FIFO`` (``trigger.realtime``).
+- **wire**: ``trigger.ttl_wire`` as shipped: in a source process of its own (as
+  ``oms trigger start --device sim --wire`` runs it) the simulated trigger bus
+  (real-time clock) fires the pulses and ``TtlWirePublisher`` puts them on the wire; a
+  ``TtlWireReceiver`` in each subscriber process delivers them to a listener; the
+  pulse, beacon and receiver threads and both ZeroMQ I/O threads ask for
+  ``SCHED_FIFO`` (``trigger.realtime``).
 - **wire-ordinary**: the same with ``OMS_REALTIME=0`` on both ends: what the wire's
   own code adds to the bare loop, with the same (ordinary) scheduling as the baseline.
 
@@ -19,10 +21,10 @@ Reported per (pulse, subscriber) pair: **transport** (delivered minus the moment
 publisher sent it: comparable with bare), **source delay** (sent minus the scheduled
 edge: the bus thread's wake-up and the publish path) and **lateness** (delivered minus
 the scheduled edge: what a camera sees; the goal is p99 <= 0.5 ms on an idle machine).
-``--busy-threads N`` runs N pure-Python CPU-bound threads in the source process during the
-run (as a local server's other threads would be): they hold the GIL, which a pulse thread
-must take at its deadline. ``--gc`` also reports the garbage collections that ran in the subscriber processes and
-the source process during the run. No random input, so nothing to seed; the load shows
+``--busy-threads N`` runs N pure-Python CPU-bound threads in each source process during
+the run (as a local server's other threads would be): they hold the GIL, which a pulse
+thread must take at its deadline. ``--gc`` also reports the garbage collections that ran
+in the subscriber and source processes during the run. No random input, so nothing to seed; the load shows
 in the figures (the load average before and after is printed, and the CPU time the
 hypervisor stole from this VM: a stolen CPU stalls real-time threads too).
 
@@ -37,7 +39,6 @@ import gc
 import multiprocessing as mp
 import os
 import struct
-import sys
 import tempfile
 import threading
 import time
@@ -209,39 +210,53 @@ class WireResult:
     bus_detail: str = ""
     realtime: bool = False
     gc_pauses: list[tuple[int, int]] = field(default_factory=list)  # subscriber processes
+    source_gc_pauses: list[tuple[int, int]] = field(default_factory=list)
+
+
+def _wire_source(endpoint: str, subscribers: int, busy_threads: int, pipe: Connection) -> None:
+    """The pulse source in a process of its own, as ``oms trigger start --device sim --wire``
+    runs it: the sim bus on a publisher; one block of pulses per ``(pulses, rate_hz)`` asked."""
+    bus = SimulatedTriggerBus()
+    with GcPauses() as pauses, TtlWirePublisher(endpoint) as publisher, publisher.attach(bus):
+        pipe.send(realtime.available())
+        pipe.send(publisher.wait_for_subscribers(subscribers, 30.0))
+        with BusyThreads(busy_threads):
+            pauses.pauses.clear()  # set-up is not the run
+            while (command := pipe.recv()) != "end":
+                pulses, rate_hz = command
+                bus.configure(TriggerConfig(rate_hz=rate_hz))
+                bus.arm()
+                bus.start(pulses)
+                bus.wait_until_stopped(60.0 + pulses / rate_hz)
+                pipe.send(bus.status().detail)
+    bus.close()
+    pipe.send(pauses.pauses)
 
 
 class WireLoop:
-    """The sim bus on a TtlWirePublisher, TtlWireReceivers in other processes."""
+    """The sim bus on a TtlWirePublisher in one process, TtlWireReceivers in others."""
 
-    def __init__(self, endpoint: str, subscribers: int, total_pulses: int, use_realtime: bool) -> None:
-        self.use_realtime = use_realtime
-        with _realtime_env(use_realtime):
-            self.realtime = realtime.available()
-            self.bus = SimulatedTriggerBus()
-            self.publisher = TtlWirePublisher(endpoint)
-            self.subscription = self.publisher.attach(self.bus)
+    def __init__(self, endpoint: str, subscribers: int, total_pulses: int, use_realtime: bool, busy_threads: int) -> None:
+        with _realtime_env(use_realtime):  # the child processes inherit it
+            self.source, self.source_pipe = _start(_wire_source, endpoint, subscribers, busy_threads)
+            self.realtime = self.source_pipe.recv()
             self.children = [_start(_wire_subscriber, endpoint, total_pulses) for _ in range(subscribers)]
         for _, pipe in self.children:
             assert pipe.recv() == "connected"
-        assert self.publisher.wait_for_subscribers(subscribers, 30.0)
+        assert self.source_pipe.recv() is True, "the subscribers did not join the wire"
         self.details: list[str] = []
 
     def block(self, pulses: int, rate_hz: float) -> None:
-        with _realtime_env(self.use_realtime):  # the bus starts its pulse thread per run
-            self.bus.configure(TriggerConfig(rate_hz=rate_hz))
-            self.bus.arm()
-            self.bus.start(pulses)
-        assert self.bus.wait_until_stopped(60.0 + pulses / rate_hz)
-        self.details.append(self.bus.status().detail)
+        self.source_pipe.send((pulses, rate_hz))
+        self.details.append(self.source_pipe.recv())
 
     def finish(self) -> WireResult:
         results = [pipe.recv() for _, pipe in self.children]
         for process, _ in self.children:
             process.join()
-        self.subscription.close()
-        self.publisher.close()
-        self.bus.close()
+        self.source_pipe.send("end")
+        source_gc = self.source_pipe.recv()
+        self.source.join()
         return WireResult(
             lateness=np.concatenate([r[0] for r in results]),
             transport=np.concatenate([r[1] for r in results]),
@@ -251,6 +266,7 @@ class WireLoop:
             bus_detail="; ".join(self.details),
             realtime=self.realtime,
             gc_pauses=[pause for r in results for pause in r[3]],
+            source_gc_pauses=source_gc,
         )
 
 
@@ -288,8 +304,8 @@ def main() -> None:
         parser.error(f"--blocks must be 1..--pulses, got {args.blocks}")
     sizes = [len(part) for part in np.array_split(np.arange(args.pulses), args.blocks)]
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} CPUs); "
-          f"real-time scheduling available: {realtime.available()}; {args.busy_threads} busy threads in the source "
-          f"process (switch interval {sys.getswitchinterval() * 1e3:g} ms)")  # fmt: skip
+          f"real-time scheduling available: {realtime.available()}; {args.busy_threads} busy threads "
+          "in each source process")  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="ttl-wire-bench-") as folder, GcPauses() as source_gc:
         started = time.monotonic()
         steal_before = _steal_s()
@@ -299,7 +315,7 @@ def main() -> None:
             loops[mode] = (
                 BareLoop(endpoint, args.subscribers)
                 if mode == "bare"
-                else WireLoop(endpoint, args.subscribers, args.pulses, use_realtime=mode == "wire")
+                else WireLoop(endpoint, args.subscribers, args.pulses, mode == "wire", args.busy_threads)
             )
         source_gc.pauses.clear()  # set-up (spawning, imports) is not the run
         with BusyThreads(args.busy_threads):
@@ -335,14 +351,14 @@ def main() -> None:
                   f"goal lateness p99 <= 500 us: {'met' if l99 <= 500_000 else 'NOT met'}")  # fmt: skip
         if args.gc:
             print("  " + _gc_summary(f"{mode} GC in the subscriber processes", wire.gc_pauses))
-    if args.gc:
-        print(_gc_summary("GC in the source process (all modes)", source_gc.pauses))
+            print("  " + _gc_summary(f"{mode} GC in the source process", wire.source_gc_pauses))
+    if args.gc and "bare" in modes:
+        print(_gc_summary("bare GC in the source process", source_gc.pauses))
     if steal_before is not None and steal_after is not None:
         # a VM whose host throttles it stalls every thread, real-time ones included
         print(f"CPU steal by the hypervisor during the run: {(steal_after - steal_before) * 1e3:.0f} ms "
               f"over {elapsed:.1f} s x {os.cpu_count()} CPUs")  # fmt: skip
-    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "
-          f"switch interval {sys.getswitchinterval() * 1e3:g} ms")  # fmt: skip
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":
