@@ -55,7 +55,9 @@ def test_a_thread_that_asks_runs_fifo_where_allowed_else_ordinary_with_a_tight_t
     def ask() -> tuple[bool, tuple[int, int], int]:
         granted = realtime.make_current_thread_realtime("test thread")
         child = _in_thread(lambda: os.sched_getscheduler(0))  # a thread the pulse thread starts
-        return granted, _policy_and_slack(), child
+        policy_and_slack = _policy_and_slack()
+        realtime.thread_done(granted)
+        return granted, policy_and_slack, child
 
     granted, (policy, slack), child_policy = _in_thread(ask)
     assert granted is realtime.available()
@@ -76,20 +78,45 @@ def switch_interval() -> Iterator[None]:
     sys.setswitchinterval(before)
 
 
-def test_a_granted_thread_lowers_the_gil_switch_interval_a_refused_one_leaves_it(
+def test_the_gil_switch_interval_is_short_while_a_granted_thread_runs(
     switch_interval: None, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     caplog.set_level(logging.INFO, logger="trigger.realtime")
-    granted = _in_thread(lambda: realtime.make_current_thread_realtime("bus thread"))
-    if granted:
-        assert sys.getswitchinterval() == pytest.approx(realtime.SWITCH_INTERVAL_S)
-        assert caplog.records[-1].getMessage() == (
-            "bus thread runs real-time; this process's GIL switch interval lowered from 5 ms to 0.1 ms for it"
-        )
+    first_started, second_started, first_may_end = threading.Event(), threading.Event(), threading.Event()
+    seen: dict[str, float] = {}
+
+    def first() -> None:
+        granted = realtime.make_current_thread_realtime("bus thread")
+        first_started.set()
+        first_may_end.wait(WAIT_S)
+        seen["first running"] = sys.getswitchinterval()
+        realtime.thread_done(granted)
+        seen["first ended, second running"] = sys.getswitchinterval()
+        seen["granted"] = granted
+
+    def second() -> None:
+        first_started.wait(WAIT_S)
+        granted = realtime.make_current_thread_realtime("receiver thread")
+        second_started.set()
+        first_may_end.set()
+        threads[0].join()
+        realtime.thread_done(granted)
+
+    threads = [threading.Thread(target=first), threading.Thread(target=second)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    if seen["granted"]:
+        assert seen["first running"] == pytest.approx(realtime.SWITCH_INTERVAL_S)
+        assert seen["first ended, second running"] == pytest.approx(realtime.SWITCH_INTERVAL_S)
+        assert [r.getMessage() for r in caplog.records] == [
+            "bus thread runs real-time; this process's GIL switch interval lowered from 5 ms to 0.1 ms while it runs"
+        ]
+    assert sys.getswitchinterval() == pytest.approx(0.005)  # the last one ended: given back
     monkeypatch.setenv(realtime.ENV, "0")
-    sys.setswitchinterval(0.005)
     assert _in_thread(lambda: realtime.make_current_thread_realtime("bus thread")) is False
-    assert sys.getswitchinterval() == pytest.approx(0.005)
+    assert sys.getswitchinterval() == pytest.approx(0.005)  # a refused thread leaves it alone
 
 
 def test_refused_real_time_falls_back_logs_once_and_never_reaches_libzmq(
@@ -170,7 +197,7 @@ def test_a_wire_context_runs_its_io_threads_at_the_granted_policy(tmp_path: path
 
 
 def test_a_pulse_thread_that_falls_behind_gives_up_real_time_until_it_keeps_up(
-    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+    switch_interval: None, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
     calls: list[str] = []
     monkeypatch.setattr(realtime, "available", lambda: True)
@@ -191,7 +218,9 @@ def test_a_pulse_thread_that_falls_behind_gives_up_real_time_until_it_keeps_up(
         priority.note(overdue=True)  # still behind: nothing more to do
     priority.note(overdue=False)
     assert calls == ["fifo", "ordinary", "fifo"] and priority.realtime
-    assert [r.getMessage() for r in caplog.records] == [
+    priority.stop()
+    assert sys.getswitchinterval() == pytest.approx(0.005)
+    assert [r.getMessage() for r in caplog.records if "overdue" in r.getMessage()] == [
         f"emulator pulses: {realtime.BEHIND_LIMIT} pulses in a row overdue, it cannot keep up; "
         "ordinary priority until it does"
     ]

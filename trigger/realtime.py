@@ -22,9 +22,10 @@ throttling keeps 5 % of each second for ordinary tasks regardless).
   waits up to the interpreter's switch interval (5 ms by default) before the holder is
   made to drop it, so one CPU-bound Python thread elsewhere in the process made every
   pulse 5 ms late (``ttl_wire_bench.py --busy-threads 1``: source delay p50 5.0 ms). The
-  first granted thread therefore lowers the process's switch interval to
-  :data:`SWITCH_INTERVAL_S` (below the sources' 200 µs final spin, so the GIL is theirs
-  by the edge); the cost, more frequent GIL hand-offs between busy threads, is small.
+  process's switch interval is therefore :data:`SWITCH_INTERVAL_S` (below the sources'
+  200 µs final spin, so the GIL is theirs by the edge) while any granted thread runs, and
+  what it was once the last one has ended (:func:`thread_done`); the cost, more frequent
+  GIL hand-offs between busy threads, is small.
 - A pulse thread that falls behind (every deadline already past when it gets to it: a
   rate beyond what Python can pulse, or a slow listener) would hold a CPU against every
   ordinary task; :class:`PulseThreadPriority` makes it ordinary again after
@@ -56,6 +57,8 @@ BEHIND_LIMIT = 1000  # overdue pulses in a row before a pulse thread gives up re
 _probe_lock = threading.Lock()
 _probed: bool | None = None
 _refusal_logged = False
+_switch_holders = 0  # granted threads running (they hold the short switch interval)
+_saved_switch_interval: float | None = None  # what the interval was before the first of them
 
 
 def enabled() -> bool:
@@ -83,7 +86,8 @@ def make_current_thread_realtime(what: str) -> bool:
     """Run the calling thread ``SCHED_FIFO`` at :data:`PRIORITY` where allowed; True if it does.
 
     Call it first thing in the pulse-carrying thread. Where it is refused, the thread keeps
-    its policy with a 1 ns timer slack, and the first refusal in the process is logged."""
+    its policy with a 1 ns timer slack, and the first refusal in the process is logged.
+    Call :func:`thread_done` with the result when the thread's work ends."""
     if available() and _set_fifo():
         _shorten_switch_interval(what)
         return True
@@ -100,12 +104,18 @@ class PulseThreadPriority:
     def __init__(self, what: str) -> None:
         self.what = what
         self.realtime = False
+        self._granted = False
         self._overdue_run = 0
 
     def start(self) -> bool:
-        self.realtime = make_current_thread_realtime(self.what)
+        self.realtime = self._granted = make_current_thread_realtime(self.what)
         self._overdue_run = 0
         return self.realtime
+
+    def stop(self) -> None:
+        """The thread's work is over (call it last, in a ``finally``)."""
+        thread_done(self._granted)
+        self._granted = False
 
     def note(self, overdue: bool) -> None:
         if not overdue:
@@ -140,14 +150,31 @@ def _set_fifo() -> bool:
     return True
 
 
-def _shorten_switch_interval(what: str) -> None:
+def thread_done(granted: bool) -> None:
+    """A thread that :func:`make_current_thread_realtime` answered ``granted`` ends: the last
+    granted thread to end gives the process its switch interval back (unless changed since)."""
+    global _switch_holders, _saved_switch_interval
+    if not granted:
+        return
     with _probe_lock:
+        _switch_holders -= 1
+        if _switch_holders == 0 and _saved_switch_interval is not None:
+            if abs(sys.getswitchinterval() - SWITCH_INTERVAL_S) < 1e-7:  # still ours (stored in whole µs)
+                sys.setswitchinterval(_saved_switch_interval)
+            _saved_switch_interval = None
+
+
+def _shorten_switch_interval(what: str) -> None:
+    global _switch_holders, _saved_switch_interval
+    with _probe_lock:
+        _switch_holders += 1
         before = sys.getswitchinterval()
         if before <= SWITCH_INTERVAL_S:
             return
+        _saved_switch_interval = before
         sys.setswitchinterval(SWITCH_INTERVAL_S)
     logger.info(
-        "%s runs real-time; this process's GIL switch interval lowered from %g ms to %g ms for it",
+        "%s runs real-time; this process's GIL switch interval lowered from %g ms to %g ms while it runs",
         what, before * 1e3, SWITCH_INTERVAL_S * 1e3,
     )
 

@@ -295,6 +295,12 @@ class SimulatedTriggerBus:
             self._t0_ns = self.clock.now_ns()
         finally:
             ready.set()
+        try:
+            self._pulse_loop(stop, priority)
+        finally:
+            priority.stop()
+
+    def _pulse_loop(self, stop: threading.Event, priority: realtime.PulseThreadPriority) -> None:
         assert self._config is not None  # RUNNING implies configured
         spin_ns = min(self._spin_ns, round(0.25e9 / self._config.rate_hz))
         while self._state is TriggerState.RUNNING and not stop.is_set():

@@ -202,14 +202,17 @@ class TtlWirePublisher:
     def _beacons(self) -> None:
         # real-time like the pulse thread it shares the socket's lock with: an ordinary
         # thread preempted inside that lock would hold the next pulse up (priority inversion)
-        realtime.make_current_thread_realtime(f"{self.name} beacon thread")
-        while not self._closing.wait(self._beacon_interval_s):
-            with self._lock:
-                if self._closing.is_set():
-                    return
-                self._drain_subscriptions()
-                count = 0 if self._next_index is None else self._next_index
-                self._socket.send(_pack(KIND_BEACON, self._run, count, self._last_edge_ns))
+        granted = realtime.make_current_thread_realtime(f"{self.name} beacon thread")
+        try:
+            while not self._closing.wait(self._beacon_interval_s):
+                with self._lock:
+                    if self._closing.is_set():
+                        return
+                    self._drain_subscriptions()
+                    count = 0 if self._next_index is None else self._next_index
+                    self._socket.send(_pack(KIND_BEACON, self._run, count, self._last_edge_ns))
+        finally:
+            realtime.thread_done(granted)
 
     def close(self) -> None:
         """Stop beaconing and close the socket; receivers see the wire go quiet."""
@@ -334,7 +337,7 @@ class TtlWireReceiver:
                 self._waiting_for.remove(count)
 
     def _receive_loop(self) -> None:
-        realtime.make_current_thread_realtime(f"{self.name} thread")
+        granted = realtime.make_current_thread_realtime(f"{self.name} thread")
         recv, clock, closing = self._socket.recv, self._clock, self._closing
         try:
             while not closing.is_set():
@@ -350,6 +353,7 @@ class TtlWireReceiver:
                 logger.error("%s: the wire failed: %s", self.name, exc)
         finally:
             self._socket.close(0)
+            realtime.thread_done(granted)
 
     def _on_message(self, data: bytes, now_ns: int) -> None:
         if len(data) != _WIRE.size:

@@ -155,6 +155,9 @@ class PulseTrain:
 
     def _emit_loop(self) -> None:
         self._priority.start()
-        while (pulse := self._next_pulse()) is not None:
-            # a broken observer must not stop the line the others listen to: Listeners logs it
-            self._listeners.emit(pulse)
+        try:
+            while (pulse := self._next_pulse()) is not None:
+                # a broken observer must not stop the line the others listen to: Listeners logs it
+                self._listeners.emit(pulse)
+        finally:
+            self._priority.stop()
