@@ -7,7 +7,10 @@ keyframes: at ratio R every action of the sequence is represented among the keyf
   centre-speed distributions, against uniform sampling at the same count.
 verify: annotation noise sigma 2.5 px, 20-40 px errors injected into 10 % of the
   annotations, 4 proposed views per keyframe: share of injected errors flagged, share of
-  clean annotations flagged (over the annotations that can be tested: >= 3 views).
+  clean annotations flagged, over all annotations (an unverifiable one, < 3 views, counts
+  as not flagged), over the tested ones, and by the number of views of the landmark; then
+  after follow-up rounds (`propose_followup`, one spare view) answered by the same
+  simulated annotators (same noise and errors); and on the real Pose2Sim calibration.
 propagate: propagated labels' error against ground truth (median, p95 px) and the
   amplification with 4 annotated views of rigs of 8, 16 and 62 cameras.
 train: --train-steps N trains the demo pose machine on a propagated set and on the
@@ -27,7 +30,8 @@ import numpy as np
 
 from acquisition.studio import ACTION_NAMES, StudioRenderer, scene_ground_truth, simulate_scene
 from acquisition.studio.render import scaled_rig
-from inference.dataset.annotations import Annotations
+from inference.dataset.annotations import Annotations, merge_annotations
+from inference.dataset.followup import propose_followup
 from inference.dataset.keyframes import (
     centre_speed,
     centre_track,
@@ -40,6 +44,7 @@ from inference.dataset.propagation import amplification, propagate
 from inference.dataset.proposals import propose_views
 from inference.dataset.verification import DEFAULT_THRESHOLD_MRAD, verify_annotations
 from inference.geometry import studio_rig
+from inference.geometry.skeleton import MACAQUE
 
 SEED = 17
 REAL_CALIBRATION = (
@@ -83,6 +88,18 @@ def figure_keyframes(n_frames: int, ratio: float) -> dict:
     }  # fmt: skip
 
 
+def _corrupt(clean, rng, *, sigma_px, error_share):
+    """Annotation noise on every labelled point and 20-40 px errors in ``error_share`` of them."""
+    noisy = clean + rng.normal(0.0, sigma_px, clean.shape)
+    labelled = np.isfinite(clean[..., 0])
+    injected = labelled & (rng.random(labelled.shape) < error_share)
+    angle = rng.uniform(0, 2 * np.pi, labelled.shape)
+    size = rng.uniform(20.0, 40.0, labelled.shape)
+    offset = np.stack([np.cos(angle), np.sin(angle)], axis=-1) * size[..., None]
+    noisy[injected] += offset[injected]
+    return noisy, labelled, injected
+
+
 def annotate(scene, rig, keys, rng, *, sigma_px, error_share, n_views=4):
     """Simulated annotators: the visible landmarks of 4 proposed views, with noise and errors."""
     gt2d, visible = scene_ground_truth(scene, rig)
@@ -93,18 +110,71 @@ def annotate(scene, rig, keys, rng, *, sigma_px, error_share, n_views=4):
             frames.append(int(f))
             cams.append(name)
             clean.append(np.where(visible[f, v, 0][:, None], gt2d[f, v, 0], np.nan))
-    clean = np.array(clean)
-    noisy = clean + rng.normal(0.0, sigma_px, clean.shape)
-    labelled = np.isfinite(clean[..., 0])
-    injected = labelled & (rng.random(labelled.shape) < error_share)
-    angle = rng.uniform(0, 2 * np.pi, labelled.shape)
-    size = rng.uniform(20.0, 40.0, labelled.shape)
-    offset = np.stack([np.cos(angle), np.sin(angle)], axis=-1) * size[..., None]
-    noisy[injected] += offset[injected]
+    noisy, labelled, injected = _corrupt(
+        np.array(clean), rng, sigma_px=sigma_px, error_share=error_share
+    )
     return Annotations(np.array(frames), tuple(cams), noisy), labelled, injected, gt2d, visible
 
 
-def figure_verify(n_frames: int, thresholds: list[float]) -> dict:
+def answer_followup(requests, rig, gt2d, visible, rng, *, sigma_px, error_share):
+    """The simulated annotators of a follow-up task: the asked-for landmarks they can see
+    inside the crop, with the first round's noise and errors."""
+    frames, cams, clean = [], [], []
+    for r in requests:
+        v = rig.index_of(r.camera)
+        truth = gt2d[r.frame, v, 0]
+        in_crop = np.all((r.crop.to_crop(truth, r.crop.side) >= -0.5)
+                         & (r.crop.to_crop(truth, r.crop.side) < r.crop.side - 0.5), axis=-1)  # fmt: skip
+        asked = np.isin(MACAQUE.landmarks, r.landmarks)
+        ok = asked & visible[r.frame, v, 0] & in_crop
+        frames.append(r.frame)
+        cams.append(r.camera)
+        clean.append(np.where(ok[:, None], truth, np.nan))
+    clean = np.array(clean).reshape(-1, MACAQUE.n_landmarks, 2)
+    noisy, labelled, injected = _corrupt(clean, rng, sigma_px=sigma_px, error_share=error_share)
+    return Annotations(np.array(frames, dtype=int), tuple(cams), noisy), labelled, injected
+
+
+def _rates(ver, labelled, injected) -> dict:
+    """Flag rates over all annotations (unverifiable ones count as not flagged), over the
+    tested ones, and with a disagreeing two-view pair counted as flagged too."""
+    clean = labelled & ~injected
+    tested = ver.verified | ver.flagged
+    pair_flag = ver.flagged | (ver.pair_disagrees & ver.unverifiable)
+
+    def share(mask, where):
+        return float(mask[where].mean()) if where.any() else None
+
+    return {
+        "annotations": int(labelled.sum()), "injected": int(injected.sum()),
+        "injected_flagged_of_all": share(ver.flagged, injected),
+        "clean_flagged_of_all": share(ver.flagged, clean),
+        "unverifiable_share": share(ver.unverifiable, labelled),
+        "injected_unverifiable": share(ver.unverifiable, injected),
+        "injected_flagged_of_tested": share(ver.flagged, injected & tested),
+        "clean_flagged_of_tested": share(ver.flagged, clean & tested),
+        "with_pairs_injected_flagged_of_all": share(pair_flag, injected),
+        "with_pairs_clean_flagged_of_all": share(pair_flag, clean),
+    }  # fmt: skip
+
+
+def _by_views(ver, labelled, injected) -> dict:
+    """The rates by the number of views annotating the (frame, landmark): 1, 2, 3, 4, 5+."""
+    out = {}
+    for n in (1, 2, 3, 4, 5):
+        here = labelled & ((ver.views >= 5) if n == 5 else (ver.views == n))
+        if here.any():
+            r = _rates(ver, labelled & here, injected & here)
+            out["5+" if n == 5 else str(n)] = {k: r[k] for k in (
+                "annotations", "injected", "injected_flagged_of_all", "clean_flagged_of_all",
+                "unverifiable_share", "with_pairs_injected_flagged_of_all",
+                "with_pairs_clean_flagged_of_all")}  # fmt: skip
+    return out
+
+
+def figure_verify(
+    n_frames: int, thresholds: list[float], followup_rounds: int = 3, spare: int = 1
+) -> dict:
     scene = simulate_scene(n_frames, seed=SEED)
     rig = studio_rig(62)
     keys = np.arange(0, n_frames, 3)
@@ -113,24 +183,41 @@ def figure_verify(n_frames: int, thresholds: list[float]) -> dict:
         "sigma_px": 2.5,
         "error_share": 0.1,
         "views_per_keyframe": 4,
-        "runs": [],
+        "first_round": [],
+        "with_followup": [],
     }
     rng = np.random.default_rng(SEED)
-    ann, labelled, injected, _, _ = annotate(scene, rig, keys, rng, sigma_px=2.5, error_share=0.1)
+    ann, labelled, injected, gt2d, visible = annotate(
+        scene, rig, keys, rng, sigma_px=2.5, error_share=0.1
+    )
     for threshold in thresholds:
         t0 = time.perf_counter()
         ver = verify_annotations(ann, rig, threshold_mrad=threshold)
-        tested = np.isfinite(ver.error_px) | ver.flagged
-        out["runs"].append({
-            "threshold_mrad": threshold, "threshold_px_at_f787": threshold * 0.787,
-            "injected_flagged_of_tested": float(ver.flagged[injected & tested].mean()),
-            "clean_flagged_of_tested": float(ver.flagged[labelled & ~injected & tested].mean()),
-            "injected_flagged_of_all": float(ver.flagged[injected].mean()),
-            "clean_flagged_of_all": float(ver.flagged[labelled & ~injected].mean()),
-            "untestable_share": float((~tested[labelled]).mean()),
-            "untestable_injected_in_disagreeing_pair": float(ver.pair_disagrees[injected & ~tested].mean()),
-            "untestable_clean_in_disagreeing_pair": float(ver.pair_disagrees[labelled & ~injected & ~tested].mean()),
-            "annotations": int(labelled.sum()), "injected": int(injected.sum()),
+        run = {"threshold_mrad": threshold, "threshold_px_at_f787": threshold * 0.787,
+               **_rates(ver, labelled, injected), "seconds": round(time.perf_counter() - t0, 2)}  # fmt: skip
+        if threshold == DEFAULT_THRESHOLD_MRAD:
+            run["by_views"] = _by_views(ver, labelled, injected)
+        out["first_round"].append(run)
+    # follow-up rounds at the default threshold: ask, answer (same noise and errors), verify again
+    first_images, first_landmarks = len(ann.frames), int(labelled.sum())
+    ver = verify_annotations(ann, rig)
+    for round_ in range(1, followup_rounds + 1):
+        t0 = time.perf_counter()
+        requests = propose_followup(ann, ver, rig, spare=spare)
+        more, more_labelled, more_injected = answer_followup(
+            requests, rig, gt2d, visible, rng, sigma_px=2.5, error_share=0.1
+        )
+        asked = sum(len(r.landmarks) for r in requests)
+        ann = merge_annotations([(ann, "round"), (more, f"follow-up {round_}")])
+        labelled = np.concatenate([labelled, more_labelled])
+        injected = np.concatenate([injected, more_injected])
+        ver = verify_annotations(ann, rig)
+        out["with_followup"].append({
+            "followup_rounds": round_, "images_asked": len(requests), "landmarks_asked": asked,
+            "landmarks_answered": int(more_labelled.sum()),
+            "extra_images_share": len(ann.frames) / first_images - 1.0,
+            "extra_landmark_annotations_share": int(labelled.sum()) / first_landmarks - 1.0,
+            **_rates(ver, labelled, injected), "by_views": _by_views(ver, labelled, injected),
             "seconds": round(time.perf_counter() - t0, 2),
         })  # fmt: skip
     return out
@@ -192,15 +279,14 @@ def figure_verify_real(n_frames: int, threshold_mrad: float) -> dict:
         points[injected] += (np.stack([np.cos(angle), np.sin(angle)], -1) * size[..., None])[
             injected
         ]
-        ver = verify_annotations(
-            Annotations(np.array(frames), tuple(cams), points), rig, threshold_mrad=threshold_mrad
-        )
-        tested = np.isfinite(ver.error_px) | ver.flagged
+        ann = Annotations(np.array(frames), tuple(cams), points)
+        ver = verify_annotations(ann, rig, threshold_mrad=threshold_mrad)
+        # every camera of this rig is annotated already: a follow-up round has none to ask
+        followup_images = len(propose_followup(ann, ver, rig, spare=1))
         out["runs"].append({
             "noise_and_errors": "scaled by f/787" if scaled else "fixed px (sigma 2.5, 20-40 px)",
-            "injected_flagged_of_tested": float(ver.flagged[injected & tested].mean()),
-            "clean_flagged_of_tested": float(ver.flagged[labelled & ~injected & tested].mean()),
-            "untestable_share": float((~tested[labelled]).mean()),
+            **_rates(ver, labelled, injected), "by_views": _by_views(ver, labelled, injected),
+            "followup_images_possible": followup_images,
         })  # fmt: skip
     return out
 

@@ -159,3 +159,60 @@ def test_operator_errors_exit_2(studio_files, tmp_path, capsys):
     assert _oms("export", "--labels", tmp_path / "l.npz", "--frames", frames, "--crop-size", "x",
                 "--out", tmp_path / "s") == 2  # fmt: skip
     assert "--crop-size must be a number, got 'x'" in capsys.readouterr().err
+
+
+def test_follow_up_round_makes_two_view_landmarks_verifiable(studio_files, tmp_path, capsys):
+    scene, rig, root = studio_files
+    calib, frames = root / "calib.toml", root / "frames"
+    keys = [0, 10, 20]
+    keyframes = tmp_path / "keyframes.json"
+    keyframes.write_text(json.dumps({
+        "format": "oms-keyframes", "version": 1, "frames": keys,
+        "centres": scene.points3d[keys, 0].mean(axis=1).tolist(), "speed_m_s": [0.0] * 3,
+        "seen": [[True] * len(rig)] * 3, "cameras": rig.names, "sequence_frames": N_FRAMES,
+    }))  # fmt: skip
+    task = tmp_path / "task"
+    assert _oms("propose", "--keyframes", keyframes, "--frames", frames, "--calibration", calib,
+                "--views", 2, "--out", task) == 0  # fmt: skip
+    rng = np.random.default_rng(1)
+    (tmp_path / "coco.json").write_text(json.dumps(_coco_from_truth(task, scene, rig, rng)))
+    first = tmp_path / "annotations.json"
+    assert _oms("import", "--task", task, "--coco", tmp_path / "coco.json", "--out", first) == 0
+    check = tmp_path / "check"
+    assert _oms("verify", "--annotations", first, "--calibration", calib, "--out", check) == 0
+    before = json.loads((check / "summary.json").read_text())
+    assert before["verified"] == before["flagged"] == 0  # two views: nothing can be tested
+    assert before["unverifiable"] == before["annotations"] > 0
+    with (check / "verification.csv").open() as handle:
+        assert {r["status"] for r in csv.DictReader(handle)} == {"unverifiable"}
+
+    more = tmp_path / "follow-up"
+    assert _oms("follow-up", "--annotations", first, "--calibration", calib, "--frames", frames,
+                "--out", more) == 0  # fmt: skip
+    asked = json.loads((more / "task.json").read_text())
+    assert asked["round"] == 2 and asked["images"]
+    assert all(image["landmarks"] for image in asked["images"])
+    taken = {
+        (im["frame"], im["camera"]) for im in json.loads((task / "task.json").read_text())["images"]
+    }
+    assert not taken & {(im["frame"], im["camera"]) for im in asked["images"]}
+    (tmp_path / "coco2.json").write_text(json.dumps(_coco_from_truth(more, scene, rig, rng)))
+    second = tmp_path / "annotations2.json"
+    assert _oms("import", "--task", more, "--coco", tmp_path / "coco2.json", "--out", second) == 0
+    check2 = tmp_path / "check2"
+    assert _oms("verify", "--annotations", first, second, "--calibration", calib,
+                "--out", check2) == 0  # fmt: skip
+    after = json.loads((check2 / "summary.json").read_text())
+    assert after["verified"] > 0.8 * before["annotations"]
+    assert after["unverifiable"] < 0.1 * after["annotations"]
+    labels = tmp_path / "labels.npz"
+    assert _oms("propagate", "--annotations", first, second, "--calibration", calib,
+                "--verification", check2, "--out", labels) == 0  # fmt: skip
+    # a second follow-up into the same folder is refused; a file given twice is an error
+    capsys.readouterr()
+    assert _oms("follow-up", "--annotations", first, "--calibration", calib, "--frames", frames,
+                "--out", more) == 2  # fmt: skip
+    assert f"{more} holds an annotation task already" in capsys.readouterr().err
+    assert _oms("verify", "--annotations", first, first, "--calibration", calib,
+                "--out", check2) == 2  # fmt: skip
+    assert "is annotated in" in capsys.readouterr().err

@@ -19,20 +19,31 @@ from global_server.cli.errors import CommandError, operator_input
 _SHARED_OPTIONS = {
     "--frames": ("DIR", "FRAMES/<camera>/<index>.png"),
     "--calibration": ("TOML", "the rig's calibration file"),
-    "--annotations": ("JSON", "from the import step"),
+    "--annotations": ("JSON", "from the import step; several: a first round and its follow-ups"),
 }
 
 
 def _shared_options(parser: argparse.ArgumentParser, *options: str) -> None:
     for option in options:
         metavar, text = _SHARED_OPTIONS[option]
-        parser.add_argument(option, required=True, type=pathlib.Path, metavar=metavar, help=text)
+        many = {"nargs": "+"} if option == "--annotations" else {}
+        parser.add_argument(
+            option, required=True, type=pathlib.Path, metavar=metavar, help=text, **many
+        )
+
+
+def _threshold_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--threshold-mrad",
+        default=None,
+        help="flag threshold, milliradians (pixels at f = 1000 px; default 12.5)",
+    )
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "dataset",
-        help="training data from few annotations: keyframes, proposals, import, verify, propagate, export",
+        help="training data from few annotations: keyframes, proposals, import, verify, follow-up, propagate, export",
         description="Build a pose-model training set from a few annotated views (see docs/dataset.md).",
     )
     steps = parser.add_subparsers(dest="dataset_command", metavar="STEP")
@@ -85,11 +96,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     _shared_options(p, "--annotations", "--calibration")
     p.add_argument("--task", type=path, metavar="DIR", help="draw overlays of flagged crops")
-    p.add_argument(
-        "--threshold-mrad",
-        default=None,
-        help="flag threshold, milliradians (pixels at f = 1000 px; default 12.5)",
-    )
+    _threshold_option(p)
     p.add_argument(
         "--out",
         required=True,
@@ -98,6 +105,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="report folder (csv, overlays, corrections)",
     )
     p.set_defaults(func=run_verify)
+
+    p = steps.add_parser(
+        "follow-up",
+        help="ask for more views of the landmarks verification could not test (< 3 views)",
+    )
+    _shared_options(p, "--annotations", "--calibration", "--frames")
+    _threshold_option(p)
+    p.add_argument("--spare", default="1", help="views asked beyond the 3 needed (default 1)")
+    p.add_argument(
+        "--out",
+        required=True,
+        type=path,
+        metavar="DIR",
+        help="follow-up task folder: task.json, images/",
+    )
+    p.set_defaults(func=run_followup)
 
     p = steps.add_parser(
         "propagate", help="project verified 3D landmarks into every view that sees them"
@@ -226,27 +249,44 @@ def run_import(args: argparse.Namespace) -> int:
     return 0
 
 
+def _annotations(paths: list[pathlib.Path]):
+    from inference.dataset.annotations import Annotations, merge_annotations
+
+    with operator_input():
+        return merge_annotations([(Annotations.load(p), str(p)) for p in paths])
+
+
+def _threshold(args: argparse.Namespace) -> float:
+    from inference.dataset.verification import DEFAULT_THRESHOLD_MRAD
+
+    if args.threshold_mrad is None:
+        return DEFAULT_THRESHOLD_MRAD
+    return _number(args.threshold_mrad, "--threshold-mrad", float, 1e-6)
+
+
 def run_verify(args: argparse.Namespace) -> int:
-    from inference.dataset.annotations import Annotations
     from inference.dataset.overlays import write_overlays
     from inference.dataset.proposals import load_task
     from inference.dataset.verification import (
-        DEFAULT_THRESHOLD_MRAD,
         corrections_template,
+        summary,
         verify_annotations,
         write_report,
     )
 
-    threshold = DEFAULT_THRESHOLD_MRAD if args.threshold_mrad is None else _number(
-        args.threshold_mrad, "--threshold-mrad", float, 1e-6)  # fmt: skip
+    threshold = _threshold(args)
     rig = _rig(args.calibration)
+    annotations = _annotations(args.annotations)
     with operator_input():
-        annotations = Annotations.load(args.annotations)
         verification = verify_annotations(annotations, rig, threshold_mrad=threshold)
         task = load_task(args.task) if args.task else None
     args.out.mkdir(parents=True, exist_ok=True)
     rows = write_report(args.out / "verification.csv", annotations, verification)
     np.save(args.out / "flags.npy", verification.flagged)
+    counts = summary(verification)
+    (args.out / "summary.json").write_text(
+        json.dumps({"threshold_mrad": threshold, **counts}, indent=1) + "\n"
+    )
     corrections = args.out / "corrections.json"
     if corrections.exists():
         print(f"kept the existing {corrections} (delete it to start the corrections afresh)")
@@ -260,13 +300,45 @@ def run_verify(args: argparse.Namespace) -> int:
         else 0
     )
     print(
-        f"{int(verification.flagged.sum())} of {rows} annotations flagged; report, {drawn} overlays -> {args.out}"
+        f"{counts['flagged']} of {rows} annotations flagged, {counts['unverifiable']} unverifiable "
+        f"(fewer than 3 views: 'oms dataset follow-up' asks for more), {counts['verified']} verified; "
+        f"report, {drawn} overlays -> {args.out}"
+    )
+    return 0
+
+
+def run_followup(args: argparse.Namespace) -> int:
+    from inference.dataset.followup import propose_followup
+    from inference.dataset.proposals import write_task
+    from inference.dataset.verification import verify_annotations
+
+    threshold = _threshold(args)
+    spare = _number(args.spare, "--spare", int, 0)
+    if (args.out / "task.json").exists():
+        raise CommandError(f"{args.out} holds an annotation task already; pick another --out")
+    rig = _rig(args.calibration)
+    annotations = _annotations(args.annotations)
+    with operator_input():
+        verification = verify_annotations(annotations, rig, threshold_mrad=threshold)
+        requests = propose_followup(annotations, verification, rig, spare=spare)
+    unverifiable = int(verification.unverifiable.sum())
+    if not requests:
+        print(
+            f"nothing to ask for: {unverifiable} annotations unverifiable, no camera left that sees them"
+        )
+        return 0
+    crops = [(r.frame, r.camera, r.crop, r.landmarks) for r in requests]
+    with operator_input():
+        write_task(args.out, crops, _frames(args.frames), round_=2)
+    asked = sum(len(r.landmarks) for r in requests)
+    print(
+        f"{unverifiable} annotations unverifiable; asking for {asked} landmarks in {len(requests)} "
+        f"crops -> {args.out} (import them, then verify all the annotation files together)"
     )
     return 0
 
 
 def run_propagate(args: argparse.Namespace) -> int:
-    from inference.dataset.annotations import Annotations
     from inference.dataset.propagation import amplification, propagate
     from inference.dataset.verification import apply_corrections, load_corrections
 
@@ -276,13 +348,12 @@ def run_propagate(args: argparse.Namespace) -> int:
         raise CommandError(
             f"{args.verification}: no flags.npy; run 'oms dataset verify --out {args.verification}' first"
         )
+    annotations = _annotations(args.annotations)
     with operator_input():
-        annotations = Annotations.load(args.annotations)
         flags = np.load(flags_path)
         if flags.shape != annotations.points.shape[:2]:
-            raise ValueError(
-                f"{flags_path} is of other annotations than {args.annotations}; verify again"
-            )
+            names = " ".join(map(str, args.annotations))
+            raise ValueError(f"{flags_path} is of other annotations than {names}; verify again")
         corrections = load_corrections(args.verification / "corrections.json")
         kept = apply_corrections(
             annotations, flags, corrections, str(args.verification / "corrections.json")

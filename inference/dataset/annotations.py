@@ -70,6 +70,28 @@ class Annotations:
                    np.array(points).reshape(-1, MACAQUE.n_landmarks, 2))  # fmt: skip
 
 
+def merge_annotations(parts: list[tuple[Annotations, str]]) -> Annotations:
+    """One set from several annotation files (a first round and its follow-ups), in the
+    order given; ``(annotations, source)`` pairs, ``source`` naming each in errors. An
+    image (frame, camera) in two of them is an error: which one holds is not for us to say."""
+    if not parts:
+        raise ValueError("no annotations to merge")
+    seen: dict[tuple[int, str], str] = {}
+    for part, source in parts:
+        for frame, camera in zip(part.frames, part.cameras, strict=True):
+            key = (int(frame), camera)
+            if key in seen:
+                raise ValueError(
+                    f"{source}: frame {key[0]} of camera {camera!r} is annotated in {seen[key]} too"
+                )
+            seen[key] = source
+    return Annotations(
+        np.concatenate([a.frames for a, _ in parts]).astype(int),
+        tuple(c for a, _ in parts for c in a.cameras),
+        np.concatenate([a.points for a, _ in parts]).reshape(-1, MACAQUE.n_landmarks, 2),
+    )
+
+
 def _to_frame(
     file: Path, row: str, image: TaskImage, crop_xy: np.ndarray, labelled: np.ndarray
 ) -> np.ndarray:

@@ -30,7 +30,8 @@ MARGIN_FRACTION = 0.05
 @dataclass(frozen=True)
 class TaskImage:
     """One crop to annotate: ``frame`` of ``camera``, cut out by ``crop`` (frame pixels)
-    and resized to ``size`` pixels; crop pixel p is frame pixel ``crop.to_frame(p, size)``."""
+    and resized to ``size`` pixels; crop pixel p is frame pixel ``crop.to_frame(p, size)``.
+    ``landmarks``: the landmarks asked for (a follow-up round's image; empty: all)."""
 
     id: int
     file: str
@@ -38,6 +39,7 @@ class TaskImage:
     camera: str
     crop: CropBox
     size: int
+    landmarks: tuple[str, ...] = ()
 
 
 def propose_views(
@@ -104,27 +106,51 @@ def write_annotation_task(
     ``seen`` (K, V) optional foreground flags; ``crop_size`` resizes every crop to that
     many pixels (None: keep the frame's resolution).
     """
-    directory = Path(directory)
     keyframes = np.asarray(keyframes, dtype=int)
     centres = np.asarray(centres, dtype=np.float64)
     if centres.shape != (len(keyframes), 3):
         raise ValueError(f"centres must be ({len(keyframes)}, 3), got {centres.shape}")
-    images: list[TaskImage] = []
+    crops = []
     for k, (frame, centre) in enumerate(zip(keyframes, centres, strict=True)):
         if not np.all(np.isfinite(centre)):
             continue
         names = propose_views(centre, rig, n_views=n_views, seen=None if seen is None else seen[k])
-        for name in names:
-            box = crop_box_for(centre, rig[name])
-            size = box.side if crop_size is None else int(crop_size)
-            file = f"images/{int(frame):06d}_{name}.png"
-            write_frame(directory / file, crop_image(frames.frame(name, int(frame)), box, size))
-            images.append(TaskImage(len(images), file, int(frame), name, box, size))
+        crops += [(int(frame), name, crop_box_for(centre, rig[name]), ()) for name in names]
+    return write_task(directory, crops, frames, crop_size=crop_size)
+
+
+def write_task(
+    directory: Path,
+    crops: list[tuple[int, str, CropBox, tuple[str, ...]]],
+    frames: FrameReader,
+    *,
+    crop_size: int | None = None,
+    round_: int = 1,
+) -> list[TaskImage]:
+    """Write the crops (frame, camera, box, landmarks asked for) as an annotation task:
+    ``images/<frame>_<camera>.png`` and ``task.json``; ``round_`` 1 for the proposals, 2
+    and on for follow-up rounds."""
+    directory = Path(directory)
+    images: list[TaskImage] = []
+    for frame, name, box, landmarks in crops:
+        size = box.side if crop_size is None else int(crop_size)
+        file = f"images/{int(frame):06d}_{name}.png"
+        write_frame(directory / file, crop_image(frames.frame(name, int(frame)), box, size))
+        images.append(TaskImage(len(images), file, int(frame), name, box, size, tuple(landmarks)))
+    entries = []
+    for im in images:
+        entry = {**asdict(im), "crop": asdict(im.crop)}
+        if im.landmarks:
+            entry["landmarks"] = list(im.landmarks)
+        else:
+            del entry["landmarks"]
+        entries.append(entry)
     task = {
         "format": TASK_FORMAT,
         "version": TASK_VERSION,
+        "round": round_,
         "landmarks": list(MACAQUE.landmarks),
-        "images": [{**asdict(im), "crop": asdict(im.crop)} for im in images],
+        "images": entries,
     }
     (directory / TASK_FILE).write_text(json.dumps(task, indent=1) + "\n")
     return images
@@ -147,12 +173,17 @@ def load_task(directory: Path) -> list[TaskImage]:
     for i, entry in enumerate(task.get("images", [])):
         try:
             crop = entry["crop"]
+            asked = tuple(str(name) for name in entry.get("landmarks", ()))
             images.append(
                 TaskImage(
                     int(entry["id"]), str(entry["file"]), int(entry["frame"]), str(entry["camera"]),
                     CropBox(int(crop["x0"]), int(crop["y0"]), int(crop["side"])), int(entry["size"]),
+                    asked,
                 )
             )  # fmt: skip
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{path}: images[{i}] is malformed ({exc!r})") from None
+        unknown = [name for name in asked if name not in MACAQUE.landmarks]
+        if unknown:
+            raise ValueError(f"{path}: images[{i}] asks for unknown landmark {unknown[0]!r}")
     return images

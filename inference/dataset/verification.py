@@ -30,6 +30,10 @@ from inference.geometry.triangulation import triangulate
 DEFAULT_THRESHOLD_MRAD = 12.5
 CORRECTIONS_FORMAT = "oms-annotation-corrections"
 ACTIONS = ("drop", "keep", "move")
+# Every labelled annotation ends in one of these: passed a leave-one-out test, failed one,
+# or had fewer than two other usable views to be tested against (never counted as verified).
+STATUSES = ("verified", "flagged", "unverifiable")
+MIN_VIEWS = 3
 
 
 @dataclass(frozen=True)
@@ -41,7 +45,11 @@ class Verification:
     two annotations (which leave-one-out cannot test) ``pair_error_px``, the root sum of
     squares of both views' residuals of their two-view fit (chi with one degree of
     freedom in pixels of annotation noise; NaN elsewhere) and ``pair_disagrees`` where it
-    is above the threshold: one of the two is wrong, which one the geometry cannot say."""
+    is above the threshold: one of the two is wrong, which one the geometry cannot say.
+    ``status`` (N, 13) one of :data:`STATUSES` per labelled annotation ("" elsewhere):
+    "unverifiable" where fewer than :data:`MIN_VIEWS` unflagged annotations of its
+    (frame, landmark) remain, so no leave-one-out test could pass it; ``views`` (N, 13) the
+    number of annotations of its (frame, landmark), flagged ones included."""
 
     error_px: np.ndarray
     threshold_px: np.ndarray
@@ -49,6 +57,16 @@ class Verification:
     reprojected: np.ndarray
     pair_error_px: np.ndarray
     pair_disagrees: np.ndarray
+    status: np.ndarray
+    views: np.ndarray
+
+    @property
+    def unverifiable(self) -> np.ndarray:
+        return self.status == "unverifiable"
+
+    @property
+    def verified(self) -> np.ndarray:
+        return self.status == "verified"
 
 
 def _jacobians(rig: Rig, points3d: np.ndarray) -> np.ndarray:
@@ -136,7 +154,36 @@ def verify_annotations(
     )
     pair = _pair_errors(annotations, rig, labelled & ~flagged)
     disagrees = np.nan_to_num(pair / threshold_px, nan=0.0) > 1.0
-    return Verification(final_error, threshold_px, flagged, final_reproj, pair, disagrees)
+    # a usable annotation without a final leave-one-out score had < 2 other usable views
+    status = np.full(labelled.shape, "", dtype="<U12")
+    status[labelled] = "unverifiable"
+    status[labelled & ~flagged & np.isfinite(error)] = "verified"
+    status[flagged] = "flagged"
+    views = view_counts(annotations, labelled)
+    return Verification(
+        final_error, threshold_px, flagged, final_reproj, pair, disagrees, status, views
+    )
+
+
+def view_counts(annotations: Annotations, usable: np.ndarray) -> np.ndarray:
+    """(N, 13): for each annotation, how many ``usable`` annotations its (frame, landmark) has."""
+    _, row = np.unique(annotations.frames, return_inverse=True)
+    total = np.zeros((row.max() + 1 if len(row) else 0, MACAQUE.n_landmarks), dtype=int)
+    np.add.at(total, row, usable.astype(int))
+    return total[row]
+
+
+def summary(verification: Verification) -> dict:
+    """Counts per status, overall and by the number of views of the (frame, landmark)."""
+    labelled = verification.status != ""
+    out = {s: int((verification.status == s).sum()) for s in STATUSES}
+    out["annotations"] = int(labelled.sum())
+    by_views = {}
+    for n in np.unique(verification.views[labelled]):
+        here = labelled & (verification.views == n)
+        by_views[str(int(n))] = {s: int((verification.status[here] == s).sum()) for s in STATUSES}
+    out["by_views"] = by_views
+    return out
 
 
 def _pair_errors(annotations: Annotations, rig: Rig, usable: np.ndarray) -> np.ndarray:
@@ -189,7 +236,7 @@ def write_report(path: Path, annotations: Annotations, verification: Verificatio
         out = csv.writer(handle)
         out.writerow(["frame", "camera", "landmark", "x_px", "y_px", "loo_error_px",
                       "threshold_px", "flagged", "reprojected_x_px", "reprojected_y_px",
-                      "pair_error_px", "pair_disagrees"])  # fmt: skip
+                      "pair_error_px", "pair_disagrees", "views", "status"])  # fmt: skip
         for i, (frame, camera) in enumerate(
             zip(annotations.frames, annotations.cameras, strict=True)
         ):
@@ -204,7 +251,8 @@ def write_report(path: Path, annotations: Annotations, verification: Verificatio
                               "" if np.isnan(e) else f"{e:.2f}", f"{verification.threshold_px[i, j]:.2f}",
                               int(verification.flagged[i, j]),
                               "" if np.isnan(rx) else f"{rx:.2f}", "" if np.isnan(ry) else f"{ry:.2f}",
-                              "" if np.isnan(pe) else f"{pe:.2f}", int(verification.pair_disagrees[i, j])])  # fmt: skip
+                              "" if np.isnan(pe) else f"{pe:.2f}", int(verification.pair_disagrees[i, j]),
+                              int(verification.views[i, j]), verification.status[i, j]])  # fmt: skip
                 rows += 1
     return rows
 
