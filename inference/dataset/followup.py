@@ -12,9 +12,14 @@ has no annotation of that frame yet, the landmark lies in front of it and inside
 (the proposals' crop, 1 m wide, about the pose's centre, with a margin), it is not
 hidden by the body model's capsules, and the camera's direction is at least
 :data:`MIN_ANGLE_DEG` from every view that annotates it already (a near-duplicate view
-tests nothing). Per frame the candidate that covers the most short landmarks is asked
-for first (ties: the widest angle to their annotated views), until every short landmark
-has its views or no candidate covers one. The images ask only for their landmarks.
+tests nothing), and nearer in angle to a view that labelled it than to one of the
+frame's views that did not (those found it hidden). Per frame the candidate worth most
+is asked for first, a short landmark worth 1 once the new view is
+:data:`FULL_SPREAD_DEG` from its annotated views (less, in proportion, when nearer: a
+narrow baseline hides an error along the epipolar line), until every short landmark has
+its views (plus ``spare``: a requested view may still find it hidden, by furniture the
+body model does not know) or no candidate covers one. The images ask only for their
+landmarks.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from inference.geometry.triangulation import triangulate
 from inference.model.crops import CropBox
 
 MIN_ANGLE_DEG = 10.0
+FULL_SPREAD_DEG = 45.0
 
 
 @dataclass(frozen=True)
@@ -167,7 +173,9 @@ def propose_followup(
             n_covered = useful.sum(axis=1)
             if n_covered.max() == 0:
                 break
-            score = n_covered * 10.0 + np.where(useful, spread_arr, 0.0).sum(axis=1) / np.pi
+            # a landmark counts fully once the new view is FULL_SPREAD_DEG from its annotated ones
+            worth = np.minimum(spread_arr / np.radians(FULL_SPREAD_DEG), 1.0)
+            score = np.where(useful, worth, 0.0).sum(axis=1)
             c = int(np.argmax(np.where(free, score, -1.0)))
             names = tuple(MACAQUE.landmarks[j] for j in short[useful[c]])
             requests.append(FollowUpRequest(int(frame), candidates[c], boxes[c], names))

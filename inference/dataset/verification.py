@@ -6,6 +6,8 @@ fit pulls the point towards itself, so with three views a 15 px error reprojects
 px, while left out it shows at full size. Per (frame, landmark) the worst annotation
 above the threshold is flagged and left out, and the rest are scored again, until none
 is above it or fewer than three annotations remain (two views cannot check each other).
+An annotation left without a leave-one-out score is "unverifiable", never counted as
+verified; :mod:`.followup` asks for the views that would make it verifiable.
 
 The threshold is an angle, like the triangulator's (``threshold_mrad``: milliradians,
 i.e. pixels at a 1000 px focal length), so one default means the same on a 787 px and
