@@ -208,6 +208,13 @@ def test_follow_up_round_makes_two_view_landmarks_verifiable(studio_files, tmp_p
     labels = tmp_path / "labels.npz"
     assert _oms("propagate", "--annotations", first, second, "--calibration", calib,
                 "--verification", check2, "--out", labels) == 0  # fmt: skip
+    strict = tmp_path / "strict.npz"
+    assert _oms("propagate", "--annotations", first, second, "--calibration", calib,
+                "--verification", check2, "--verified-only", "--out", strict) == 0  # fmt: skip
+    kept_all = np.load(labels)["annotated"].sum()
+    kept_verified = np.load(strict)["annotated"].sum()
+    assert kept_verified == after["verified"]
+    assert kept_all == after["verified"] + after["unverifiable"]
     # a second follow-up into the same folder is refused; a file given twice is an error
     capsys.readouterr()
     assert _oms("follow-up", "--annotations", first, "--calibration", calib, "--frames", frames,

@@ -33,11 +33,11 @@ def test_an_outlier_of_three_leaves_the_other_two_unverifiable():
     assert counts["flagged"] == 1 and counts["unverifiable"] == 2
     assert counts["by_views"]["3"]["verified"] == 3 * 12
     # the follow-up asks for the short landmark only, in a camera not yet annotated
-    requests = propose_followup(ann, ver, rig)
+    requests = propose_followup(ann, ver, rig, spare=0)
     assert requests and all(r.landmarks == ("nose",) for r in requests)
     assert not {r.camera for r in requests} & set(names)
     assert len(requests) == 1  # one view short, no spare
-    assert len(propose_followup(ann, ver, rig, spare=1)) == 2
+    assert len(propose_followup(ann, ver, rig)) == 2  # by default one spare view
 
 
 def test_answered_follow_ups_verify_the_short_landmarks():
@@ -54,7 +54,7 @@ def test_answered_follow_ups_verify_the_short_landmarks():
     first = merge_annotations([(p, f"part {i}") for i, p in enumerate(parts)])
     ver = verify_annotations(first, rig)
     assert ver.unverifiable.all()
-    requests = propose_followup(first, ver, rig)
+    requests = propose_followup(first, ver, rig, spare=0)
     frames, cams, points = [], [], []
     for r in requests:  # exact answers of what was asked
         truth = rig[r.camera].project(scene.points3d[r.frame, 0])

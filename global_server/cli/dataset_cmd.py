@@ -129,6 +129,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--verification", required=True, type=path, metavar="DIR", help="the verify step's folder"
     )
+    p.add_argument(
+        "--verified-only",
+        action="store_true",
+        help="leave out the unverifiable annotations (fewer than 3 views) too",
+    )
     p.add_argument("--out", required=True, type=path, metavar="NPZ", help="labels file to write")
     p.set_defaults(func=run_propagate)
 
@@ -283,6 +288,7 @@ def run_verify(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     rows = write_report(args.out / "verification.csv", annotations, verification)
     np.save(args.out / "flags.npy", verification.flagged)
+    np.save(args.out / "status.npy", verification.status)
     counts = summary(verification)
     (args.out / "summary.json").write_text(
         json.dumps({"threshold_mrad": threshold, **counts}, indent=1) + "\n"
@@ -355,6 +361,12 @@ def run_propagate(args: argparse.Namespace) -> int:
             names = " ".join(map(str, args.annotations))
             raise ValueError(f"{flags_path} is of other annotations than {names}; verify again")
         corrections = load_corrections(args.verification / "corrections.json")
+        if args.verified_only:
+            status_path = args.verification / "status.npy"
+            if not status_path.is_file():
+                raise ValueError(f"{status_path}: missing (verified before statuses); verify again")
+            # a correction may still keep or move one of them: it is the annotator's call
+            flags = flags | (np.load(status_path) == "unverifiable")
         kept = apply_corrections(
             annotations, flags, corrections, str(args.verification / "corrections.json")
         )

@@ -39,6 +39,7 @@ from inference.model.crops import CropBox
 
 MIN_ANGLE_DEG = 10.0
 FULL_SPREAD_DEG = 45.0
+DEFAULT_SPARE = 1  # one view beyond the need: a quarter of the asked views find the landmark hidden
 
 
 @dataclass(frozen=True)
@@ -98,7 +99,7 @@ def propose_followup(
     rig: Rig,
     *,
     min_views: int = MIN_VIEWS,
-    spare: int = 0,
+    spare: int = DEFAULT_SPARE,
     max_images_per_frame: int | None = None,
 ) -> list[FollowUpRequest]:
     """The images to ask for so that every (frame, landmark) annotated in at least one
