@@ -31,7 +31,7 @@ import numpy as np
 from acquisition.studio import ACTION_NAMES, StudioRenderer, scene_ground_truth, simulate_scene
 from acquisition.studio.render import scaled_rig
 from inference.dataset.annotations import Annotations, merge_annotations
-from inference.dataset.followup import propose_followup
+from inference.dataset.followup import DEFAULT_SPARE, propose_followup
 from inference.dataset.keyframes import (
     centre_speed,
     centre_track,
@@ -173,7 +173,11 @@ def _by_views(ver, labelled, injected) -> dict:
 
 
 def figure_verify(
-    n_frames: int, thresholds: list[float], followup_rounds: int = 3, spare: int = 1
+    n_frames: int,
+    thresholds: list[float],
+    followup_thresholds: list[float],
+    followup_rounds: int = 3,
+    spare: int = DEFAULT_SPARE,
 ) -> dict:
     scene = simulate_scene(n_frames, seed=SEED)
     rig = studio_rig(62)
@@ -198,10 +202,24 @@ def figure_verify(
         if threshold == DEFAULT_THRESHOLD_MRAD:
             run["by_views"] = _by_views(ver, labelled, injected)
         out["first_round"].append(run)
-    # follow-up rounds at the default threshold: ask, answer (same noise and errors), verify again
+    # follow-up rounds: ask, answer (same noise and errors), verify again; per threshold
+    for threshold in followup_thresholds:
+        out["with_followup"].append(
+            _followup_rounds(ann, labelled, injected, gt2d, visible, rig, rng_seed=SEED + 1,
+                             threshold=threshold, rounds=followup_rounds, spare=spare)
+        )  # fmt: skip
+    return out
+
+
+def _followup_rounds(
+    ann, labelled, injected, gt2d, visible, rig, *, rng_seed, threshold, rounds, spare
+):
+    """``rounds`` follow-up rounds answered by the simulated annotators, figures after each."""
+    rng = np.random.default_rng(rng_seed)
     first_images, first_landmarks = len(ann.frames), int(labelled.sum())
-    ver = verify_annotations(ann, rig)
-    for round_ in range(1, followup_rounds + 1):
+    ver = verify_annotations(ann, rig, threshold_mrad=threshold)
+    runs = []
+    for round_ in range(1, rounds + 1):
         t0 = time.perf_counter()
         requests = propose_followup(ann, ver, rig, spare=spare)
         more, more_labelled, more_injected = answer_followup(
@@ -211,16 +229,16 @@ def figure_verify(
         ann = merge_annotations([(ann, "round"), (more, f"follow-up {round_}")])
         labelled = np.concatenate([labelled, more_labelled])
         injected = np.concatenate([injected, more_injected])
-        ver = verify_annotations(ann, rig)
-        out["with_followup"].append({
-            "followup_rounds": round_, "images_asked": len(requests), "landmarks_asked": asked,
-            "landmarks_answered": int(more_labelled.sum()),
+        ver = verify_annotations(ann, rig, threshold_mrad=threshold)
+        runs.append({
+            "threshold_mrad": threshold, "followup_rounds": round_, "images_asked": len(requests),
+            "landmarks_asked": asked, "landmarks_answered": int(more_labelled.sum()),
             "extra_images_share": len(ann.frames) / first_images - 1.0,
             "extra_landmark_annotations_share": int(labelled.sum()) / first_landmarks - 1.0,
             **_rates(ver, labelled, injected), "by_views": _by_views(ver, labelled, injected),
             "seconds": round(time.perf_counter() - t0, 2),
         })  # fmt: skip
-    return out
+    return runs
 
 
 def _axes_meeting_point(rig) -> np.ndarray:
@@ -282,7 +300,7 @@ def figure_verify_real(n_frames: int, threshold_mrad: float) -> dict:
         ann = Annotations(np.array(frames), tuple(cams), points)
         ver = verify_annotations(ann, rig, threshold_mrad=threshold_mrad)
         # every camera of this rig is annotated already: a follow-up round has none to ask
-        followup_images = len(propose_followup(ann, ver, rig, spare=1))
+        followup_images = len(propose_followup(ann, ver, rig))
         out["runs"].append({
             "noise_and_errors": "scaled by f/787" if scaled else "fixed px (sigma 2.5, 20-40 px)",
             **_rates(ver, labelled, injected), "by_views": _by_views(ver, labelled, injected),
@@ -336,8 +354,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.figure in ("keyframes", "all"):
         results["keyframes"] = figure_keyframes(args.keyframe_frames, args.ratio)
     if args.figure in ("verify", "all"):
-        results["verify"] = figure_verify(args.frames, [10.0, DEFAULT_THRESHOLD_MRAD, 15.0, 20.0])
-        results["verify_real_calibration"] = figure_verify_real(args.frames, DEFAULT_THRESHOLD_MRAD)
+        results["verify"] = figure_verify(
+            args.frames,
+            [10.0, DEFAULT_THRESHOLD_MRAD, 15.0, 20.0],
+            [DEFAULT_THRESHOLD_MRAD, 10.0, 8.0],
+        )
+        results["verify_real_calibration"] = [
+            figure_verify_real(args.frames, t) for t in (DEFAULT_THRESHOLD_MRAD, 10.0)
+        ]
     if args.figure in ("propagate", "all"):
         results["propagate"] = figure_propagate(args.frames)
     if args.figure in ("train", "all") and args.train_steps > 0:
