@@ -202,6 +202,18 @@ def figure_verify(
         if threshold == DEFAULT_THRESHOLD_MRAD:
             run["by_views"] = _by_views(ver, labelled, injected)
         out["first_round"].append(run)
+    # how proposing more views would do instead: annotations by the views of their landmark
+    out["views_per_keyframe_alternatives"] = {}
+    for n_views in (3, 4, 5, 6):
+        counts = []
+        for f in keys:
+            chosen = propose_views(scene.points3d[f, 0].mean(axis=0), rig, n_views=n_views)
+            counts.append(visible[f, rig.indices_of(chosen), 0].sum(axis=0))
+        counts = np.array(counts)
+        out["views_per_keyframe_alternatives"][n_views] = {
+            "annotations": int(counts.sum()),
+            "share_in_1_or_2_views": float(counts[(counts == 1) | (counts == 2)].sum() / counts.sum()),
+        }  # fmt: skip
     # follow-up rounds: ask, answer (same noise and errors), verify again; per threshold
     for threshold in followup_thresholds:
         out["with_followup"].append(
