@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from acquisition.local_server.daemon import rendered_source_for
+from acquisition.local_server.sim_cameras import rendered_source_for
 from acquisition.rig_model import SimSource, TriggerDevice
 from acquisition.rigfile import ConfigError, load_rig_file
 from acquisition.studio import RenderedFrameSource, simulate_scene

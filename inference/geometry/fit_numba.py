@@ -68,6 +68,7 @@ def msac(
     x32: np.ndarray,
     y32: np.ndarray,
     w32: np.ndarray,
+    o32: np.ndarray,
     usable: np.ndarray,
     point: np.ndarray,
     t2: np.float32,
@@ -75,42 +76,10 @@ def msac(
     """MSAC cost (float32 terms, float64 sum) and inlier count of one hypothesis.
 
     Residuals are normalised (undistorted image at focal length 1, i.e. radians for small
-    angles); ``t2`` is the squared angular threshold.
+    angles); ``t2`` is the squared angular threshold. An inlier costs ``w32`` times its
+    squared residual, an outlier ``o32`` times ``t2``: ``o32 = w32`` is plain MSAC, another
+    outlier weight per view is step 4b of ransac_common.
     """
-    q0 = np.float32(point[0])
-    q1 = np.float32(point[1])
-    q2 = np.float32(point[2])
-    cost = 0.0
-    count = 0
-    for v in range(x32.shape[0]):
-        p0 = scoring[0, v] * q0 + scoring[1, v] * q1 + scoring[2, v] * q2 + scoring[9, v]
-        p1 = scoring[3, v] * q0 + scoring[4, v] * q1 + scoring[5, v] * q2 + scoring[10, v]
-        p2 = scoring[6, v] * q0 + scoring[7, v] * q1 + scoring[8, v] * q2 + scoring[11, v]
-        ex = p0 - x32[v] * p2
-        ey = p1 - y32[v] * p2
-        e2 = ex * ex + ey * ey
-        d2 = p2 * p2
-        inside = (p2 > 0) & (e2 < t2 * d2)
-        term = e2 / d2 if inside else t2
-        cost += np.float64(w32[v] * term)
-        count += np.int64(inside) * np.int64(usable[v])
-    return cost, count
-
-
-@nb.njit(cache=CACHE, fastmath=SIMD, error_model="numpy")
-def msac_penalised(
-    scoring: np.ndarray,
-    x32: np.ndarray,
-    y32: np.ndarray,
-    w32: np.ndarray,
-    o32: np.ndarray,
-    usable: np.ndarray,
-    point: np.ndarray,
-    t2: np.float32,
-) -> tuple[float, int]:
-    """``msac`` with its own weight per view for the outlier term: an inlier costs ``w32``
-    times its squared residual, an outlier ``o32`` times ``t2`` (step 4b of ransac_common;
-    ``o32 = w32`` is plain MSAC, kept separate so that the first pass does no extra work)."""
     q0 = np.float32(point[0])
     q1 = np.float32(point[1])
     q2 = np.float32(point[2])
@@ -361,8 +330,8 @@ def ransac(
 
     Hypotheses are ranked by their number of inlier views first and by MSAC cost among
     equal counts, so a consensus of many views with ordinary residuals beats a pair that
-    only fits itself. With ``penalised``, ``o32`` weighs each view's outlier term
-    (``msac_penalised``); else plain ``msac`` (``o32`` unused).
+    only fits itself. With ``penalised``, ``o32`` weighs each view's outlier term; else
+    each view's own ``w32`` does (plain MSAC; ``o32`` unused).
     """
     n_valid = 0
     for v in range(usable.shape[0]):
@@ -386,10 +355,7 @@ def ransac(
         drawn += 1
         if not midpoint(cam, a, xs[a], ys[a], b, xs[b], ys[b], scratch):
             continue
-        if penalised:
-            cost, count = msac_penalised(scoring, x32, y32, w32, o32, usable, scratch, t2f)
-        else:
-            cost, count = msac(scoring, x32, y32, w32, usable, scratch, t2f)
+        cost, count = msac(scoring, x32, y32, w32, o32 if penalised else w32, usable, scratch, t2f)
         if count > best_count or (count == best_count and cost < best_cost):
             best_cost = cost
             best_count = count
