@@ -14,10 +14,12 @@ import numpy as np
 from acquisition.rig_model import Encoding
 from acquisition.storage.format import (
     ENTRY_BYTES,
+    ENTRY_DTYPE,
     FORMAT_VERSION,
     NONE_I64,
     PIXEL_FORMAT_CODES,
     RECORD_HEADER_BYTES,
+    RECORD_HEADER_DTYPE,
     RECORD_MAGIC,
     STATUS_CODES,
     EncodingCode,
@@ -65,12 +67,27 @@ def stored_stride(pixel_format: str, width: int) -> int:
     return width * CHANNELS[pixel_format]
 
 
-# The record header and the index entry as the writer packs them, field for field the
-# dtypes of format.py (a test checks they agree): struct packing into the writer's
-# preallocated header block and straight into the mmapped index costs a few µs a frame,
-# where a NumPy structured row to build, seal and copy cost ~10x that.
-RECORD_HEADER_STRUCT = struct.Struct("<IHHQqqqqIIIBBBBQQ16s32s24sQ")
-ENTRY_STRUCT = struct.Struct("<QqQQQqQQ")
+_STRUCT_CODES = {"u1": "B", "u2": "H", "u4": "I", "u8": "Q", "i1": "b", "i2": "h", "i4": "i", "i8": "q"}
+
+
+def struct_of(dtype: np.dtype) -> struct.Struct:
+    """The little-endian ``struct`` layout of a packed structured dtype, field for field."""
+    parts = []
+    for name in dtype.names:
+        field = dtype.fields[name][0]
+        parts.append(f"{field.itemsize}s" if field.kind == "S" else _STRUCT_CODES[f"{field.kind}{field.itemsize}"])
+    layout = struct.Struct("<" + "".join(parts))
+    if layout.size != dtype.itemsize:
+        raise ValueError(f"dtype {dtype} is not packed: {dtype.itemsize} bytes, its fields {layout.size}")
+    return layout
+
+
+# The record header and the index entry as the writer packs them, derived from the dtypes
+# of format.py: struct packing into the writer's preallocated header block and straight
+# into the mmapped index costs a few µs a frame, where a NumPy structured row to build,
+# seal and copy cost ~10x that.
+RECORD_HEADER_STRUCT = struct_of(RECORD_HEADER_DTYPE)
+ENTRY_STRUCT = struct_of(ENTRY_DTYPE)
 _HEADER_WORDS = struct.Struct(f"<{RECORD_HEADER_BYTES // 8 - 1}Q")  # the words the check covers
 _ENTRY_WORDS = struct.Struct(f"<{ENTRY_BYTES // 8}Q")
 _CHECK = struct.Struct("<Q")
