@@ -282,6 +282,21 @@ def cauchy_irls(scale_mrad, rounds=3):
     return method
 
 
+def object_space_weights(rig, skeleton, p, c):
+    """Where 3 or more views agree, refit the inliers with each view's residual in metres at
+    the point (pixels x depth / focal) instead of pixels: every view counts alike however
+    close it is, the weighting of a detector whose pixel error grows with the subject's
+    apparent size (a top-down model's crop is scaled to the subject)."""
+    first = triangulate(p, rig, c, skeleton=skeleton)
+    p2, c2 = first.relabel(p), first.relabel(c)
+    px_per_m = np.stack(  # (F, V, J)
+        [cam.focal / cam.world_to_camera(first.points3d)[..., 2] for cam in rig], axis=1
+    )
+    weight = np.nan_to_num(1.0 / px_per_m**2)
+    refitted = triangulate(p2, rig, np.where(first.inliers, c2 * weight, 0.0), mode="dlt")
+    return np.where((first.n_inliers >= 3)[..., None], refitted.points3d, first.points3d)
+
+
 VARIANTS = {
     "defaults": defaults,
     "before step 4b": step_4b(TRUSTED_VIEW_PENALTY=0.0),
@@ -304,6 +319,7 @@ VARIANTS = {
     "3-view fallback 2x": three_view_fallback(2.0, False),
     "fallback 1.5x else NaN": three_view_fallback(1.5, True),
     "ambiguous-pair fb 2x": ambiguous_pair_fallback(2.0),
+    "object-space weights": object_space_weights,
 }
 
 
@@ -347,7 +363,7 @@ def run(n_frames: int) -> None:
         summary.append((label, table, cpu))
     print(
         f"\n{'variant':24s} {'min cover':>9s} {'max med mv':>10s} {'p95<P2S':>7s} "
-        f"{'mean p95':>8s} {'bone<=DLT':>9s} {'accel<=DLT':>10s} {'CPU s':>6s}"
+        f"{'mean p95':>8s} {'bone<=DLT':>9s} {'accel<=DLT':>10s} {'clean mm':>8s} {'CPU s':>6s}"
     )
     for label, table, cpu in summary:
         wins = sum(
@@ -358,14 +374,24 @@ def run(n_frames: int) -> None:
         print(
             f"{label:24s} {min(f['coverage'] for f in table):9.3f} "
             f"{max(f['move_med_mm'] for f in table):10.2f} {wins:5d}/6 "
-            f"{np.mean([f['move_p95_mm'] for f in table]):8.1f} {bone:7d}/6 {accel:8d}/6 {cpu:6.1f}"
+            f"{np.mean([f['move_p95_mm'] for f in table]):8.1f} {bone:7d}/6 {accel:8d}/6 "
+            f"{np.mean([f['err_mm'] for f in table]):8.2f} {cpu:6.1f}"
         )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=bench.SEED, help="seed of the data sets")
+    parser.add_argument("--only", nargs="+", metavar="VARIANT", help="run only these variants")
     args = parser.parse_args()
+    bench.SEED = args.seed
+    if args.only:
+        unknown = sorted(set(args.only) - set(VARIANTS))
+        if unknown:
+            parser.error(f"unknown variant(s) {unknown}; known: {sorted(VARIANTS)}")
+        for name in set(VARIANTS) - set(args.only) - {"defaults"}:
+            del VARIANTS[name]
     print(f"seed {bench.SEED}, {args.frames} frames a data set")
     run(args.frames)
 
