@@ -26,109 +26,63 @@ Sync records and gap records feed :class:`~global_server.sync_health.SyncHealth`
 rig's ``[sync]`` thresholds; its alarms and the host alerts go to ``subscribe_alerts``
 listeners and into ``status``. Operator requests (``session_start``, ``session_stop``,
 ``status``, ``sessions_list``, ``session_report_request``) arrive on the same socket.
+
+This module is the controller's state, locking and sequencing; its parts live beside it:
+``host_links`` (a host's link, the register check, requests to one host, its status
+line), ``session_record`` (the session's record and the sync records' intake into it),
+``session_checks`` (what a start must pass) and ``session_folder`` (``state.json``,
+``report.json`` and reading them back).
 """
 
 from __future__ import annotations
 
 import concurrent.futures
 import contextlib
-import json
 import logging
 import os
 import pathlib
-import re
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
-from acquisition.local_server.pulse_timeline import PulseTimeline
-from acquisition.local_server.sync_records import Gap, GapKind
-from acquisition.manifest import (
-    MANIFEST_FILE,
-    HostManifest,
-    ManifestError,
-    read_manifest,
-    software_versions,
-)
+from acquisition.manifest import software_versions
 from acquisition.rig_model import RigFile
+from global_server import host_links, session_checks, session_folder, session_record
+from global_server.host_links import HostLink
 from global_server.protocol import messages as m
-from global_server.protocol.control import (
-    CommandFailed,
-    ControlServer,
-    ControlTimeout,
-    Peer,
-    PeerEvent,
-    RemoteError,
-)
+from global_server.protocol.control import CommandFailed, ControlServer, Peer, PeerEvent
 from global_server.protocol.curve import CurveServerKeys
-from global_server.session_report import merge_manifests
+from global_server.session_folder import REPORT_FILE
+from global_server.session_record import INTERVAL_BIN_S, SESSION_NAME, SessionRecord
 from global_server.session_state import (
     IllegalTransition,
     SessionCommand,
     SessionState,
     SessionStateMachine,
 )
-from global_server.sync_health import SyncHealth
-from inference.geometry.atomic_write import write_text_atomic
 from trigger.observe import Listeners, Subscription
+
+# HostLink, REPORT_FILE, SESSION_NAME and INTERVAL_BIN_S live beside what they describe
+# (host_links, session_folder, session_record); importable from here as before.
+__all__ = [
+    "INTERVAL_BIN_S",
+    "MONITOR_S",
+    "REPORT_FILE",
+    "SESSION_NAME",
+    "HostLink",
+    "SessionController",
+    "appliance_version",
+]
 
 logger = logging.getLogger(__name__)
 
-SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
-REPORT_FILE = "report.json"
 MONITOR_S = 0.1  # sync health advances, auto-stop and rejoin work run this often
-INTERVAL_BIN_S = 1.0  # the report's frame-interval series: one point per camera per second
-_WIRE_GAP_KINDS = {
-    "missed_pulse": GapKind.MISSED_PULSE, "transport_loss": GapKind.TRANSPORT_LOSS, "mixed": GapKind.MIXED,
-    "disconnected": GapKind.DISCONNECTED, "undelivered": GapKind.UNDELIVERED, "down": GapKind.DISCONNECTED,
-    "dropped": GapKind.TRANSPORT_LOSS,
-}  # fmt: skip
 
 
 def appliance_version() -> str:
     return software_versions().get("openmonkeystudio", "unknown")
-
-
-@dataclass
-class HostLink:
-    """What the controller knows of one local server."""
-
-    name: str
-    peer: bytes
-    cameras: tuple[str, ...]
-    version: str
-    pid: int
-    alive: bool = True
-    session: str | None = None  # the session it said it records, at registration
-    telemetry: m.Telemetry | None = None
-    lost_index: int | None = None  # the trigger index when it was lost mid-session
-    needs_rejoin: bool = False
-
-
-@dataclass
-class _Session:
-    machine: SessionStateMachine
-    request: m.SessionStart
-    rate_hz: float
-    health: SyncHealth | None = None
-    timeline: PulseTimeline | None = None
-    started_ns: int | None = None  # the trigger's start
-    first_pulse_ns: int | None = None  # the first sync record's pulse edge
-    pulses_ended: int | None = None  # the burst is over after this many pulses
-    down_gaps: list[m.GapRecord] = field(default_factory=list)
-    intervals: dict[str, dict[int, float]] = field(
-        default_factory=dict
-    )  # camera -> second -> max ms
-    last_frame: dict[str, tuple[int, int]] = field(
-        default_factory=dict
-    )  # camera -> (index, host ns)
-    rebuilt: bool = False
-    stopping: bool = False
 
 
 class SessionController:
@@ -160,7 +114,7 @@ class SessionController:
         self._changed = threading.Condition(self._lock)
         self._session_lock = threading.Lock()  # one start/stop at a time
         self._hosts: dict[str, HostLink] = {}
-        self._session: _Session | None = None
+        self._session: SessionRecord | None = None
         self._alerts: Listeners[str] = Listeners("controller alerts")
         self._records: Listeners[m.SyncRecords] = Listeners("controller sync records")
         self._recent_alerts: deque[str] = deque(maxlen=64)
@@ -209,35 +163,14 @@ class SessionController:
             return self._changed.wait_for(lambda: not self._missing_hosts(), timeout_s)
 
     def _missing_hosts(self) -> list[str]:
-        return [
-            h.name
-            for h in self.rig.hosts
-            if not (h.name in self._hosts and self._hosts[h.name].alive)
-        ]
+        return host_links.missing_hosts(self.rig, self._hosts)
 
     def hosts(self) -> tuple[HostLink, ...]:
         with self._lock:
             return tuple(self._hosts.values())
 
     def _on_register(self, msg: m.Register, peer: Peer) -> m.Message:
-        if msg.software_version != self.version:
-            raise CommandFailed(
-                m.ErrorCode.VERSION_MISMATCH,
-                f"local server {msg.host!r} runs openmonkeystudio {msg.software_version}, this global server "
-                f"runs {self.version}: install one version on every host",
-            )
-        names = [h.name for h in self.rig.hosts]
-        if msg.host not in names:
-            raise CommandFailed(
-                m.ErrorCode.FAILED,
-                f"host {msg.host!r} is not in the rig {self.rig.path} (hosts: {', '.join(names)})",
-            )
-        expected = [c.name for c in self.rig.cameras_on(msg.host)]
-        if sorted(msg.cameras) != sorted(expected):
-            raise CommandFailed(
-                m.ErrorCode.FAILED,
-                f"host {msg.host!r} has cameras {', '.join(msg.cameras) or 'none'}; the rig gives it {', '.join(expected)}",
-            )
+        host_links.check_register(self.rig, self.version, msg)
         with self._changed:
             old = self._hosts.get(msg.host)
             link = HostLink(
@@ -262,12 +195,12 @@ class SessionController:
             self._alert(f"host {msg.host} is back (pid {msg.pid})")
         return m.Registered(self.version, self.server.heartbeat_interval_s)
 
-    def _rebuild(self, name: str) -> _Session:
+    def _rebuild(self, name: str) -> SessionRecord:
         """A host records a session this (restarted) global server does not know: adopt it."""
         machine = SessionStateMachine(name, SessionState.RECORDING, since_ns=time.monotonic_ns())
         self._alert(f"session {name} rebuilt from the local servers (the global server restarted)")
         rate = self.rig.trigger.config.rate_hz
-        return _Session(machine, m.SessionStart(name), rate, rebuilt=True)
+        return SessionRecord(machine, m.SessionStart(name), rate, rebuilt=True)
 
     def _on_peer(self, event: PeerEvent) -> None:
         if event.kind == "joined":
@@ -281,11 +214,7 @@ class SessionController:
             session = self._session
             recording = session is not None and session.machine.state is SessionState.RECORDING
             if recording and session is not None and session.timeline is not None:
-                # its down time starts after the newest frame it filed (the loss is noticed later)
-                newest = [session.last_frame[c][0] for c in link.cameras if c in session.last_frame]
-                link.lost_index = (
-                    max(newest) + 1 if newest else session.timeline.emitted_by(time.monotonic_ns())
-                )
+                link.lost_index = session_record.down_from(session, session.timeline, link.cameras)
         where = (
             f" at trigger index {link.lost_index}"
             if recording and link.lost_index is not None
@@ -303,33 +232,16 @@ class SessionController:
         with self._lock:
             if any(h.peer == peer.identity for h in self._hosts.values()):
                 return
-        try:
-            reply = self.server.request(peer, m.Status(), 2.0)
-        except (RemoteError, ControlTimeout):
+        reply = host_links.probe_host(self.server, self.rig, peer)
+        if reply is None:
             return
-        if not isinstance(reply, m.HostStatus) or reply.host not in {
-            h.name for h in self.rig.hosts
-        }:
-            return
-        if reply.state not in ("armed", "recording") or reply.session is None:
-            return  # a host between sessions registers by itself (and gets its version checked)
         with self._changed:
             known = self._hosts.get(reply.host)
             if known is not None and known.alive and known.peer != peer.identity:
                 return  # registered meanwhile on another connection
             if known is not None and known.peer == peer.identity:
                 return
-            cameras = tuple(c.camera for c in reply.cameras) or tuple(
-                c.name for c in self.rig.cameras_on(reply.host)
-            )
-            link = HostLink(
-                reply.host,
-                peer.identity,
-                cameras,
-                "unknown (found after a restart)",
-                0,
-                session=reply.session,
-            )
+            link = host_links.found_link(self.rig, peer, reply)
             if self._session is None:
                 self._session = self._rebuild(reply.session)
             self._hosts[reply.host] = link
@@ -347,17 +259,9 @@ class SessionController:
 
     def _ask(self, host: str, message: m.Message, timeout_s: float | None = None) -> m.Message:
         link = self._link(host)
-        try:
-            return self.server.request(link.peer, message, timeout_s or self.request_timeout_s)
-        except RemoteError as exc:
-            raise CommandFailed(
-                m.ErrorCode.FAILED, f"host {host} refused {message.TYPE}: {exc}"
-            ) from None
-        except ControlTimeout:
-            raise CommandFailed(
-                m.ErrorCode.FAILED,
-                f"host {host} did not answer {message.TYPE} within {timeout_s or self.request_timeout_s:g} s",
-            ) from None
+        return host_links.ask_host(
+            self.server, host, link.peer, message, timeout_s or self.request_timeout_s
+        )
 
     def _ask_all(
         self, hosts: Sequence[str], make: Callable[[str], m.Message], timeout_s: float | None = None
@@ -381,10 +285,8 @@ class SessionController:
                 return None  # not registered on this connection: ignored, as the spec says
             link.telemetry = msg
             session = self._session
-            if session is not None and session.health is not None:
-                for cam in msg.cameras:
-                    if cam.drift_ppm is not None and cam.camera in session.health.names:
-                        session.health.note_drift(cam.camera, cam.drift_ppm)
+            if session is not None:
+                session_record.note_drift(session, msg)
         return None
 
     def _on_sync_records(self, msg: m.SyncRecords, peer: Peer) -> None:
@@ -398,57 +300,10 @@ class SessionController:
                 or session.machine.name != msg.session
             ):
                 return None
-            self._feed(session, msg)
+            session_record.feed_sync_records(session, self.rig, msg)
             self._changed.notify_all()
         self._records.emit(msg)
         return None
-
-    def _feed(self, session: _Session, msg: m.SyncRecords) -> None:
-        names = set(self.rig.camera_names)
-        records = [r for r in msg.records if r.camera in names]
-        if records and session.health is None:
-            first = min(records, key=lambda r: r.trigger_index)
-            period = 1e9 / session.rate_hz
-            edge = (
-                first.corrected_time_ns
-                if first.corrected_time_ns is not None
-                else first.host_time_ns
-            )
-            session.timeline = PulseTimeline(int(edge - first.trigger_index * period), period)
-            session.health = SyncHealth(self.rig.camera_names, session.timeline, self.rig.sync)
-            if session.pulses_ended is not None:
-                session.health.end_pulses(session.pulses_ended)
-        if session.first_pulse_ns is None and records:
-            session.first_pulse_ns = time.monotonic_ns()
-        health = session.health
-        if health is None:
-            return
-        if records:
-            health.record_frames(
-                [r.camera for r in records],
-                [r.trigger_index for r in records],
-                [np.nan if r.corrected_time_ns is None else r.corrected_time_ns for r in records],
-                [r.host_time_ns for r in records],
-                [r.frame_id for r in records],
-            )
-            bin_pulses = max(1, round(session.rate_hz * INTERVAL_BIN_S))
-            for r in records:
-                last = session.last_frame.get(r.camera)
-                if last is not None and r.trigger_index > last[0]:
-                    ms = (r.host_time_ns - last[1]) / 1e6 / (r.trigger_index - last[0])
-                    series = session.intervals.setdefault(r.camera, {})
-                    b = r.trigger_index // bin_pulses
-                    series[b] = max(series.get(b, 0.0), ms)
-                if last is None or r.trigger_index > last[0]:
-                    session.last_frame[r.camera] = (r.trigger_index, r.host_time_ns)
-        for g in msg.gaps:
-            if g.camera in names and g.first_index <= g.last_index:
-                kind = _WIRE_GAP_KINDS.get(g.kind, GapKind.UNDELIVERED)
-                length = g.last_index - g.first_index + 1
-                lost = length if kind is GapKind.TRANSPORT_LOSS else 0
-                health.record_gap(
-                    Gap(g.camera, kind, g.first_index, g.last_index, lost, length - lost)
-                )
 
     # -- the monitor -----------------------------------------------------------------------
 
@@ -479,7 +334,7 @@ class SessionController:
             session.stopping = True
             self._pool.submit(self._stop_quietly)
 
-    def _due_to_stop(self, session: _Session) -> bool:
+    def _due_to_stop(self, session: SessionRecord) -> bool:
         if session.started_ns is None:
             return False
         elapsed_s = (time.monotonic_ns() - session.started_ns) / 1e9
@@ -497,7 +352,7 @@ class SessionController:
             return True
         return False
 
-    def _end_pulses(self, session: _Session, emitted: int) -> None:
+    def _end_pulses(self, session: SessionRecord, emitted: int) -> None:
         """The burst is over: sync health awaits no pulse past it and sees no camera stall
         while the stop (trigger stop, drain: seconds on a slow trigger link) runs."""
         with self._lock:
@@ -529,12 +384,7 @@ class SessionController:
             self._alert(f"host {host} could not rejoin session {name}: {exc}")
             return
         with self._lock:
-            first = link.lost_index
-            if first is not None and back is not None and back > first:
-                for cam in link.cameras:
-                    session.down_gaps.append(
-                        m.GapRecord(cam, "down", first, back - 1, f"host {host} was down")
-                    )
+            session_record.note_down(session, host, link.cameras, link.lost_index, back)
             link.lost_index = None
         self._alert(
             f"host {host} rejoined session {name}"
@@ -543,33 +393,17 @@ class SessionController:
 
     # -- sessions --------------------------------------------------------------------------
 
-    def _configure_message(self, session: _Session) -> m.Configure:
-        r = session.request
-        metadata = {
-            "subject": r.subject, "experimenter": r.experimenter, "protocol": r.experiment_protocol, "notes": r.notes,
-            "duration_s": r.duration_s, "pulses": r.pulses,
-        }  # fmt: skip
-        return m.Configure(session.machine.name, self._rig_text, self._calibration_text, metadata)
+    def _configure_message(self, session: SessionRecord) -> m.Configure:
+        return session_record.configure_message(session, self._rig_text, self._calibration_text)
 
-    def _apply(self, session: _Session, command: SessionCommand, reason: str = "") -> None:
+    def _apply(self, session: SessionRecord, command: SessionCommand, reason: str = "") -> None:
         with self._changed:
             session.machine.apply(command, at_ns=time.monotonic_ns(), reason=reason)
             self._changed.notify_all()
 
     def start(self, request: m.SessionStart) -> m.SessionState:
         """Run a session's start; the reply names the state (``recording``) or raises."""
-        if not SESSION_NAME.match(request.name):
-            raise CommandFailed(
-                m.ErrorCode.FAILED,
-                f"session name {request.name!r}: expected 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit",
-            )
-        if request.duration_s is not None and request.pulses is not None:
-            raise CommandFailed(
-                m.ErrorCode.FAILED, "give a session a duration or a pulse count, not both"
-            )
-        for key, value in (("duration_s", request.duration_s), ("pulses", request.pulses)):
-            if value is not None and not value > 0:
-                raise CommandFailed(m.ErrorCode.FAILED, f"session {key} must be > 0, got {value!r}")
+        session_checks.check_start_request(request)
         if not self._session_lock.acquire(blocking=False):
             raise CommandFailed(
                 m.ErrorCode.FAILED, "the global server is busy starting or stopping a session"
@@ -581,25 +415,10 @@ class SessionController:
 
     def _start(self, request: m.SessionStart) -> m.SessionState:
         with self._lock:
-            current = self._session
-            if current is not None and not current.machine.state.final:
-                raise CommandFailed(
-                    m.ErrorCode.ILLEGAL_STATE,
-                    f"session {current.machine.name} is {current.machine.state.value}: stop it before starting another",
-                )
-            if (self.state_dir / request.name).exists():
-                raise CommandFailed(
-                    m.ErrorCode.FAILED,
-                    f"session {request.name!r} exists already; choose another name",
-                )
-            missing = self._missing_hosts()
-            if missing:
-                raise CommandFailed(
-                    m.ErrorCode.FAILED,
-                    f"cannot start {request.name}: host(s) {', '.join(missing)} not connected "
-                    f"({len(self.rig.hosts) - len(missing)} of {len(self.rig.hosts)} registered)",
-                )
-            session = _Session(
+            session_checks.check_can_start(
+                self._session, request, self.state_dir, self._missing_hosts(), self.rig
+            )
+            session = SessionRecord(
                 SessionStateMachine(request.name), request, self.rig.trigger.config.rate_hz
             )
             self._session = session
@@ -607,37 +426,20 @@ class SessionController:
         name = request.name
         (self.state_dir / name).mkdir(parents=True)
         try:
-            self._expect(
-                session,
-                self._ask_all(hosts, lambda h: self._configure_message(session)),
-                "configure",
+            session_checks.expect_replies(
+                self._ask_all(hosts, lambda h: self._configure_message(session)), "configure"
             )
             self._apply(session, SessionCommand.CONFIGURE)
             self._apply(session, SessionCommand.PREFLIGHT)
             planned = request.duration_s if request.duration_s is not None else (
                 request.pulses / session.rate_hz if request.pulses is not None else None
             )  # fmt: skip
-            reports = self._expect(
-                session, self._ask_all(hosts, lambda h: m.Preflight(name, planned)), "preflight"
-            )
-            failures = [
-                f"{host} {c.camera + ' ' if c.camera else ''}{c.name}: {c.detail}" + (f" ({c.fix})" if c.fix else "")
-                for host, r in reports.items() if isinstance(r, m.PreflightReport)
-                for c in r.checks if not c.passed
-            ]  # fmt: skip
-            if failures:
-                raise CommandFailed(m.ErrorCode.FAILED, f"pre-flight failed: {'; '.join(failures)}")
-            armed = self._expect(session, self._ask_all(hosts, lambda h: m.Arm(name)), "arm")
-            for host, reply in armed.items():
-                want = {c.name for c in self.rig.cameras_on(host)}
-                got = set(reply.cameras) if isinstance(reply, m.Armed) else set()
-                if want - got:
-                    raise CommandFailed(
-                        m.ErrorCode.FAILED,
-                        f"host {host} did not arm {', '.join(sorted(want - got))}",
-                    )
+            reports = self._ask_all(hosts, lambda h: m.Preflight(name, planned))
+            session_checks.check_preflight(session_checks.expect_replies(reports, "preflight"))
+            armed = self._ask_all(hosts, lambda h: m.Arm(name))
+            session_checks.check_armed(self.rig, session_checks.expect_replies(armed, "arm"))
             self._apply(session, SessionCommand.ARM)
-            self._expect(session, self._ask_all(hosts, lambda h: m.Start(name)), "start")
+            session_checks.expect_replies(self._ask_all(hosts, lambda h: m.Start(name)), "start")
             trigger_host = self.rig.trigger.host
             config = self.rig.trigger.config
             self._ask(trigger_host, m.TriggerArm(config.rate_hz, config.duty_cycle))
@@ -654,15 +456,7 @@ class SessionController:
             f"{len(hosts)} hosts, {len(self.rig.cameras)} cameras",
         )
 
-    def _expect(self, session: _Session, replies: dict[str, Any], verb: str) -> dict[str, Any]:
-        failed = [f"{h}: {r}" for h, r in replies.items() if isinstance(r, CommandFailed)]
-        if failed:
-            raise CommandFailed(
-                m.ErrorCode.FAILED, f"{verb} failed on {len(failed)} host(s): {'; '.join(failed)}"
-            )
-        return replies
-
-    def _fail(self, session: _Session, hosts: Sequence[str], reason: str) -> None:
+    def _fail(self, session: SessionRecord, hosts: Sequence[str], reason: str) -> None:
         """A start that failed part way: nothing keeps pulsing or recording."""
         if session.machine.state not in (
             SessionState.IDLE,
@@ -766,23 +560,8 @@ class SessionController:
         )
         problems = [f"{h}: {r}" for h, r in stops.items() if isinstance(r, CommandFailed)]
         reports = self._ask_all(hosts, lambda h: m.SessionReportRequest(name))
-        manifests = []
-        for host, reply in reports.items():
-            try:
-                if isinstance(reply, m.SessionReport) and reply.manifest:
-                    manifests.append(
-                        HostManifest.from_dict(dict(reply.manifest), f"{host}'s manifest")
-                    )
-                    continue
-                path = self.rig.volume_of(host) / name / host / MANIFEST_FILE
-                if (
-                    path.is_file()
-                ):  # a host that does not send it: its volume, where this server sees it
-                    manifests.append(read_manifest(path))
-                else:
-                    problems.append(f"{host}: no manifest ({reply}; and none at {path})")
-            except (ManifestError, OSError) as exc:
-                problems.append(f"{host}: {exc}")
+        manifests, missing = session_folder.host_manifests(self.rig, name, reports)
+        problems += missing
         lost = [h.name for h in self.rig.hosts if h.name not in hosts]
         problems += [f"{h}: not connected at stop; its manifest is on its volume" for h in lost]
         with self._lock:
@@ -794,7 +573,9 @@ class SessionController:
         for alarm in closing:
             self._alert(f"sync: {alarm.message}")
         # the report first, then the state: whoever sees "finalized" finds the report
-        report = self._write_report(session, manifests, emitted, problems, SessionState.FINALIZED)
+        report = session_folder.write_report(
+            self.state_dir, session, manifests, emitted, problems, SessionState.FINALIZED
+        )
         self._apply(session, SessionCommand.FINALIZE, "; ".join(problems))
         self._write_state(session)
         detail = f"{report['frames_received']} of {report['frames_expected']} frames, {report['gaps']} gaps"
@@ -803,143 +584,25 @@ class SessionController:
             self._alert(f"session {name}: {'; '.join(problems)}")
         return m.SessionState(name, session.machine.state.value, detail)
 
-    def _drained(self, session: _Session, last: int) -> bool:
-        snap = session.health.snapshot() if session.health is not None else None
-        if snap is None:
-            return True
+    def _drained(self, session: SessionRecord, last: int) -> bool:
         alive_cameras = {c for h in self._hosts.values() if h.alive for c in h.cameras}
-        return all(
-            c.last_index is not None and c.last_index >= last
-            for c in snap.cameras
-            if c.name in alive_cameras
-        )
+        return session_record.drained(session, alive_cameras, last)
 
-    # -- reports ---------------------------------------------------------------------------
+    # -- reports (the files of global_server/session_folder.py) ---------------------------
 
-    def _write_state(self, session: _Session) -> None:
-        folder = self.state_dir / session.machine.name
-        folder.mkdir(parents=True, exist_ok=True)
-        snap = session.machine.snapshot()
-        _write_json(
-            folder / "state.json",
-            {"session": snap.name, "state": snap.state.value, "reason": snap.reason},
-        )
-
-    def _write_report(
-        self,
-        session: _Session,
-        manifests: Sequence[HostManifest],
-        emitted: int | None,
-        problems: Sequence[str],
-        state: SessionState,
-    ) -> dict[str, Any]:
-        folder = self.state_dir / session.machine.name
-        for manifest in manifests:
-            manifest.write(_mkdir(folder / "hosts" / manifest.host))
-        if manifests:
-            report = merge_manifests(manifests, state=state).to_dict()
-        else:
-            report = {"session": session.machine.name, "state": state.value, "frames_expected": 0,
-                      "frames_received": 0, "gaps": 0, "gap_indices": 0, "cameras": {}, "folders": {}}  # fmt: skip
-        for gap in session.down_gaps:  # the controller's own records: a host that was down
-            cam = report["cameras"].get(gap.camera)
-            length = gap.last_index - gap.first_index + 1
-            if cam is not None:
-                cam["gaps"] += 1
-                cam["gap_indices"] += length
-                cam.setdefault("gaps_by_kind", {})["down"] = (
-                    cam.get("gaps_by_kind", {}).get("down", 0) + length
-                )
-            report["gaps"] += 1
-            report["gap_indices"] += length
-        report["down_gaps"] = [
-            {
-                "camera": g.camera,
-                "kind": g.kind,
-                "first_index": g.first_index,
-                "last_index": g.last_index,
-                "reason": g.reason,
-            }
-            for g in session.down_gaps
-        ]
-        report["host_gaps"] = {
-            mf.host: [{"camera": c.name, **g.to_dict()} for c in mf.cameras for g in c.gaps]
-            for mf in manifests
-        }
-        report["pulses_emitted"] = emitted
-        report["rate_hz"] = session.rate_hz
-        report["problems"] = list(problems)
-        report["rebuilt"] = session.rebuilt
-        report["sync"] = self._sync_summary(session)
-        report["intervals"] = {
-            "bin_s": INTERVAL_BIN_S,
-            "max_interval_ms": {
-                cam: [[b, round(v, 3)] for b, v in sorted(s.items())]
-                for cam, s in session.intervals.items()
-            },
-        }
-        _write_json(folder / REPORT_FILE, report)
-        return report
-
-    def _sync_summary(self, session: _Session) -> dict[str, Any]:
-        if session.health is None:
-            return {}
-        snap = session.health.snapshot()
-        # over the whole session: at stop every index has retired from the live window
-        spread = snap.session_spread
-        return {
-            "spread_indices": spread.indices,
-            "spread_p50_ms": None if spread.p50_ns is None else spread.p50_ns / 1e6,
-            "spread_p99_ms": None if spread.p99_ns is None else spread.p99_ns / 1e6,
-            "spread_max_ms": None if spread.max_ns is None else spread.max_ns / 1e6,
-            "alarms": dict(snap.alarms),
-            "cameras": {
-                c.name: {
-                    "frames": c.frames,
-                    "late": c.late,
-                    "missing": c.missing,
-                    "unexplained": c.unexplained,
-                    "lag_ms": c.lag_ms,
-                    "drift_ppm": c.drift_ppm,
-                    "stalled": c.stalled,
-                }
-                for c in snap.cameras
-            },
-        }
+    def _write_state(self, session: SessionRecord) -> None:
+        session_folder.write_state(self.state_dir, session)
 
     def sessions(self) -> tuple[str, ...]:
         """Every session this global server has a folder of, oldest first."""
-        folders = [
-            p for p in self.state_dir.iterdir() if p.is_dir() and (p / "state.json").exists()
-        ]
-        return tuple(p.name for p in sorted(folders, key=lambda p: p.stat().st_mtime))
+        return session_folder.sessions(self.state_dir)
 
     def report(self, name: str) -> dict[str, Any]:
         """The merged report of a finished session (``report.json``)."""
-        path = self.state_dir / name / REPORT_FILE
-        if not SESSION_NAME.match(name) or not path.is_file():
-            known = ", ".join(self.sessions()) or "none"
-            raise CommandFailed(
-                m.ErrorCode.FAILED, f"no report of session {name!r} (sessions with one: {known})"
-            )
-        return json.loads(path.read_text(encoding="utf-8"))
+        return session_folder.read_report(self.state_dir, name)
 
     def report_message(self, name: str) -> m.SessionReport:
-        r = self.report(name)
-        cams = {
-            n: m.CameraReport(c["expected"], c["received"], c["gaps"])
-            for n, c in r["cameras"].items()
-        }
-        return m.SessionReport(
-            name,
-            r["state"],
-            r["frames_expected"],
-            r["frames_received"],
-            r["gaps"],
-            cams,
-            dict(r["folders"]),
-            r,
-        )
+        return session_folder.report_message(self.state_dir, name)
 
     def status(self) -> m.RigStatus:
         """Every host's state now (asked, 1 s at most), with telemetry's disk and clock alarms."""
@@ -951,34 +614,10 @@ class SessionController:
         }
         with self._lock:
             session = self._session
-            hosts = []
-            for h in self.rig.hosts:
-                link = self._hosts.get(h.name)
-                if link is None:
-                    hosts.append(m.HostStatus(h.name, "not connected", None, (), ()))
-                    continue
-                t = link.telemetry
-                alarms = list(t.alarms) if t else []
-                if not link.alive:
-                    alarms.insert(0, "lost: no heartbeat")
-                if t is not None and t.disk_fill > 0.9:
-                    alarms.append(f"disk {t.disk_fill:.0%} full")
-                if t is not None and not t.clock_sync.startswith("synchronised"):
-                    alarms.append(f"clock {t.clock_sync}")
-                now = fresh.get(h.name)
-                if now is not None:
-                    alarms += [a for a in now.alarms if a not in alarms]
-                    hosts.append(
-                        m.HostStatus(h.name, now.state, now.session, now.cameras, tuple(alarms))
-                    )
-                    continue
-                state = (t.state if t else "registered") if link.alive else "lost"
-                cameras = t.cameras if t else ()
-                hosts.append(
-                    m.HostStatus(
-                        h.name, state, t.session if t else link.session, cameras, tuple(alarms)
-                    )
-                )
+            hosts = [
+                host_links.host_status(h.name, self._hosts.get(h.name), fresh.get(h.name))
+                for h in self.rig.hosts
+            ]
             name = session.machine.name if session else None
             state = session.machine.state.value if session else "idle"
             return m.RigStatus(tuple(hosts), name, state, tuple(self._recent_alerts)[-16:])
@@ -1016,12 +655,3 @@ class SessionController:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _mkdir(path: pathlib.Path) -> pathlib.Path:
-    path.mkdir(parents=True, exist_ok=True)
-    return path
-
-
-def _write_json(path: pathlib.Path, data: Any) -> None:
-    write_text_atomic(path, json.dumps(data, indent=2) + "\n", durable=False)
