@@ -1,11 +1,13 @@
-"""The global server's folder of each session, ``state_dir/NAME/``: its files and reading them back.
+"""The global server's folder of each session, ``state_dir/NAME/``: its files, read back.
 
 - ``state.json``: the session's state and the reason of its last transition.
-- ``report.json``: the hosts' manifests merged (:func:`~global_server.session_report.merge_manifests`)
-  with what only the controller knows: the ``down`` gaps of a host that was away, each
-  host's own gap records, the pulses emitted, the problems of the stop, sync health's
-  summary and the frame-interval series. The hosts' manifests are kept beside it under
-  ``hosts/HOST/``.
+- ``report.json``: the hosts' manifests merged
+  (:func:`~global_server.session_report.merge_manifests`) with what only the controller
+  knows: the ``down`` gaps of a host that was away, each host's own gap records, the
+  pulses emitted, the problems of the stop, sync health's summary and the frame-interval
+  series. The hosts' manifests are kept beside it under ``hosts/HOST/``;
+  :func:`host_manifests` gathers them at stop (each host's reply, else its volume where
+  this server sees it).
 
 The controller calls these with its session record; ``oms session`` reads them back
 through the controller (``sessions_list``, ``session_report_request``).
