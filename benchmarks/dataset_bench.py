@@ -8,9 +8,12 @@ keyframes: at ratio R every action of the sequence is represented among the keyf
 verify: annotation noise sigma 2.5 px, 20-40 px errors injected into 10 % of the
   annotations, 4 proposed views per keyframe: share of injected errors flagged, share of
   clean annotations flagged, over all annotations (an unverifiable one, < 3 views, counts
-  as not flagged), over the tested ones, and by the number of views of the landmark; then
-  after follow-up rounds (`propose_followup`, one spare view) answered by the same
-  simulated annotators (same noise and errors); and on the real Pose2Sim calibration.
+  as not flagged), over the tested ones, by the number of views of the landmark and by
+  the reason of the flag; then after follow-up rounds (`propose_followup`, one spare
+  view) answered by the same simulated annotators (same noise and errors), with the
+  misses by cause; each with the verification's additions left out in turn (VARIANTS)
+  and the issue's baseline (leave-one-out only, follow-ups blind to what was asked) run
+  alongside; and on the real Pose2Sim calibration.
 propagate: propagated labels' error against ground truth (median, p95 px) and the
   amplification with 4 annotated views of rigs of 8, 16 and 62 cameras.
 train: --train-steps N trains the demo pose machine on a propagated set and on the
@@ -42,7 +45,7 @@ from inference.dataset.keyframes import (
 )
 from inference.dataset.propagation import amplification, propagate
 from inference.dataset.proposals import propose_views
-from inference.dataset.verification import DEFAULT_THRESHOLD_MRAD, verify_annotations
+from inference.dataset.verification import DEFAULT_THRESHOLD_MRAD, REASONS, verify_annotations
 from inference.geometry import studio_rig
 from inference.geometry.skeleton import MACAQUE
 
@@ -132,15 +135,17 @@ def answer_followup(requests, rig, gt2d, visible, rng, *, sigma_px, error_share)
         clean.append(np.where(ok[:, None], truth, np.nan))
     clean = np.array(clean).reshape(-1, MACAQUE.n_landmarks, 2)
     noisy, labelled, injected = _corrupt(clean, rng, sigma_px=sigma_px, error_share=error_share)
-    return Annotations(np.array(frames, dtype=int), tuple(cams), noisy), labelled, injected
+    asked = np.array([np.isin(MACAQUE.landmarks, r.landmarks) for r in requests], dtype=bool)
+    # as the import records it from the task: each crop asked for its landmarks only
+    asked = asked.reshape(-1, MACAQUE.n_landmarks)
+    return Annotations(np.array(frames, dtype=int), tuple(cams), noisy, asked), labelled, injected
 
 
 def _rates(ver, labelled, injected) -> dict:
     """Flag rates over all annotations (unverifiable ones count as not flagged), over the
-    tested ones, and with a disagreeing two-view pair counted as flagged too."""
+    tested ones (leave-one-out), and the flags by reason."""
     clean = labelled & ~injected
-    tested = ver.verified | ver.flagged
-    pair_flag = ver.flagged | (ver.pair_disagrees & ver.unverifiable)
+    tested = (ver.status == "verified") | ver.outvoted
 
     def share(mask, where):
         return float(mask[where].mean()) if where.any() else None
@@ -151,10 +156,10 @@ def _rates(ver, labelled, injected) -> dict:
         "clean_flagged_of_all": share(ver.flagged, clean),
         "unverifiable_share": share(ver.unverifiable, labelled),
         "injected_unverifiable": share(ver.unverifiable, injected),
-        "injected_flagged_of_tested": share(ver.flagged, injected & tested),
-        "clean_flagged_of_tested": share(ver.flagged, clean & tested),
-        "with_pairs_injected_flagged_of_all": share(pair_flag, injected),
-        "with_pairs_clean_flagged_of_all": share(pair_flag, clean),
+        "injected_flagged_of_tested": share(ver.outvoted, injected & tested),
+        "clean_flagged_of_tested": share(ver.outvoted, clean & tested),
+        "flags_by_reason": {r: {"injected": int((ver.reason[injected] == r).sum()),
+                                "clean": int((ver.reason[clean] == r).sum())} for r in REASONS},
     }  # fmt: skip
 
 
@@ -167,9 +172,40 @@ def _by_views(ver, labelled, injected) -> dict:
             r = _rates(ver, labelled & here, injected & here)
             out["5+" if n == 5 else str(n)] = {k: r[k] for k in (
                 "annotations", "injected", "injected_flagged_of_all", "clean_flagged_of_all",
-                "unverifiable_share", "with_pairs_injected_flagged_of_all",
-                "with_pairs_clean_flagged_of_all")}  # fmt: skip
+                "unverifiable_share")}  # fmt: skip
     return out
+
+
+# Verification variants measured beside the default at its threshold: each addition of
+# the skeleton and pair flags left out in turn, and the leave-one-out alone (the baseline).
+VARIANTS = {
+    "default": {},
+    "no pair flags": {"flag_pairs": False},
+    "no skeleton prior": {"skeleton": None},
+    "skeleton prior on 1-2 views only": {"bones_in_loo": False},
+    "baseline: leave-one-out only": {"flag_pairs": False, "skeleton": None},
+}
+BASELINE = "baseline: leave-one-out only"
+
+
+def _misses(ver, annotations, injected) -> dict:
+    """The injected errors left unflagged, by cause: unverifiable (by views, and why), or
+    passed its test (one error in the landmark, or two or more)."""
+    _, row = np.unique(annotations.frames, return_inverse=True)
+    errors = np.zeros((row.max() + 1, MACAQUE.n_landmarks), dtype=int)
+    np.add.at(errors, row, injected.astype(int))
+    errors = errors[row]
+    out: dict[str, int] = {}
+    for i, j in zip(*np.nonzero(injected & ~ver.flagged), strict=True):
+        v = int(ver.views[i, j])
+        if ver.status[i, j] == "unverifiable":
+            cause = ("unverifiable: 1 view" if v == 1 else "unverifiable: 2 views" if v == 2
+                     else "unverifiable: 2 left after flags")  # fmt: skip
+        else:
+            cause = "passed: 2+ errors in the landmark" if errors[i, j] >= 2 else "passed: 1 error"
+            cause += f", {min(v, 5)}{'+' if v >= 5 else ''} views"
+        out[cause] = out.get(cause, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
 def figure_verify(
@@ -188,6 +224,7 @@ def figure_verify(
         "error_share": 0.1,
         "views_per_keyframe": 4,
         "first_round": [],
+        "first_round_variants": {},
         "with_followup": [],
     }
     rng = np.random.default_rng(SEED)
@@ -201,7 +238,12 @@ def figure_verify(
                **_rates(ver, labelled, injected), "seconds": round(time.perf_counter() - t0, 2)}  # fmt: skip
         if threshold == DEFAULT_THRESHOLD_MRAD:
             run["by_views"] = _by_views(ver, labelled, injected)
+            run["bones"] = ver.bones.as_dict()
         out["first_round"].append(run)
+    for name, options in VARIANTS.items():
+        if name != "default":
+            ver = verify_annotations(ann, rig, threshold_mrad=DEFAULT_THRESHOLD_MRAD, **options)
+            out["first_round_variants"][name] = _rates(ver, labelled, injected)
     # how proposing more views would do instead: annotations by the views of their landmark
     out["views_per_keyframe_alternatives"] = {}
     for n_views in (3, 4, 5, 6):
@@ -214,26 +256,33 @@ def figure_verify(
             "annotations": int(counts.sum()),
             "share_in_1_or_2_views": float(counts[(counts == 1) | (counts == 2)].sum() / counts.sum()),
         }  # fmt: skip
-    # follow-up rounds: ask, answer (same noise and errors), verify again; per threshold
-    for threshold in followup_thresholds:
+    # follow-up rounds: ask, answer (same noise and errors), verify again; per threshold,
+    # then the baseline as it was (leave-one-out only, follow-ups blind to what was asked)
+    configs = [(t, "default") for t in followup_thresholds] + [(DEFAULT_THRESHOLD_MRAD, BASELINE)]
+    for threshold, name in configs:
         out["with_followup"].append(
             _followup_rounds(ann, labelled, injected, gt2d, visible, rig, rng_seed=SEED + 1,
-                             threshold=threshold, rounds=followup_rounds, spare=spare)
+                             threshold=threshold, rounds=followup_rounds, spare=spare,
+                             variant=name)
         )  # fmt: skip
     return out
 
 
 def _followup_rounds(
-    ann, labelled, injected, gt2d, visible, rig, *, rng_seed, threshold, rounds, spare
+    ann, labelled, injected, gt2d, visible, rig, *, rng_seed, threshold, rounds, spare, variant
 ):
-    """``rounds`` follow-up rounds answered by the simulated annotators, figures after each."""
+    """``rounds`` follow-up rounds answered by the simulated annotators, figures after each;
+    at the end the misses by cause and the other variants on the same annotations."""
     rng = np.random.default_rng(rng_seed)
+    options = VARIANTS[variant]
     first_images, first_landmarks = len(ann.frames), int(labelled.sum())
-    ver = verify_annotations(ann, rig, threshold_mrad=threshold)
+    ver = verify_annotations(ann, rig, threshold_mrad=threshold, **options)
     runs = []
     for round_ in range(1, rounds + 1):
         t0 = time.perf_counter()
-        requests = propose_followup(ann, ver, rig, spare=spare)
+        # the baseline's follow-up did not know what each image asked for
+        asked = np.ones_like(labelled) if variant == BASELINE else None
+        requests = propose_followup(ann, ver, rig, spare=spare, asked=asked)
         more, more_labelled, more_injected = answer_followup(
             requests, rig, gt2d, visible, rng, sigma_px=2.5, error_share=0.1
         )
@@ -241,15 +290,22 @@ def _followup_rounds(
         ann = merge_annotations([(ann, "round"), (more, f"follow-up {round_}")])
         labelled = np.concatenate([labelled, more_labelled])
         injected = np.concatenate([injected, more_injected])
-        ver = verify_annotations(ann, rig, threshold_mrad=threshold)
+        ver = verify_annotations(ann, rig, threshold_mrad=threshold, **options)
         runs.append({
-            "threshold_mrad": threshold, "followup_rounds": round_, "images_asked": len(requests),
+            "threshold_mrad": threshold, "variant": variant, "followup_rounds": round_,
+            "images_asked": len(requests),
             "landmarks_asked": asked, "landmarks_answered": int(more_labelled.sum()),
             "extra_images_share": len(ann.frames) / first_images - 1.0,
             "extra_landmark_annotations_share": int(labelled.sum()) / first_landmarks - 1.0,
             **_rates(ver, labelled, injected), "by_views": _by_views(ver, labelled, injected),
             "seconds": round(time.perf_counter() - t0, 2),
         })  # fmt: skip
+    runs[-1]["misses"] = _misses(ver, ann, injected)
+    if variant == "default":
+        runs[-1]["variants_on_these_annotations"] = {
+            name: _rates(verify_annotations(ann, rig, threshold_mrad=threshold, **o), labelled, injected)
+            for name, o in VARIANTS.items() if name != "default"
+        }  # fmt: skip
     return runs
 
 
@@ -313,10 +369,12 @@ def figure_verify_real(n_frames: int, threshold_mrad: float) -> dict:
         ver = verify_annotations(ann, rig, threshold_mrad=threshold_mrad)
         # every camera of this rig is annotated already: a follow-up round has none to ask
         followup_images = len(propose_followup(ann, ver, rig))
+        baseline = verify_annotations(ann, rig, threshold_mrad=threshold_mrad, **VARIANTS[BASELINE])
         out["runs"].append({
             "noise_and_errors": "scaled by f/787" if scaled else "fixed px (sigma 2.5, 20-40 px)",
             **_rates(ver, labelled, injected), "by_views": _by_views(ver, labelled, injected),
-            "followup_images_possible": followup_images,
+            "bones": ver.bones.as_dict(), "followup_images_possible": followup_images,
+            "baseline": _rates(baseline, labelled, injected),
         })  # fmt: skip
     return out
 
@@ -369,7 +427,7 @@ def main(argv: list[str] | None = None) -> int:
         results["verify"] = figure_verify(
             args.frames,
             [10.0, DEFAULT_THRESHOLD_MRAD, 15.0, 20.0],
-            [DEFAULT_THRESHOLD_MRAD, 10.0, 8.0],
+            [DEFAULT_THRESHOLD_MRAD, 10.0],
         )
         results["verify_real_calibration"] = [
             figure_verify_real(args.frames, t) for t in (DEFAULT_THRESHOLD_MRAD, 10.0)

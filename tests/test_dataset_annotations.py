@@ -163,3 +163,33 @@ def test_dlc_errors_name_the_file_and_line(task_dir, tmp_path):
         ValueError, match=f"^{path}: line 4: nose at \\(-3, 2\\) is outside the 96 x 96 crop"
     ):
         import_dlc(path, task)
+
+
+def test_a_follow_up_crop_records_the_landmarks_it_asked_for(task_dir, tmp_path):
+    import dataclasses
+
+    from inference.dataset.annotations import merge_annotations
+
+    task = [dataclasses.replace(im, landmarks=("nose", "tail")) if im.id == 0 else im
+            for im in load_task(task_dir)]  # fmt: skip
+    points = [_inside(p, 96) for p in _truth_in_crops(task)]
+    path = tmp_path / "coco.json"
+    path.write_text(json.dumps(_coco(task, points)))
+    annotations = import_coco(path, task)
+    expected = np.ones((len(task), MACAQUE.n_landmarks), bool)
+    expected[0] = np.isin(MACAQUE.landmarks, ("nose", "tail"))
+    np.testing.assert_array_equal(annotations.asked_mask, expected)
+    saved = tmp_path / "annotations.json"
+    annotations.save(saved)
+    np.testing.assert_array_equal(Annotations.load(saved).asked, expected)
+    first = Annotations(annotations.frames + 1, annotations.cameras, annotations.points)
+    assert first.asked is None and first.asked_mask.all()
+    merged = merge_annotations([(first, "a.json"), (annotations, "b.json")])
+    np.testing.assert_array_equal(merged.asked, np.concatenate([expected * 0 + 1, expected]))
+    with pytest.raises(ValueError, match=r"^asked must be \(images, landmarks\) \(6, 13\), got \(6, 12\)$"):
+        Annotations(annotations.frames, annotations.cameras, annotations.points, np.ones((6, 12), bool))
+    doc = json.loads(saved.read_text())
+    doc["annotations"][0]["asked"] = ["nose", "elbow"]
+    saved.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=r"annotations\[0\] is malformed \(asked names unknown landmark 'elbow'\)$"):
+        Annotations.load(saved)

@@ -109,6 +109,17 @@ def test_pipeline_end_to_end(studio_files, tmp_path, capsys):
         (c["frame"], c["camera"], c["landmark"]) for c in corrections if c["action"] == "drop"
     }
     assert dropped == flagged
+    summary = json.loads((checked / "summary.json").read_text())
+    assert summary["flag_pairs"] and summary["skeleton_prior"] and summary["bone_sigmas"] == 4.0
+    assert sum(summary["flagged_by_reason"].values()) == len(flagged)
+    # pair flags and the skeleton prior off: only leave-one-out flags
+    plain = tmp_path / "verify-plain"
+    assert _oms("verify", "--annotations", annotations, "--calibration", calib, "--out", plain,
+                "--no-pair-flags", "--no-skeleton-prior") == 0  # fmt: skip
+    with (plain / "verification.csv").open() as handle:
+        reasons = {r["reason"] for r in csv.DictReader(handle) if r["flagged"] == "1"}
+    assert reasons <= {"leave-one-out"}
+    assert "bones" not in json.loads((plain / "summary.json").read_text())
     labels = tmp_path / "labels.npz"
     assert _oms("propagate", "--annotations", annotations, "--calibration", calib,
                 "--verification", checked, "--out", labels) == 0  # fmt: skip
@@ -159,6 +170,12 @@ def test_operator_errors_exit_2(studio_files, tmp_path, capsys):
     assert _oms("export", "--labels", tmp_path / "l.npz", "--frames", frames, "--crop-size", "x",
                 "--out", tmp_path / "s") == 2  # fmt: skip
     assert "--crop-size must be a number, got 'x'" in capsys.readouterr().err
+    for bad, message in ((["--bone-sigmas", "0"], "--bone-sigmas must be a number > 0, got '0'"),
+                         (["--bone-sigmas", "3", "--no-skeleton-prior"],
+                          "--bone-sigmas has no effect with --no-skeleton-prior")):  # fmt: skip
+        assert _oms("verify", "--annotations", tmp_path / "a.json", "--calibration", calib,
+                    "--out", tmp_path / "v", *bad) == 2  # fmt: skip
+        assert message in capsys.readouterr().err
 
 
 def test_follow_up_round_makes_two_view_landmarks_verifiable(studio_files, tmp_path, capsys):

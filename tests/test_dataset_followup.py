@@ -111,3 +111,34 @@ def test_a_task_asking_for_an_unknown_landmark_is_refused(tmp_path):
     image["landmarks"] = ["nose"]
     (tmp_path / "task.json").write_text(json.dumps(doc))
     assert load_task(tmp_path)[0].landmarks == ("nose",)
+
+
+def test_a_landmark_an_image_did_not_ask_for_is_not_taken_as_hidden():
+    scene, _, _ = small_studio()
+    rig = studio_rig(62)
+    truth = scene.points3d[0, 0]
+    names = propose_views(truth.mean(axis=0), rig, n_views=3)
+    tail = MACAQUE.index("tail")
+    first = _exact(truth, rig, names)
+    first.points[1:, tail] = np.nan  # seen by the first view only; the others found it hidden
+    ver = verify_annotations(first, rig)
+    wanted = [r.camera for r in propose_followup(first, ver, rig) if "tail" in r.landmarks]
+    assert wanted
+    # a follow-up image beside a wanted camera, that asked for the nose only
+    target = rig[wanted[0]]
+    beside = min((c for c in rig if c.name not in {*names, *wanted}),
+                 key=lambda c: np.linalg.norm(c.center - target.center))  # fmt: skip
+    nose_only = np.where(np.arange(MACAQUE.n_landmarks)[:, None] == 0, beside.project(truth), np.nan)
+    asked = np.zeros((1, MACAQUE.n_landmarks), bool)
+    asked[0, 0] = True
+    more = Annotations(np.zeros(1, int), (beside.name,), nose_only[None], asked)
+    both = merge_annotations([(first, "a.json"), (more, "b.json")])
+    ver = verify_annotations(both, rig)
+    again = [r.camera for r in propose_followup(both, ver, rig) if "tail" in r.landmarks]
+    assert wanted[0] in again
+    # blind to what it asked for, the same image would count as one that found the tail hidden
+    blind = [r.camera for r in propose_followup(both, ver, rig, asked=np.ones((4, 13), bool))
+             if "tail" in r.landmarks]  # fmt: skip
+    assert wanted[0] not in blind
+    with pytest.raises(ValueError, match=r"^asked must be \(images, landmarks\) \(4, 13\), got \(3, 13\)$"):
+        propose_followup(both, ver, rig, asked=np.ones((3, 13), bool))

@@ -32,11 +32,14 @@ def case():
 def test_injected_errors_are_flagged_and_clean_ones_are_not(case):
     rig, annotations, labelled, injected = case
     ver = verify_annotations(annotations, rig)
-    tested = np.isfinite(ver.error_px) | ver.flagged
+    tested = ver.verified | ver.outvoted  # by leave-one-out
     assert injected[tested].sum() > 20
-    assert ver.flagged[injected & tested].mean() >= 0.9
-    assert ver.flagged[labelled & ~injected & tested].mean() <= 0.03
+    assert ver.outvoted[injected & tested].mean() >= 0.9
+    assert ver.outvoted[labelled & ~injected & tested].mean() <= 0.03
     assert not ver.flagged[~labelled].any()
+    # the other flags are two-view pairs that disagree: both sent for a look
+    assert (ver.flagged == (ver.outvoted | ver.pair_disagrees)).all()
+    assert set(ver.reason[ver.flagged & ~ver.outvoted]) == {"pair disagrees"}
     # the threshold is an angle: 12.5 mrad on the studio's 787 px lenses
     np.testing.assert_allclose(ver.threshold_px, 12.5 * 0.787)
 
@@ -74,7 +77,13 @@ def test_report_and_corrections_are_honoured(case, tmp_path):
     assert len(entries) == (ver.flagged | ver.pair_disagrees).sum()
     dropped = [e for e in entries if e["action"] == "drop"]
     assert len(dropped) == ver.flagged.sum()
-    assert all(e["reason"] == "two views disagree" for e in entries if e["action"] == "keep")
+    assert {e["reason"] for e in entries} == {"leave-one-out", "pair disagrees"}
+    assert sum(r["reason"] == "pair disagrees" for r in table) == ver.pair_disagrees.sum()
+    # with pair flags off, a disagreeing pair is listed for a look but kept
+    unflagged = corrections_template(annotations, verify_annotations(annotations, rig, flag_pairs=False))
+    keep = [e for e in unflagged["corrections"] if e["action"] == "keep"]
+    assert len(keep) == ver.pair_disagrees.sum()
+    assert {e["reason"] for e in keep} == {"two views disagree"}
     kept = apply_corrections(annotations, ver.flagged, template, "c.json")
     assert np.isnan(kept.points[ver.flagged]).all()
     index = {
@@ -91,7 +100,7 @@ def test_report_and_corrections_are_honoured(case, tmp_path):
     np.testing.assert_array_equal(kept.points[i, j], annotations.points[i, j])
 
 
-def test_two_views_that_disagree_are_reported_not_dropped():
+def test_two_views_that_disagree_are_flagged_both_or_reported_only():
     scene, _, _ = small_studio()
     rig = studio_rig(62)
     truth = scene.points3d[0, 0]
@@ -105,9 +114,13 @@ def test_two_views_that_disagree_are_reported_not_dropped():
     shifted = points.copy()
     shifted[0, 0] += 20.0 * across
     shifted[0, 1] += 20.0 * along
-    ver = verify_annotations(Annotations(np.zeros(2, int), tuple(names), shifted), rig)
+    ann = Annotations(np.zeros(2, int), tuple(names), shifted)
+    ver = verify_annotations(ann, rig, flag_pairs=False)
     assert not ver.flagged.any() and np.isnan(ver.error_px).all()
     assert ver.pair_error_px[0, 0] > 12.0 and ver.pair_disagrees[:, 0].all()
+    both = verify_annotations(ann, rig)  # by default: both flagged, neither known to be wrong
+    assert (both.flagged == both.pair_disagrees).all() and both.flagged[:, 0].all()
+    assert list(both.reason[:, 0]) == ["pair disagrees"] * 2
     assert ver.pair_error_px[0, 1] < 1.0 and not ver.pair_disagrees[:, 1].any()
     assert ver.pair_error_px[0, 2] < 1e-3
 

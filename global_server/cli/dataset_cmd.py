@@ -38,6 +38,22 @@ def _threshold_option(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="flag threshold, milliradians (pixels at f = 1000 px; default 12.5)",
     )
+    parser.add_argument(
+        "--no-pair-flags",
+        action="store_true",
+        help="leave a disagreeing two-view pair unverifiable instead of flagging both (reason 'pair disagrees')",
+    )
+    parser.add_argument(
+        "--no-skeleton-prior",
+        action="store_true",
+        help="no bone-length prior (measured on the verified landmarks of the set; "
+        "it checks the 1-2 view landmarks and joins the leave-one-out fits)",
+    )
+    parser.add_argument(
+        "--bone-sigmas",
+        default=None,
+        help="skeleton prior's tolerance: robust standard deviations of the measured bone lengths (default 4)",
+    )
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -269,6 +285,26 @@ def _threshold(args: argparse.Namespace) -> float:
     return _number(args.threshold_mrad, "--threshold-mrad", float, 1e-6)
 
 
+def _verify_options(args: argparse.Namespace) -> dict:
+    """verify_annotations' keyword arguments from the options of _threshold_option."""
+    from inference.dataset.skeleton_prior import DEFAULT_BONE_SIGMAS
+    from inference.geometry.skeleton import MACAQUE
+
+    sigmas = DEFAULT_BONE_SIGMAS
+    if args.bone_sigmas is not None:
+        sigmas = _number(args.bone_sigmas, "--bone-sigmas", float)
+        if not (np.isfinite(sigmas) and sigmas > 0):
+            raise CommandError(f"--bone-sigmas must be a number > 0, got {args.bone_sigmas!r}")
+        if args.no_skeleton_prior:
+            raise CommandError("--bone-sigmas has no effect with --no-skeleton-prior")
+    return {
+        "threshold_mrad": _threshold(args),
+        "flag_pairs": not args.no_pair_flags,
+        "skeleton": None if args.no_skeleton_prior else MACAQUE,
+        "bone_sigmas": sigmas,
+    }
+
+
 def run_verify(args: argparse.Namespace) -> int:
     from inference.dataset.overlays import write_overlays
     from inference.dataset.proposals import load_task
@@ -279,20 +315,20 @@ def run_verify(args: argparse.Namespace) -> int:
         write_report,
     )
 
-    threshold = _threshold(args)
+    options = _verify_options(args)
     rig = _rig(args.calibration)
     annotations = _annotations(args.annotations)
     with operator_input():
-        verification = verify_annotations(annotations, rig, threshold_mrad=threshold)
+        verification = verify_annotations(annotations, rig, **options)
         task = load_task(args.task) if args.task else None
     args.out.mkdir(parents=True, exist_ok=True)
     rows = write_report(args.out / "verification.csv", annotations, verification)
     np.save(args.out / "flags.npy", verification.flagged)
     np.save(args.out / "status.npy", verification.status)
     counts = summary(verification)
-    (args.out / "summary.json").write_text(
-        json.dumps({"threshold_mrad": threshold, **counts}, indent=1) + "\n"
-    )
+    settings = {k: v for k, v in options.items() if k != "skeleton"}
+    settings["skeleton_prior"] = options["skeleton"] is not None
+    (args.out / "summary.json").write_text(json.dumps({**settings, **counts}, indent=1) + "\n")
     corrections = args.out / "corrections.json"
     if corrections.exists():
         print(f"kept the existing {corrections} (delete it to start the corrections afresh)")
@@ -318,14 +354,14 @@ def run_followup(args: argparse.Namespace) -> int:
     from inference.dataset.proposals import write_task
     from inference.dataset.verification import verify_annotations
 
-    threshold = _threshold(args)
+    options = _verify_options(args)
     spare = _number(args.spare, "--spare", int, 0)
     if (args.out / "task.json").exists():
         raise CommandError(f"{args.out} holds an annotation task already; pick another --out")
     rig = _rig(args.calibration)
     annotations = _annotations(args.annotations)
     with operator_input():
-        verification = verify_annotations(annotations, rig, threshold_mrad=threshold)
+        verification = verify_annotations(annotations, rig, **options)
         requests = propose_followup(annotations, verification, rig, spare=spare)
     unverifiable = int(verification.unverifiable.sum())
     if not requests:

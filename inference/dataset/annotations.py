@@ -25,17 +25,36 @@ ANNOTATIONS_VERSION = 1
 @dataclass(frozen=True)
 class Annotations:
     """``frames`` (N,) int, ``cameras`` (N,) camera names, ``points`` (N, 13, 2) float64
-    full-frame distorted pixels, NaN where a landmark was not labelled."""
+    full-frame distorted pixels, NaN where a landmark was not labelled; ``asked`` (N, 13)
+    bool, the landmarks each image asked for (a follow-up crop asks for a few; None:
+    every image asked for all), so that a landmark not asked for is not taken as hidden."""
 
     frames: np.ndarray
     cameras: tuple[str, ...]
     points: np.ndarray
+    asked: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.asked is not None and np.shape(self.asked) != self.points.shape[:2]:
+            raise ValueError(
+                f"asked must be (images, landmarks) {self.points.shape[:2]}, got {np.shape(self.asked)}"
+            )
+
+    @property
+    def asked_mask(self) -> np.ndarray:
+        """(N, 13) the landmarks each image asked for (all where ``asked`` is None)."""
+        if self.asked is None:
+            return np.ones(self.points.shape[:2], dtype=bool)
+        return np.asarray(self.asked, dtype=bool)
 
     def save(self, path: Path) -> None:
         rows = [
             {"frame": int(f), "camera": c, "points": [[None if np.isnan(v) else float(v) for v in p] for p in pts]}
             for f, c, pts in zip(self.frames, self.cameras, self.points, strict=True)
         ]  # fmt: skip
+        for row, asked in zip(rows, self.asked_mask, strict=True):
+            if not asked.all():  # a follow-up image: the landmarks it asked for, by name
+                row["asked"] = [MACAQUE.landmarks[j] for j in np.flatnonzero(asked)]
         doc = {"format": ANNOTATIONS_FORMAT, "version": ANNOTATIONS_VERSION,
                "landmarks": list(MACAQUE.landmarks), "annotations": rows}  # fmt: skip
         Path(path).write_text(json.dumps(doc) + "\n")
@@ -53,7 +72,7 @@ class Annotations:
             raise ValueError(f"{path}: format must be {ANNOTATIONS_FORMAT!r}")
         if doc.get("version") != ANNOTATIONS_VERSION:
             raise ValueError(f"{path}: version must be {ANNOTATIONS_VERSION}")
-        frames, cameras, points = [], [], []
+        frames, cameras, points, asked = [], [], [], []
         for i, row in enumerate(doc.get("annotations", [])):
             try:
                 pts = np.array(
@@ -61,13 +80,20 @@ class Annotations:
                 )
                 if pts.shape != (MACAQUE.n_landmarks, 2):
                     raise ValueError(f"points must be 13 x 2, got {pts.shape}")
+                names = row.get("asked", MACAQUE.landmarks)
+                unknown = [n for n in names if n not in MACAQUE.landmarks]
+                if unknown:
+                    raise ValueError(f"asked names unknown landmark {unknown[0]!r}")
                 frames.append(int(row["frame"]))
                 cameras.append(str(row["camera"]))
                 points.append(pts)
+                asked.append(np.isin(MACAQUE.landmarks, names))
             except (KeyError, TypeError, ValueError) as exc:
                 raise ValueError(f"{path}: annotations[{i}] is malformed ({exc})") from None
+        asked = np.array(asked, dtype=bool).reshape(-1, MACAQUE.n_landmarks)
         return cls(np.array(frames, dtype=int), tuple(cameras),
-                   np.array(points).reshape(-1, MACAQUE.n_landmarks, 2))  # fmt: skip
+                   np.array(points).reshape(-1, MACAQUE.n_landmarks, 2),
+                   None if asked.all() else asked)  # fmt: skip
 
 
 def merge_annotations(parts: list[tuple[Annotations, str]]) -> Annotations:
@@ -85,10 +111,14 @@ def merge_annotations(parts: list[tuple[Annotations, str]]) -> Annotations:
                     f"{source}: frame {key[0]} of camera {camera!r} is annotated in {seen[key]} too"
                 )
             seen[key] = source
+    asked = None
+    if any(a.asked is not None for a, _ in parts):
+        asked = np.concatenate([a.asked_mask for a, _ in parts]).reshape(-1, MACAQUE.n_landmarks)
     return Annotations(
         np.concatenate([a.frames for a, _ in parts]).astype(int),
         tuple(c for a, _ in parts for c in a.cameras),
         np.concatenate([a.points for a, _ in parts]).reshape(-1, MACAQUE.n_landmarks, 2),
+        asked,
     )
 
 
@@ -111,10 +141,15 @@ def _to_frame(
 
 def _collect(entries: dict[int, tuple[TaskImage, np.ndarray]]) -> Annotations:
     ordered = [entries[k] for k in sorted(entries)]
+    # a follow-up crop asked for its landmarks only; a first-round one (none listed) for all
+    asked = np.array(
+        [np.isin(MACAQUE.landmarks, im.landmarks) if im.landmarks else np.ones(MACAQUE.n_landmarks, bool)
+         for im, _ in ordered], dtype=bool).reshape(-1, MACAQUE.n_landmarks)  # fmt: skip
     return Annotations(
         np.array([im.frame for im, _ in ordered], dtype=int),
         tuple(im.camera for im, _ in ordered),
         np.array([p for _, p in ordered], dtype=np.float64).reshape(-1, MACAQUE.n_landmarks, 2),
+        None if asked.all() else asked,
     )
 
 

@@ -31,6 +31,7 @@ import numpy as np
 from inference.dataset.annotations import Annotations
 from inference.dataset.propagation import occluded
 from inference.dataset.proposals import MARGIN_FRACTION, crop_box_for
+from inference.dataset.skeleton_prior import BoneLengths, neighbours
 from inference.dataset.verification import MIN_VIEWS, Verification
 from inference.geometry.rig import Rig
 from inference.geometry.skeleton import MACAQUE
@@ -75,8 +76,26 @@ def _towards(rig: Rig, cameras: list[str], which: np.ndarray, pose: np.ndarray) 
     return out
 
 
-def _frame_pose(annotations, rig, rows, usable):
-    """(13, 3) rough pose of one frame (NaN: not annotated) and its centre (3,) or None."""
+def _bone_depth(origin, direction, pose, bones: BoneLengths, j: int, guess: float):
+    """The depth along a 1-view landmark's ray that keeps its bones to the placed
+    neighbours (chi-square in units of each bone's spread within 1 of its least), the one
+    nearest ``guess`` where several do (a ray crosses a bone's sphere twice); None: no bone."""
+    where, length, spread = neighbours(bones, j, pose, 1.0)
+    if len(where) == 0:
+        return None
+    along = (where - origin) @ direction
+    t = np.linspace(max(float(np.min(along - length)), 1e-3), float(np.max(along + length)), 512)
+    points = origin + t[:, None] * direction
+    distance = np.linalg.norm(points[:, None] - where[None], axis=-1)
+    cost = np.sum(((distance - length) / np.maximum(spread, 1e-6)) ** 2, axis=1)
+    good = t[cost <= cost.min() + 1.0]
+    return float(good[np.argmin(np.abs(good - guess))])
+
+
+def _frame_pose(annotations, rig, rows, usable, bones=None):
+    """(13, 3) rough pose of one frame (NaN: not annotated) and its centre (3,) or None;
+    a 1-view landmark is put on its ray at the depth its bones (``bones``) want, or else
+    where the ray passes nearest the centre."""
     names = [annotations.cameras[i] for i in rows]
     points = np.where(usable[rows][..., None], annotations.points[rows], np.nan)
     pose = triangulate(points, rig, camera_names=names, mode="dlt").points3d  # (13, 3)
@@ -86,9 +105,12 @@ def _frame_pose(annotations, rig, rows, usable):
     if not fitted.any():
         return pose, None
     centre = pose[fitted].mean(axis=0)
+    placed = pose.copy()  # neighbours of 1-view landmarks: the triangulated ones only
     for j in np.flatnonzero(count == 1):
         origin, direction = _rays(annotations, rig, rows[usable[rows, j]], int(j))
         t = max(float((centre - origin[0]) @ direction[0]), 0.0)
+        if bones is not None:
+            t = _bone_depth(origin[0], direction[0], placed, bones, int(j), t) or t
         pose[j] = origin[0] + t * direction[0]
     return pose, centre
 
@@ -101,9 +123,14 @@ def propose_followup(
     min_views: int = MIN_VIEWS,
     spare: int = DEFAULT_SPARE,
     max_images_per_frame: int | None = None,
+    asked: np.ndarray | None = None,
 ) -> list[FollowUpRequest]:
     """The images to ask for so that every (frame, landmark) annotated in at least one
-    usable view reaches ``min_views`` usable annotations; see the module docstring."""
+    usable view reaches ``min_views`` usable annotations; see the module docstring.
+
+    ``asked`` (N, 13): the landmarks each image asked for (default: the annotations' own
+    ``asked``, recorded at import from the task). Only an image that asked for a landmark
+    and did not get it says the landmark is hidden from there."""
     if not 2 <= min_views <= len(rig):
         raise ValueError(f"min_views must be within 2..{len(rig)}, got {min_views!r}")
     if spare < 0:
@@ -113,7 +140,15 @@ def propose_followup(
     if verification.flagged.shape != annotations.points.shape[:2]:
         raise ValueError("the verification is of other annotations (shapes differ)")
     labelled = np.all(np.isfinite(annotations.points), axis=-1)
-    usable = labelled & ~verification.flagged
+    if asked is None:
+        looked = annotations.asked_mask
+    else:
+        looked = np.asarray(asked, dtype=bool)
+        if looked.shape != labelled.shape:
+            raise ValueError(f"asked must be (images, landmarks) {labelled.shape}, got {looked.shape}")
+    # only an outvoted annotation is known wrong; a flagged pair or a 1-view annotation off
+    # the skeleton prior is a doubt that the views asked for here will settle
+    usable = labelled & ~verification.outvoted
     min_cos = np.cos(np.radians(MIN_ANGLE_DEG))
     requests: list[FollowUpRequest] = []
     for frame in np.unique(annotations.frames):
@@ -122,7 +157,7 @@ def propose_followup(
         need = np.where((count >= 1) & (count < min_views), min_views - count + spare, 0)
         if not need.any():
             continue
-        pose, centre = _frame_pose(annotations, rig, rows, usable)
+        pose, centre = _frame_pose(annotations, rig, rows, usable, verification.bones)
         if centre is None:
             continue  # nothing triangulated: no depth to place the landmarks at
         taken = {annotations.cameras[i] for i in rows}
@@ -130,7 +165,8 @@ def propose_followup(
         seen_from = _towards(rig, cams, usable[rows], pose)
         # views that labelled it (flagged ones too: they saw something) and views that did not
         labelled_from = _towards(rig, cams, labelled[rows], pose)
-        hidden_from = _towards(rig, cams, ~labelled[rows], pose)
+        # views that asked for it and did not get it (a follow-up image not asking says nothing)
+        hidden_from = _towards(rig, cams, looked[rows] & ~labelled[rows], pose)
         short = np.flatnonzero(need)
         candidates, covers, spread, boxes, towards = [], [], [], [], []
         for camera in rig:

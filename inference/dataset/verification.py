@@ -9,6 +9,14 @@ is above it or fewer than three annotations remain (two views cannot check each 
 An annotation left without a leave-one-out score is "unverifiable", never counted as
 verified; :mod:`.followup` asks for the views that would make it verifiable.
 
+The skeleton helps where views are few (:mod:`.skeleton_prior`): the animal's bone
+lengths are measured on a first pass's verified landmarks, then join every leave-one-out
+fit as soft constraints to the verified neighbours (a narrow pair of other views knows
+little of the depth; a bone does), and test the 1-2 view landmarks leave-one-out cannot.
+A two-view pair that disagrees (across its epipolar line, or its point breaking a bone)
+is flagged both (``flag_pairs``), with a reason saying neither is known to be the wrong
+one, unless the bones single out one of them. Each flag has a reason (:data:`REASONS`).
+
 The threshold is an angle, like the triangulator's (``threshold_mrad``: milliradians,
 i.e. pixels at a 1000 px focal length), so one default means the same on a 787 px and
 a 1675 px lens; it is converted per camera to pixels with that camera's focal length.
@@ -24,8 +32,17 @@ from pathlib import Path
 import numpy as np
 
 from inference.dataset.annotations import Annotations
+from inference.dataset.skeleton_prior import (
+    DEFAULT_BONE_SIGMAS,
+    BoneLengths,
+    check_bone_sigmas,
+    check_skeleton,
+    estimate_bone_lengths,
+    neighbours,
+    ray_consistent,
+)
 from inference.geometry.rig import Rig
-from inference.geometry.skeleton import MACAQUE
+from inference.geometry.skeleton import MACAQUE, Skeleton
 from inference.geometry.triangulation import triangulate
 
 # 10 px on the released OpenMonkeyStudio calibration (f ~ 787 px) is 12.7 mrad.
@@ -35,6 +52,10 @@ ACTIONS = ("drop", "keep", "move")
 # Every labelled annotation ends in one of these: passed a leave-one-out test, failed one,
 # or had fewer than two other usable views to be tested against (never counted as verified).
 STATUSES = ("verified", "flagged", "unverifiable")
+# Why an annotation is flagged: outvoted by >= 2 other views; one of a two-view pair
+# that disagrees (across the epipolar line), or whose point breaks a bone, where the
+# geometry cannot tell which of the two is wrong; or by itself off the skeleton prior.
+REASONS = ("leave-one-out", "pair disagrees", "pair off skeleton", "skeleton")
 MIN_VIEWS = 3
 
 
@@ -51,7 +72,9 @@ class Verification:
     ``status`` (N, 13) one of :data:`STATUSES` per labelled annotation ("" elsewhere):
     "unverifiable" where fewer than :data:`MIN_VIEWS` unflagged annotations of its
     (frame, landmark) remain, so no leave-one-out test could pass it; ``views`` (N, 13) the
-    number of annotations of its (frame, landmark), flagged ones included."""
+    number of annotations of its (frame, landmark), flagged ones included. ``reason``
+    (N, 13) one of :data:`REASONS` per flagged annotation ("" elsewhere); ``bones`` the
+    bone lengths the skeleton prior measured (None: prior off)."""
 
     error_px: np.ndarray
     threshold_px: np.ndarray
@@ -61,6 +84,14 @@ class Verification:
     pair_disagrees: np.ndarray
     status: np.ndarray
     views: np.ndarray
+    reason: np.ndarray
+    bones: BoneLengths | None = None
+
+    @property
+    def outvoted(self) -> np.ndarray:
+        """Flagged by leave-one-out: other views agree without it. The other flags are
+        doubts (a pair, a prior), which more views can settle."""
+        return self.reason == "leave-one-out"
 
     @property
     def unverifiable(self) -> np.ndarray:
@@ -85,7 +116,7 @@ def _jacobians(rig: Rig, points3d: np.ndarray) -> np.ndarray:
     return out
 
 
-def _loo(annotations: Annotations, rig: Rig, usable: np.ndarray):
+def _loo(annotations: Annotations, rig: Rig, usable: np.ndarray, prior=None):
     """Leave-one-out errors (N, 13) and reprojections (N, 13, 2) over the ``usable`` points.
 
     The error is the residual normalised by the geometry: with annotation noise sigma in
@@ -93,6 +124,11 @@ def _loo(annotations: Annotations, rig: Rig, usable: np.ndarray):
     the other views of J^T J; the error reported is sqrt(r^T (I + J_v H^-1 J_v^T)^-1 r),
     the residual in pixels of one annotation's noise. A raw residual would punish a view
     for a badly conditioned pair of others; this one does not.
+
+    ``prior`` (positions (N, 13, K, 3), lengths (N, 13, K), weights (N, 13, K)): bones to
+    verified neighbours as soft constraints on the others' fit, weight = (noise px /
+    bone spread m)^2 (0: none); they add what the other views know least, the depth
+    along a narrow baseline (see :func:`_bone_prior`).
     """
     n = len(annotations.frames)
     view_of = rig.indices_of(list(annotations.cameras))
@@ -115,6 +151,11 @@ def _loo(annotations: Annotations, rig: Rig, usable: np.ndarray):
     weights = np.moveaxis(others, 1, 0)[..., None, None]  # (R, N, 13, 1, 1)
     h = np.sum(np.swapaxes(jac, -1, -2) @ jac * weights, axis=0)  # (N, 13, 3, 3)
     h += np.eye(3) * 1e-9
+    if prior is not None:
+        points3d, h = _with_bones(result.points3d, h, *prior)
+        for v in np.unique(view_of):
+            rows = view_of == v
+            reprojected[rows] = rig[int(v)].project(points3d[rows])
     own = jac[view_of, np.arange(n)]  # (N, 13, 2, 3)
     cov = np.eye(2) + own @ np.linalg.solve(h, np.swapaxes(own, -1, -2))
     residual = points - reprojected
@@ -125,34 +166,112 @@ def _loo(annotations: Annotations, rig: Rig, usable: np.ndarray):
     return error, reprojected
 
 
+def _with_bones(x0, h, where, length, weight, iterations=3):
+    """The others' fit (N, 13, 3) with information h (N, 13, 3, 3) moved to also keep its
+    bones (Gauss-Newton on |x - x0|_h^2 + sum weight (|x - where| - length)^2); returns the
+    point and the information with the bones' added."""
+    active = (weight > 0) & np.all(np.isfinite(where), axis=-1) & np.isfinite(x0[..., None, 0])
+    w = np.where(active, weight, 0.0)
+    where = np.where(active[..., None], where, 0.0)
+    start = np.nan_to_num(x0)
+    x, total = start.copy(), h
+    for _ in range(iterations):
+        diff = x[..., None, :] - where  # (N, 13, K, 3)
+        d = np.maximum(np.linalg.norm(diff, axis=-1), 1e-9)
+        u = diff / d[..., None]
+        total = h + np.einsum("...k,...ki,...kj->...ij", w, u, u)
+        grad = (h @ (x - start)[..., None])[..., 0] + np.einsum("...k,...ki->...i", w * (d - length), u)
+        x = x - np.linalg.solve(total, grad[..., None])[..., 0]
+    x[~np.isfinite(x0[..., 0])] = np.nan
+    return x, total
+
+
+def _bone_prior(annotations, bones: BoneLengths, frame_ids, points, sigma_px):
+    """(positions (N, 13, K, 3), lengths (N, 13, K), weights (N, 13, K)) of each
+    annotation's landmark's verified neighbours in its frame (K: the most bones a landmark
+    has), weight (sigma_px / bone spread)^2: a bone as sure as its measured spread."""
+    skeleton = bones.skeleton
+    row = np.searchsorted(frame_ids, annotations.frames)
+    per = [[] for _ in range(skeleton.n_landmarks)]
+    for e, (a, b) in enumerate(skeleton.edges):
+        if np.isfinite(bones.length_m[e]) and bones.scale_m[e] > 0:
+            per[a].append((b, e))
+            per[b].append((a, e))
+    k = max(1, max(len(p) for p in per))
+    n = len(annotations.frames)
+    where = np.full((n, skeleton.n_landmarks, k, 3), np.nan)
+    length = np.zeros((n, skeleton.n_landmarks, k))
+    weight = np.zeros((n, skeleton.n_landmarks, k))
+    if not np.isfinite(sigma_px):
+        return where, length, weight
+    for j, pairs in enumerate(per):
+        for slot, (other, e) in enumerate(pairs):
+            where[:, j, slot] = points[row, other]
+            length[:, j, slot] = bones.length_m[e]
+            weight[:, j, slot] = (sigma_px / bones.scale_m[e]) ** 2
+    return where, length, weight
+
+
+def _greedy_flags(annotations, rig, labelled, threshold_px, prior=None):
+    """Flag the worst annotation above the threshold per (frame, landmark), rescore
+    without it, until none is above: (flagged, last errors, last reprojections)."""
+    flagged = np.zeros_like(labelled)
+    keys = annotations.frames[:, None] * MACAQUE.n_landmarks + np.arange(MACAQUE.n_landmarks)
+    while True:
+        error, reprojected = _loo(annotations, rig, labelled & ~flagged, prior)
+        ratio = np.where(np.isfinite(error), error / threshold_px, 0.0)
+        over = ratio > 1.0
+        if not over.any():
+            return flagged, error, reprojected
+        # flag only the worst of each (frame, landmark), then rescore without it
+        order = np.lexsort((-ratio[over], keys[over]))
+        rows, cols = np.nonzero(over)
+        first = np.unique(keys[over][order], return_index=True)[1]
+        flagged[rows[order][first], cols[order][first]] = True
+
+
 def verify_annotations(
-    annotations: Annotations, rig: Rig, *, threshold_mrad: float = DEFAULT_THRESHOLD_MRAD
+    annotations: Annotations,
+    rig: Rig,
+    *,
+    threshold_mrad: float = DEFAULT_THRESHOLD_MRAD,
+    flag_pairs: bool = True,
+    skeleton: Skeleton | None = MACAQUE,
+    bone_sigmas: float = DEFAULT_BONE_SIGMAS,
+    bones_in_loo: bool = True,
 ) -> Verification:
-    """Leave-one-out scores and flags of every annotation; see the module docstring."""
+    """Leave-one-out scores and flags of every annotation; see the module docstring.
+
+    ``flag_pairs``: a two-view pair that disagrees (or whose point breaks a bone) with no
+    way to tell which of the two is wrong gets both flagged ("pair disagrees", "pair off
+    skeleton"); False leaves them unverifiable, reported in ``pair_disagrees`` only.
+    ``skeleton``: the annotations' skeleton for the bone-length prior on 1-2 view
+    landmarks (:mod:`.skeleton_prior`; None: off); ``bone_sigmas`` its tolerance in
+    robust standard deviations of the measured bone lengths."""
     if not threshold_mrad > 0:
         raise ValueError(f"threshold_mrad must be > 0, got {threshold_mrad!r}")
+    check_bone_sigmas(bone_sigmas)
+    if skeleton is not None:
+        check_skeleton(skeleton, MACAQUE.landmarks)
     for name in set(annotations.cameras):
         if name not in rig.names:
             raise ValueError(f"annotations name camera {name!r}, which the rig does not have")
     focal = rig.focal_lengths[rig.indices_of(list(annotations.cameras))]
     threshold_px = np.repeat((threshold_mrad * focal / 1000.0)[:, None], MACAQUE.n_landmarks, 1)
     labelled = np.all(np.isfinite(annotations.points), axis=-1)
-    flagged = np.zeros_like(labelled)
-    keys = annotations.frames[:, None] * MACAQUE.n_landmarks + np.arange(MACAQUE.n_landmarks)
-    while True:
-        error, reprojected = _loo(annotations, rig, labelled & ~flagged)
-        ratio = np.where(np.isfinite(error), error / threshold_px, 0.0)
-        over = ratio > 1.0
-        if not over.any():
-            break
-        # flag only the worst of each (frame, landmark), then rescore without it
-        order = np.lexsort((-ratio[over], keys[over]))
-        rows, cols = np.nonzero(over)
-        first = np.unique(keys[over][order], return_index=True)[1]
-        flagged[rows[order][first], cols[order][first]] = True
+    flagged, error, reprojected = _greedy_flags(annotations, rig, labelled, threshold_px)
+    prior = None
+    if skeleton is not None and bones_in_loo:
+        # the bones measured on this first pass's verified landmarks join the others' fits
+        verified = labelled & ~flagged & np.isfinite(error)
+        frame_ids, points = verified_points(annotations, rig, verified)
+        bones = estimate_bone_lengths(points, skeleton)
+        sigma_px = _noise_px(error[verified])
+        prior = _bone_prior(annotations, bones, frame_ids, points, sigma_px)
+        flagged, error, reprojected = _greedy_flags(annotations, rig, labelled, threshold_px, prior)
     # a flagged annotation's own score: against the fit of the unflagged rest
     final_error, final_reproj = _score_flagged(
-        annotations, rig, labelled, flagged, error, reprojected
+        annotations, rig, labelled, flagged, error, reprojected, prior
     )
     pair = _pair_errors(annotations, rig, labelled & ~flagged)
     disagrees = np.nan_to_num(pair / threshold_px, nan=0.0) > 1.0
@@ -160,11 +279,80 @@ def verify_annotations(
     status = np.full(labelled.shape, "", dtype="<U12")
     status[labelled] = "unverifiable"
     status[labelled & ~flagged & np.isfinite(error)] = "verified"
-    status[flagged] = "flagged"
+    reason = np.full(labelled.shape, "", dtype="<U17")
+    reason[flagged] = "leave-one-out"
+    bones, settled = None, np.zeros_like(labelled)
+    if skeleton is not None:
+        bones, settled = _skeleton_flags(annotations, rig, skeleton, bone_sigmas, status,
+                                         disagrees, threshold_px, reason, flag_pairs)  # fmt: skip
+    if flag_pairs:
+        # a pair whose culprit the skeleton found leaves the other one unverifiable
+        reason[disagrees & (reason == "") & ~settled] = "pair disagrees"
+    status[reason != ""] = "flagged"
     views = view_counts(annotations, labelled)
     return Verification(
-        final_error, threshold_px, flagged, final_reproj, pair, disagrees, status, views
-    )
+        final_error, threshold_px, reason != "", final_reproj, pair, disagrees, status, views,
+        reason, bones,
+    )  # fmt: skip
+
+
+def _noise_px(scores: np.ndarray) -> float:
+    """Annotation noise sigma (px) from verified leave-one-out scores: a score is the
+    residual in units of one annotation's noise, so its square is sigma^2 chi^2(2),
+    median 2 ln 2 sigma^2 (robust to the few errors that passed)."""
+    scores = scores[np.isfinite(scores)]
+    if len(scores) == 0:
+        return float("nan")
+    return float(np.sqrt(np.median(scores**2) / (2 * np.log(2))))
+
+
+def verified_points(annotations: Annotations, rig: Rig, verified: np.ndarray):
+    """(frame ids (F,), points (F, 13, 3)) triangulated from the verified annotations
+    (NaN where a landmark has fewer than :data:`MIN_VIEWS` of them)."""
+    view_of = rig.indices_of(list(annotations.cameras))
+    frame_ids, row = np.unique(annotations.frames, return_inverse=True)
+    full = np.full((len(frame_ids), len(rig), MACAQUE.n_landmarks, 2), np.nan)
+    full[row, view_of] = np.where(verified[..., None], annotations.points, np.nan)
+    points = triangulate(full, rig, mode="dlt").points3d
+    points[np.isfinite(full[..., 0]).sum(axis=1) < MIN_VIEWS] = np.nan
+    return frame_ids, points
+
+
+def _skeleton_flags(annotations, rig, skeleton, bone_sigmas, status, disagrees, threshold_px,
+                    reason, flag_pairs):  # fmt: skip
+    """The bone-length prior on the unverifiable annotations of 1-2 usable views; writes
+    ``reason`` in place ("skeleton": this one is off; "pair off skeleton": the pair's point
+    is, and neither alone shows which, if ``flag_pairs``). Returns the bone lengths it
+    measured and (N, 13) the other annotations of pairs whose culprit it found."""
+    frame_ids, points = verified_points(annotations, rig, status == "verified")
+    bones = estimate_bone_lengths(points, skeleton)
+    usable = (status == "verified") | (status == "unverifiable")
+    settled = np.zeros(status.shape, dtype=bool)
+    for f, frame in enumerate(frame_ids):
+        rows = np.flatnonzero(annotations.frames == frame)
+        for j in np.flatnonzero((status[rows] == "unverifiable").any(axis=0)):
+            mine = rows[usable[rows, j]]
+            if not 1 <= len(mine) <= 2:
+                continue
+            where, length, tol = neighbours(bones, int(j), points[f], bone_sigmas)
+            if len(where) == 0:
+                continue
+            views = [(annotations.cameras[i], annotations.points[i, j], threshold_px[i, j])
+                     for i in mine]  # fmt: skip
+            if len(mine) == 2 and not disagrees[mine[0], j] and ray_consistent(rig, views, where, length, tol):
+                continue
+            if len(mine) == 1:
+                if not ray_consistent(rig, views, where, length, tol):
+                    reason[mine[0], j] = "skeleton"
+                continue
+            # the pair fails (across its epipolar line or off a bone): is one of them off alone?
+            alone = np.array([ray_consistent(rig, [v], where, length, tol) for v in views])
+            if alone.sum() == 1:
+                reason[mine[~alone][0], j] = "skeleton"
+                settled[mine[alone][0], j] = True
+            elif flag_pairs and not disagrees[mine[0], j]:
+                reason[mine, j] = "pair off skeleton"
+    return bones, settled
 
 
 def view_counts(annotations: Annotations, usable: np.ndarray) -> np.ndarray:
@@ -180,6 +368,9 @@ def summary(verification: Verification) -> dict:
     labelled = verification.status != ""
     out = {s: int((verification.status == s).sum()) for s in STATUSES}
     out["annotations"] = int(labelled.sum())
+    out["flagged_by_reason"] = {r: int((verification.reason == r).sum()) for r in REASONS}
+    if verification.bones is not None:
+        out["bones"] = verification.bones.as_dict()
     by_views = {}
     for n in np.unique(verification.views[labelled]):
         here = labelled & (verification.views == n)
@@ -212,7 +403,7 @@ def _pair_errors(annotations: Annotations, rig: Rig, usable: np.ndarray) -> np.n
     return out
 
 
-def _score_flagged(annotations, rig, labelled, flagged, error, reprojected):
+def _score_flagged(annotations, rig, labelled, flagged, error, reprojected, prior=None):
     """Flagged annotations scored against the triangulation of the unflagged views: each
     flagged one is added back alone (one pass per round of flags of a landmark)."""
     error, reprojected = error.copy(), reprojected.copy()
@@ -225,7 +416,7 @@ def _score_flagged(annotations, rig, labelled, flagged, error, reprojected):
         first = np.unique(keys[rows, cols], return_index=True)[1]
         batch = np.zeros_like(remaining)
         batch[rows[first], cols[first]] = True
-        e, r = _loo(annotations, rig, clean | batch)
+        e, r = _loo(annotations, rig, clean | batch, prior)
         error[batch], reprojected[batch] = e[batch], r[batch]
         remaining &= ~batch
     return error, reprojected
@@ -238,7 +429,7 @@ def write_report(path: Path, annotations: Annotations, verification: Verificatio
         out = csv.writer(handle)
         out.writerow(["frame", "camera", "landmark", "x_px", "y_px", "loo_error_px",
                       "threshold_px", "flagged", "reprojected_x_px", "reprojected_y_px",
-                      "pair_error_px", "pair_disagrees", "views", "status"])  # fmt: skip
+                      "pair_error_px", "pair_disagrees", "views", "status", "reason"])  # fmt: skip
         for i, (frame, camera) in enumerate(
             zip(annotations.frames, annotations.cameras, strict=True)
         ):
@@ -254,7 +445,8 @@ def write_report(path: Path, annotations: Annotations, verification: Verificatio
                               int(verification.flagged[i, j]),
                               "" if np.isnan(rx) else f"{rx:.2f}", "" if np.isnan(ry) else f"{ry:.2f}",
                               "" if np.isnan(pe) else f"{pe:.2f}", int(verification.pair_disagrees[i, j]),
-                              int(verification.views[i, j]), verification.status[i, j]])  # fmt: skip
+                              int(verification.views[i, j]), verification.status[i, j],
+                              verification.reason[i, j]])  # fmt: skip
                 rows += 1
     return rows
 
@@ -262,19 +454,22 @@ def write_report(path: Path, annotations: Annotations, verification: Verificatio
 def corrections_template(annotations: Annotations, verification: Verification) -> dict:
     """The corrections file written beside the report: one entry per flagged annotation,
     ``action`` "drop" (the default: left out), which the annotator may change to "keep"
-    (use it as labelled) or "move" with ``xy`` (full-frame pixels of the right place);
-    and one per annotation of a two-view pair that disagrees, ``action`` "keep" (the
-    geometry cannot tell which of the two is wrong: look, then drop or move one)."""
+    (use it as labelled) or "move" with ``xy`` (full-frame pixels of the right place),
+    and ``reason`` (:data:`REASONS`): "pair disagrees" and "pair off skeleton" flag both
+    annotations of a two-view pair, neither known to be the wrong one (look at both, keep
+    the right one). A disagreeing pair left unflagged (``flag_pairs=False``) gets entries
+    with ``action`` "keep" and reason "two views disagree"."""
     entries = []
     for i, j in zip(*np.nonzero(verification.flagged | verification.pair_disagrees), strict=True):
         flagged = bool(verification.flagged[i, j])
-        score = verification.error_px[i, j] if flagged else verification.pair_error_px[i, j]
+        pair = verification.reason[i, j] in ("pair disagrees", "pair off skeleton")
+        score = verification.pair_error_px[i, j] if pair or not flagged else verification.error_px[i, j]
         entries.append({
             "frame": int(annotations.frames[i]), "camera": annotations.cameras[i],
             "landmark": MACAQUE.landmarks[j], "action": "drop" if flagged else "keep",
-            "reason": "leave-one-out" if flagged else "two views disagree",
+            "reason": str(verification.reason[i, j]) if flagged else "two views disagree",
             "xy": [float(v) for v in annotations.points[i, j]],
-            "error_px": round(float(score), 2),
+            "error_px": None if np.isnan(score) else round(float(score), 2),
         })  # fmt: skip
     return {"format": CORRECTIONS_FORMAT, "version": 1, "corrections": entries}
 
@@ -321,7 +516,7 @@ def apply_corrections(
                 raise ValueError(f"{where}: action 'move' needs xy, two finite numbers")
             points[i, j], drop[i, j] = xy, False
     points[drop] = np.nan
-    return Annotations(annotations.frames.copy(), annotations.cameras, points)
+    return Annotations(annotations.frames.copy(), annotations.cameras, points, annotations.asked)
 
 
 def load_corrections(path: Path) -> dict:
