@@ -153,7 +153,8 @@ def test_bad_inputs_are_refused(session):
     with pytest.raises(ValueError, match=r"^bone_sigmas must be a finite number > 0, got nan$"):
         verify_annotations(annotations, rig, bone_sigmas=float("nan"))
     with pytest.raises(
-        ValueError, match=r"^skeleton 'coco' has landmarks nose, left_eye, .*; the annotations have nose, head, .*tail$"
+        ValueError,
+        match=r"^skeleton 'coco' has landmarks nose, left_eye, .*; the annotations have nose, head, .*tail$",
     ):
         verify_annotations(annotations, rig, skeleton=COCO)
     with pytest.raises(ValueError, match=r"^points3d must be \(frames, 13, 3\), got \(4, 12, 3\)$"):

@@ -52,6 +52,7 @@ def _threshold_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--bone-sigmas",
         default=None,
+        metavar="K",
         help="skeleton prior's tolerance: robust standard deviations of the measured bone lengths (default 4)",
     )
 
