@@ -418,6 +418,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--train-steps", type=int, default=0, help="train figure: optimiser steps per run (0: skip)"
     )
+    parser.add_argument(
+        "--train-runs", nargs="+", default=["annotated_only", "propagated"],
+        choices=["annotated_only", "propagated", "propagated_truly_visible"],
+        help="train figure: the training sets to train on (the oracle-visibility one is a diagnosis)",
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     results: dict = {"seed": SEED}
@@ -438,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
         from benchmarks.dataset_train_bench import figure_train
 
         with tempfile.TemporaryDirectory() as tmp:
-            results["train"] = figure_train(Path(tmp), args.train_steps, SEED)
+            results["train"] = figure_train(Path(tmp), args.train_steps, SEED, runs=tuple(args.train_runs))
     text = json.dumps(results, indent=2)
     print(text)
     if args.json:

@@ -65,8 +65,20 @@ def _held_out_pck(model, spec) -> tuple[float, float]:
     return scores[0], scores[1]
 
 
+RUNS = ("annotated_only", "propagated", "propagated_truly_visible")
+
+
+def _truly_visible(labels: Labels, rig, visible: np.ndarray) -> Labels:
+    """The propagated set with each label's visibility ANDed with the renderer's (an oracle:
+    what the set would teach if the body model's occlusion test never erred)."""
+    seen = visible[labels.frames, rig.indices_of(list(labels.cameras)), 0]
+    return Labels(labels.frames, labels.cameras, labels.points, labels.visible & (seen | labels.annotated),
+                  labels.annotated, labels.points3d, labels.frame_ids)  # fmt: skip
+
+
 def figure_train(
-    directory: Path, steps: int, seed: int, n_frames: int = 300, every: int = 10
+    directory: Path, steps: int, seed: int, n_frames: int = 300, every: int = 10,
+    runs: tuple[str, ...] = RUNS[:2],
 ) -> dict:
     from inference.model.evaluate import HeldOutSpec
     from inference.model.runtime import PoseModel
@@ -91,7 +103,10 @@ def figure_train(
     reader = _Frames(scene, rig)
     out: dict = {"train_steps": steps, "annotated_images": len(frames), "runs": {}}
     spec = HeldOutSpec(n_sequences=2, frames_per_sequence=6, downscale=DOWNSCALE)
-    for name, subset in (("annotated_only", _annotated_only(labels)), ("propagated", labels)):
+    subsets = {"annotated_only": lambda: _annotated_only(labels), "propagated": lambda: labels,
+               "propagated_truly_visible": lambda: _truly_visible(labels, rig, visible)}  # fmt: skip
+    for name in runs:
+        subset = subsets[name]()
         t0 = time.perf_counter()
         data = directory / name
         manifest = write_label_training_set(data, subset, reader, crop_size=128)
