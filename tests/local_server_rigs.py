@@ -52,3 +52,17 @@ pose_stream = "tcp://127.0.0.1:5552"
 
 def sim_rig(folder: pathlib.Path, n_cameras: int, **kw) -> RigFile:
     return load_rig_file(write_sim_rig(folder, n_cameras, **kw))
+
+
+def record_with_pulses(server, bus, *, session: str = "s1", rate_hz: float = 50.0) -> None:
+    """Configure, arm and start ``server`` (a LocalServer driven in-process, no global
+    server) for ``session``, then start ``bus`` (a SimulatedTriggerBus) pulsing at ``rate_hz``."""
+    from global_server.protocol.messages import Arm, Configure, Start
+    from trigger.protocol import TriggerConfig
+
+    server._configure(Configure(session, "", ""), None)
+    server._arm(Arm(session), None)
+    server._start(Start(session), None)
+    bus.configure(TriggerConfig(rate_hz=rate_hz))
+    bus.arm()
+    bus.start()

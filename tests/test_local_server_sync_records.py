@@ -16,17 +16,13 @@ from acquisition.cameras.sim_device import SimDeviceModel
 from acquisition.local_server.daemon import LocalServer
 from global_server.protocol.control import ControlServer
 from global_server.protocol.messages import (
-    Arm,
-    Configure,
     Register,
     Registered,
-    Start,
     Stop,
     SyncRecords,
     Telemetry,
 )
-from tests.local_server_rigs import write_sim_rig
-from trigger.protocol import TriggerConfig
+from tests.local_server_rigs import record_with_pulses, write_sim_rig
 from trigger.sim_bus import SimulatedTriggerBus
 
 
@@ -93,12 +89,7 @@ def test_sync_records_are_sent_while_a_telemetry_build_is_held_up(tmp_path) -> N
     server._telemetry_builder.telemetry = held_up_telemetry
     try:
         assert gs.registered.wait(20.0), "the local server did not register"
-        server._configure(Configure("s1", "", ""), None)
-        server._arm(Arm("s1"), None)
-        server._start(Start("s1"), None)
-        bus.configure(TriggerConfig(rate_hz=50.0))
-        bus.arm()
-        bus.start()
+        record_with_pulses(server, bus)
         assert building.wait(20.0), "no telemetry was built while recording"
         sent_before = gs.newest()
         # pulses keep coming: their frames' records must reach the server while telemetry is held up

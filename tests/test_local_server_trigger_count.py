@@ -11,9 +11,9 @@ import time
 from acquisition.cameras.sim import SimBackend
 from acquisition.cameras.sim_device import SimDeviceModel
 from acquisition.local_server.daemon import LocalServer
-from global_server.protocol.messages import Arm, Configure, Start, Stop, TriggerStatusRequest
-from tests.local_server_rigs import write_sim_rig
-from trigger.protocol import TriggerConfig, TriggerStatus
+from global_server.protocol.messages import Stop, TriggerStatusRequest
+from tests.local_server_rigs import record_with_pulses, write_sim_rig
+from trigger.protocol import TriggerStatus
 from trigger.sim_bus import SimulatedTriggerBus
 
 
@@ -40,12 +40,7 @@ def test_a_count_that_disagrees_with_the_host_timeline_moves_it_and_raises_the_a
     try:
         server.generator.close()
         server.generator = BoxThatCountedMore(bus, 3)
-        server._configure(Configure("s1", "", ""), None)
-        server._arm(Arm("s1"), None)
-        server._start(Start("s1"), None)
-        bus.configure(TriggerConfig(rate_hz=50.0))
-        bus.arm()
-        bus.start()
+        record_with_pulses(server, bus)
         recorder = server.recorder
         deadline = time.monotonic() + 20
         while recorder.timeline.timeline is None or recorder.status()[0].frames < 5:
@@ -92,12 +87,7 @@ def test_the_count_is_polled_off_the_telemetry_loop_and_a_device_that_cannot_cou
     try:
         server.generator.close()
         server.generator = slow = SlowGenerator(bus, counts=False)
-        server._configure(Configure("s1", "", ""), None)
-        server._arm(Arm("s1"), None)
-        server._start(Start("s1"), None)
-        bus.configure(TriggerConfig(rate_hz=50.0))
-        bus.arm()
-        bus.start()
+        record_with_pulses(server, bus)
         time.sleep(2.5)  # several telemetry intervals
         assert slow.asked_from == ["trigger-count"]  # its own thread, and once: it cannot count
         bus.stop()
