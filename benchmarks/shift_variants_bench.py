@@ -110,6 +110,16 @@ def _focals(rig) -> np.ndarray:
     return np.array([cam.matrix[0, 0] for cam in rig])
 
 
+def _refit_without(rig, first, p2, c2, chosen, view):
+    """Where ``chosen`` (F, J), the inliers of ``first`` less the inlier ``view`` (F, J)
+    refitted by weighted DLT; elsewhere ``first``'s points."""
+    mask = first.inliers.copy()
+    frames, joints = np.nonzero(chosen)
+    mask[frames, view[frames, joints], joints] = False
+    refitted = triangulate(p2, rig, np.where(mask, c2, 0.0), mode="dlt").points3d
+    return np.where(chosen[..., None], refitted, first.points3d)
+
+
 def defaults(rig, skeleton, p, c, **kwargs):
     return triangulate(p, rig, c, skeleton=skeleton, **kwargs).points3d
 
@@ -154,12 +164,7 @@ def leave_one_out(limit_mrad):
             larger = residual > worst
             worst = np.where(larger, residual, worst)
             worst_view = np.where(larger, v, worst_view)
-        drop = worst > limit_mrad
-        mask = first.inliers.copy()
-        frames, joints = np.nonzero(drop)
-        mask[frames, worst_view[frames, joints], joints] = False
-        refitted = triangulate(p2, rig, np.where(mask, c2, 0.0), mode="dlt").points3d
-        return np.where(drop[..., None], refitted, first.points3d)
+        return _refit_without(rig, first, p2, c2, worst > limit_mrad, worst_view)
 
     return method
 
@@ -255,11 +260,7 @@ def trim_worst_inlier(limit_mrad):
         residual = np.where(first.inliers, mrad, -1.0)
         worst = residual.argmax(axis=1)
         chosen = (first.n_inliers >= 4) & (residual.max(axis=1) > limit_mrad)
-        mask = first.inliers.copy()
-        frames, joints = np.nonzero(chosen)
-        mask[frames, worst[frames, joints], joints] = False
-        trimmed = triangulate(p2, rig, np.where(mask, c2, 0.0), mode="dlt").points3d
-        return np.where(chosen[..., None], trimmed, first.points3d)
+        return _refit_without(rig, first, p2, c2, chosen, worst)
 
     return method
 
