@@ -32,6 +32,10 @@ def _shared_options(parser: argparse.ArgumentParser, *options: str) -> None:
         )
 
 
+def _out_option(parser: argparse.ArgumentParser, metavar: str, text: str) -> None:
+    parser.add_argument("--out", required=True, type=pathlib.Path, metavar=metavar, help=text)
+
+
 def _threshold_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--threshold-mrad",
@@ -76,9 +80,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ratio", help="keyframes as a share of the frames (0..1]")
     p.add_argument("--animals", default="1", help="1 or 2")
     p.add_argument("--fps", default="30", help="frame rate, for speeds in m/s")
-    p.add_argument(
-        "--out", required=True, type=path, metavar="JSON", help="keyframes file to write"
-    )
+    _out_option(p, "JSON", "keyframes file to write")
     p.set_defaults(func=run_keyframes)
 
     p = steps.add_parser(
@@ -89,9 +91,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     _shared_options(p, "--frames", "--calibration")
     p.add_argument("--views", default="4", help="views per keyframe (2..cameras)")
-    p.add_argument(
-        "--out", required=True, type=path, metavar="DIR", help="task folder: task.json, images/"
-    )
+    _out_option(p, "DIR", "task folder: task.json, images/")
     p.set_defaults(func=run_propose)
 
     p = steps.add_parser(
@@ -103,9 +103,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--coco", type=path, metavar="JSON", help="COCO keypoints file")
     source.add_argument("--dlc", type=path, metavar="CSV", help="DeepLabCut CollectedData CSV")
-    p.add_argument(
-        "--out", required=True, type=path, metavar="JSON", help="annotations file to write"
-    )
+    _out_option(p, "JSON", "annotations file to write")
     p.set_defaults(func=run_import)
 
     p = steps.add_parser(
@@ -114,13 +112,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _shared_options(p, "--annotations", "--calibration")
     p.add_argument("--task", type=path, metavar="DIR", help="draw overlays of flagged crops")
     _threshold_option(p)
-    p.add_argument(
-        "--out",
-        required=True,
-        type=path,
-        metavar="DIR",
-        help="report folder (csv, overlays, corrections)",
-    )
+    _out_option(p, "DIR", "report folder (csv, overlays, corrections)")
     p.set_defaults(func=run_verify)
 
     p = steps.add_parser(
@@ -130,13 +122,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _shared_options(p, "--annotations", "--calibration", "--frames")
     _threshold_option(p)
     p.add_argument("--spare", default="1", help="views asked beyond the 3 needed (default 1)")
-    p.add_argument(
-        "--out",
-        required=True,
-        type=path,
-        metavar="DIR",
-        help="follow-up task folder: task.json, images/",
-    )
+    _out_option(p, "DIR", "follow-up task folder: task.json, images/")
     p.set_defaults(func=run_followup)
 
     p = steps.add_parser(
@@ -151,7 +137,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="leave out the unverifiable annotations (fewer than 3 views) too",
     )
-    p.add_argument("--out", required=True, type=path, metavar="NPZ", help="labels file to write")
+    _out_option(p, "NPZ", "labels file to write")
     p.set_defaults(func=run_propagate)
 
     p = steps.add_parser("export", help="crops, labels and visibility in the training-set format")
@@ -161,7 +147,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _shared_options(p, "--frames")
     p.add_argument("--crop-size", default="128", help="crop side in pixels (multiple of 8)")
     p.add_argument("--no-augment", action="store_true", help="leave out the nine augmentations")
-    p.add_argument("--out", required=True, type=path, metavar="DIR", help="training set folder")
+    _out_option(p, "DIR", "training set folder")
     p.set_defaults(func=run_export)
 
 
