@@ -19,23 +19,26 @@ import datetime
 import functools
 import pathlib
 import sys
-import tomllib
 from collections.abc import Callable
 
 import cv2
-import numpy as np
 
-from acquisition.rigfile import load_rig_file
+from global_server.cli.calibration_inputs import (
+    MARK_TABLES,
+    axis_marks,
+    distance_marks,
+    existing_calibration,
+    expand_images,
+    rig_intrinsics,
+)
 from global_server.cli.errors import CommandError, operator_input
 from global_server.cli.progress import add_quiet_option
 from inference.calibration.board import SPEC_FORMS
 from inference.calibration.check import CheckThresholds
-from inference.calibration.views import IMAGE_SUFFIXES, VIDEO_SUFFIXES
 from inference.geometry import Camera
 from inference.geometry.calibration_file import load_calibration_with_metadata, save_calibration
 
 DEFAULT_MAX_RMS_PX = 1.0
-MARK_TABLES = ("origin", "x_axis", "xy_plane")
 EXIT_FAIL = 1
 
 
@@ -247,38 +250,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 # -- intrinsics ------------------------------------------------------------------------------
 
 
-def _expand_images(paths: list[pathlib.Path]) -> list[pathlib.Path]:
-    out: list[pathlib.Path] = []
-    for p in paths:
-        if p.is_dir():
-            found = sorted(
-                f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES + VIDEO_SUFFIXES
-            )
-            if not found:
-                raise CommandError(
-                    f"{p}: folder holds no images or videos ({', '.join(IMAGE_SUFFIXES + VIDEO_SUFFIXES)})"
-                )
-            out += found
-        elif not p.exists():
-            raise CommandError(f"{p}: no such image file")
-        else:
-            out.append(p)
-    return out
-
-
-def _existing(path: pathlib.Path) -> tuple[list[Camera], dict]:
-    if not path.exists():
-        return [], {}
-    return load_calibration_with_metadata(path)
-
-
 def run_intrinsics(args: argparse.Namespace) -> int:
     from inference.calibration import calibrate_intrinsics, detect_views, parse_board
     board = parse_board(args.board)
-    paths = _expand_images(args.images)
+    paths = expand_images(args.images)
     size, views = detect_views(args.camera, paths, board, video_step=args.video_step)
     result = calibrate_intrinsics(args.camera, views, board, size, fisheye=args.fisheye, k3=args.k3)
-    cameras, metadata = _existing(args.output)
+    cameras, metadata = existing_calibration(args.output)
     replaced = (
         [c.name for c in cameras].index(args.camera)
         if args.camera in [c.name for c in cameras]
@@ -316,57 +294,6 @@ def run_intrinsics(args: argparse.Namespace) -> int:
 # -- extrinsics ------------------------------------------------------------------------------
 
 
-def _rig_intrinsics(rig_path: pathlib.Path, intrinsics: pathlib.Path | None) -> list[Camera]:
-    rig = load_rig_file(rig_path)
-    names = [c.name for c in rig.cameras]
-    source = intrinsics or rig.calibration
-    if source is None:
-        raise CommandError(
-            f"{rig_path}: has no 'calibration' key; give the intrinsics with --intrinsics CAL.toml"
-        )
-    cameras, _ = load_calibration_with_metadata(source)
-    by_name = {c.name: c for c in cameras}
-    missing = [n for n in names if n not in by_name]
-    if missing:
-        raise CommandError(
-            f"{source}: no intrinsics for camera(s) {', '.join(map(repr, missing))} of {rig_path}; "
-            "run 'oms calibrate intrinsics' for each of them first"
-        )
-    return [by_name[n] for n in names]
-
-
-def _marks(path: pathlib.Path) -> dict[str, dict[str, np.ndarray]]:
-    try:
-        with open(path, "rb") as f:
-            document = tomllib.load(f)
-    except FileNotFoundError:
-        raise CommandError(f"{path}: no such marks file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CommandError(f"{path}: not a valid TOML file: {exc}") from None
-    unknown = sorted(set(document) - set(MARK_TABLES))
-    if unknown:
-        raise CommandError(
-            f"{path}: unknown table(s) {', '.join(map(repr, unknown))}; expected {', '.join(MARK_TABLES)}"
-        )
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for table in MARK_TABLES:
-        if table not in document or not isinstance(document[table], dict):
-            raise CommandError(
-                f"{path}: missing table [{table}] (camera = [u, v] pixels in two or more cameras)"
-            )
-        pixels = {}
-        for cam, uv in document[table].items():
-            if not (
-                isinstance(uv, list)
-                and len(uv) == 2
-                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in uv)
-            ):
-                raise CommandError(f"{path}: [{table}] {cam} must be [u, v] pixels, got {uv!r}")
-            pixels[cam] = np.array(uv, dtype=np.float64)
-        out[table] = pixels
-    return out
-
-
 def run_extrinsics(args: argparse.Namespace) -> int:
     from inference.calibration import BoardKind, calibrate_extrinsics, load_view_folder, parse_board
     from inference.calibration.report import format_rig_report, rig_report_rows, save_rig_picture
@@ -382,7 +309,7 @@ def run_extrinsics(args: argparse.Namespace) -> int:
             f"extrinsics need a ChArUco board (got {board.spec}): a checkerboard's corner order "
             "flips between cameras that see it from opposite sides"
         )
-    cameras = _rig_intrinsics(args.rig, args.intrinsics)
+    cameras = rig_intrinsics(args.rig, args.intrinsics)
     observations = load_view_folder(args.views, cameras, board, progress=not args.quiet)
     result = calibrate_extrinsics(
         cameras, board, observations, refine_intrinsics=args.refine_intrinsics
@@ -394,7 +321,7 @@ def run_extrinsics(args: argparse.Namespace) -> int:
         calibrated = transform_cameras(calibrated, rotation, translation)
         frame = f"studio: the floor board of view {args.floor_view!r}"
     elif args.points is not None:
-        marks = _marks(args.points)
+        marks = axis_marks(args.points)
         points = [triangulate_marks(calibrated, marks[t]) for t in MARK_TABLES]
         rotation, translation = frame_from_points(*points)
         calibrated = transform_cameras(calibrated, rotation, translation)
@@ -430,53 +357,13 @@ def run_extrinsics(args: argparse.Namespace) -> int:
 # -- structure from motion --------------------------------------------------------------------
 
 
-def _distance_marks(
-    path: pathlib.Path,
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], float]:
-    try:
-        with open(path, "rb") as f:
-            document = tomllib.load(f)
-    except FileNotFoundError:
-        raise CommandError(f"{path}: no such marks file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CommandError(f"{path}: not a valid TOML file: {exc}") from None
-    unknown = sorted(set(document) - {"distance_m", "a", "b"})
-    if unknown:
-        raise CommandError(
-            f"{path}: unknown key(s) {', '.join(map(repr, unknown))}; expected distance_m, [a], [b]"
-        )
-    distance = document.get("distance_m")
-    if isinstance(distance, bool) or not isinstance(distance, int | float) or not distance > 0:
-        raise CommandError(
-            f"{path}: key 'distance_m' must be a number of metres > 0, got {distance!r}"
-        )
-    tables = []
-    for key in ("a", "b"):
-        table = document.get(key)
-        if not isinstance(table, dict):
-            raise CommandError(
-                f"{path}: missing table [{key}] (camera = [u, v] pixels in two or more cameras)"
-            )
-        pixels = {}
-        for cam, uv in table.items():
-            if not (
-                isinstance(uv, list)
-                and len(uv) == 2
-                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in uv)
-            ):
-                raise CommandError(f"{path}: [{key}] {cam} must be [u, v] pixels, got {uv!r}")
-            pixels[cam] = np.array(uv, dtype=np.float64)
-        tables.append(pixels)
-    return tables[0], tables[1], float(distance)
-
-
 def run_sfm(args: argparse.Namespace) -> int:
     from inference.calibration.report import format_rig_report, rig_report_rows, save_rig_picture
     from inference.calibration.sfm import calibrate_from_features
     from inference.calibration.views import image_files
 
-    cameras = _rig_intrinsics(args.rig, args.intrinsics)
-    marks = _distance_marks(args.marks)
+    cameras = rig_intrinsics(args.rig, args.intrinsics)
+    marks = distance_marks(args.marks)
     if not args.images.is_dir():
         raise CommandError(f"{args.images}: no such folder of images")
     by_stem = {p.stem: p for p in image_files(args.images)}
