@@ -47,14 +47,9 @@ def scipy_bundle_adjust(
     pixel_sigma: np.ndarray | None = None,
     verbose: int = 0,
 ) -> BundleResult:
-    """Jointly refine camera poses (and intrinsics) and view poses.
-
-    ``cam_index``, ``view_index`` (P,) say which camera saw which view's corner
-    ``local_points`` (P, 3) (board coordinates; for ``points_only`` unused zeros) at
-    ``pixels`` (P, 2). Views are board-to-world (``view_rvecs``, ``view_tvecs``) or, with
-    ``points_only``, free 3D points in ``view_tvecs``. ``fixed_camera`` and
-    ``fixed_cameras`` (mask) hold camera poses; ``fixed_views`` (mask) holds views.
-    """
+    """``bundle_adjust``'s problem and arguments (documented there), solved by scipy's
+    ``least_squares`` on the whole sparse Jacobian: the baseline the Schur solver is
+    measured against (``bundle_adjust(..., solver="scipy")``)."""
     n_cam, n_view = len(cameras), view_tvecs.shape[0]
     fixed_cam = (
         np.zeros(n_cam, bool) if fixed_cameras is None else np.asarray(fixed_cameras, bool).copy()
