@@ -26,7 +26,6 @@ its sim bus there, every host's cameras subscribe (``--ttl-wire``, else the rig'
 
 from __future__ import annotations
 
-import datetime
 import logging
 import os
 import pathlib
@@ -42,31 +41,29 @@ from acquisition.livetap import host_tap_prefix
 from acquisition.local_server import host_preflight as pf
 from acquisition.local_server.host_manifest import (
     SessionFacts,
-    build_host_manifest,
     frames_on_volume,
     metadata_from,
 )
 from acquisition.local_server.host_recorder import HostRecorder
+from acquisition.local_server.manifest_writer import ManifestWriter, utc_now
 from acquisition.local_server.rig_check import rig_difference
+from acquisition.local_server.server_link import ServerLink
 from acquisition.local_server.session_marker import SessionMarker
 from acquisition.local_server.sim_cameras import sim_backend_for
-from acquisition.local_server.telemetry import TelemetryBuilder, sync_record_batches
+from acquisition.local_server.telemetry import TelemetryBuilder
 from acquisition.local_server.trigger_port import TriggerPort
 from acquisition.manifest import (
     MANIFEST_FILE,
-    HostManifest,
     ManifestError,
-    TriggerRecord,
     file_digest,
     read_manifest,
 )
-from acquisition.rig_model import CameraBackendKind, TriggerDevice
+from acquisition.rig_model import CameraBackendKind
 from acquisition.rigfile import load_rig_file
 from acquisition.storage import VolumeFull
-from global_server.protocol.control import CommandFailed, ControlClient, ControlTimeout, RemoteError
+from global_server.protocol.control import CommandFailed, ControlClient
 from global_server.protocol.curve import load_client_keys
 from global_server.protocol.messages import (
-    PROTOCOL_VERSION,
     Ack,
     Arm,
     Armed,
@@ -76,8 +73,6 @@ from global_server.protocol.messages import (
     HostStatus,
     Preflight,
     PreflightReport,
-    Register,
-    Registered,
     SessionReport,
     SessionReportRequest,
     Shutdown,
@@ -94,10 +89,7 @@ from trigger.protocol import TriggerGenerator
 
 log = logging.getLogger(__name__)
 
-SOFTWARE_VERSION = "0.1.0"
 TELEMETRY_INTERVAL_S = 1.0
-SYNC_RECORDS_INTERVAL_S = 0.1  # frames reach the global server well inside [sync] frame_wait_ms (500 ms)
-MANIFEST_INTERVAL_S = 5.0  # the session manifest is rewritten this often while recording
 SESSION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
@@ -133,17 +125,14 @@ class LocalServer:
         self.session: str | None = None
         self.recorder: HostRecorder | None = None
         self._done = threading.Event()
-        self._registered = False
-        self._registered_on = -1  # the client's connection count at the last registration
         self._telemetry_s = telemetry_interval_s
         self._telemetry_builder = TelemetryBuilder(host, self.volume, pf.clock_sync_state())
         self._alarms: list[str] = []
         self._marker = SessionMarker(self.volume, host)
         self._facts: SessionFacts | None = None  # the session's metadata, rig and calibration digests
         self._received_base: dict[str, int] = {}  # frames on the volume when a session was resumed
-        self._manifest: HostManifest | None = None  # the last session's final manifest
-        self._manifest_lock = threading.Lock()  # one writer of session-manifest.json at a time
-        self._manifest_final: str | None = None  # the session whose final manifest is written
+        self._manifests = ManifestWriter(self)  # the session manifest: manifest_writer.py
+        self._link = ServerLink(self)
         sim = all(c.backend is CameraBackendKind.SIM for c in self.rig.cameras_on(host))
         self.ttl_endpoint = ttl_wire or self.rig.trigger.wire or f"ipc://{self.volume}/.oms-ttl-wire"
         self.trigger: TriggerPort | None = None
@@ -155,15 +144,8 @@ class LocalServer:
             self._close_parts()  # nothing half-opened stays behind (threads, sockets, cameras)
             raise
         self._resume()
-        self._link_thread = threading.Thread(target=self._link_loop, name="sync-records", daemon=True)
-        self._link_thread.start()
-        # Telemetry is built on a thread of its own: it reads every camera's health (each read
-        # waits for the camera's lock, held by a grab thread waiting for its next frame), and
-        # the sync records must never wait for that (they left in one-second bursts: stalls).
-        self._telemetry_thread = threading.Thread(target=self._telemetry_loop, name="telemetry", daemon=True)
-        self._telemetry_thread.start()
-        self._manifest_thread = threading.Thread(target=self._manifest_loop, name="manifest", daemon=True)
-        self._manifest_thread.start()
+        self._link.start()  # registration, sync records, telemetry: server_link.py
+        self._manifests.start()
         # The generator's count is read on its own thread: a serial status query (seconds
         # on a 33120A) must never hold back the sync records the telemetry loop sends.
         self._count_thread = threading.Thread(
@@ -284,7 +266,7 @@ class LocalServer:
                 raise CommandFailed(ErrorCode.FAILED, f"configure: {exc}") from exc
             self._marker.write(facts)
             self.recorder, self.session, self.state = recorder, message.session, DaemonState.CONFIGURED
-            self._facts, self._received_base, self._manifest = facts, {}, None
+            self._facts, self._received_base, self._manifests.last = facts, {}, None
             return Ack(self.state, f"{len(recorder.grabbers)} cameras configured; session folder {folder}")
 
     def _session_facts(self, message: Configure, folder: pathlib.Path) -> SessionFacts:
@@ -338,7 +320,7 @@ class LocalServer:
             self._require(DaemonState.ARMED, DaemonState.RECORDING)
             self._check_session(message.session)
             if self._facts is not None and self._facts.started_utc is None:
-                self._facts = replace(self._facts, started_utc=_utc_now())
+                self._facts = replace(self._facts, started_utc=utc_now())
                 self._marker.write(self._facts)
             self.state = DaemonState.RECORDING
             return Ack(self.state)
@@ -352,9 +334,9 @@ class LocalServer:
             if pulses is None:
                 pulses = self.recorder.timeline.pulses_emitted(time.monotonic_ns())
             drained = self.recorder.stop(pulses) if self.state != DaemonState.CONFIGURED else True
-            self._flush_sync_records()
+            self._link.flush_sync_records()
             status = self.recorder.status()
-            manifest = self._finish_manifest("finalized", pulses, message.last_trigger_index is not None)
+            manifest = self._manifests.finish("finalized", pulses, message.last_trigger_index is not None)
             self.recorder.close()
             self.recorder = None
             self._marker.remove()
@@ -365,54 +347,9 @@ class LocalServer:
                        + unwritten)
 
     # --- the session manifest ---------------------------------------------------------
-    def _trigger_record(self, pulses: int | None) -> TriggerRecord:
-        t = self.rig.trigger
-        counts = t.device in (TriggerDevice.TRIGGERBOX, TriggerDevice.SIM)  # the 33120A does not count
-        return TriggerRecord(t.device.value, t.config.rate_hz, pulses, counts)
-
-    def _manifest_loop(self) -> None:
-        """The manifest as it stands, every ``MANIFEST_INTERVAL_S`` while recording: a thread
-        of its own, because its fsync can take a while on a busy volume and the sync
-        records must not wait for it."""
-        while not self._done.wait(MANIFEST_INTERVAL_S):
-            try:
-                with self._lock:
-                    recorder, facts = self.recorder, self._facts
-                    if recorder is None or facts is None or self.state != DaemonState.RECORDING:
-                        continue
-                    expected = recorder.timeline.pulses_emitted(time.monotonic_ns())
-                    manifest = build_host_manifest(recorder, facts, state=DaemonState.RECORDING, expected=expected,
-                                                   trigger=self._trigger_record(None),
-                                                   received_base=self._received_base)
-                with self._manifest_lock:  # written outside the command lock; never over the final one
-                    if self._manifest_final != manifest.session:
-                        manifest.write(recorder.folder)
-            except (OSError, ValueError) as exc:
-                self._alarm(f"session manifest not written: {exc}")
-            except Exception:  # the manifest never stops the daemon
-                log.exception("manifest failed")
-
-    def _finish_manifest(self, state: str, pulses: int, counted: bool) -> pathlib.Path | None:
-        """The final manifest, from the volume (the writers have drained and synced)."""
-        recorder, facts = self.recorder, self._facts
-        if recorder is None or facts is None:
-            return None
-        try:
-            manifest = build_host_manifest(recorder, facts, state=state, expected=pulses,
-                                           trigger=self._trigger_record(pulses if counted else None),
-                                           stopped_utc=_utc_now(), final=True)
-            with self._manifest_lock:
-                self._manifest_final = manifest.session
-                path = manifest.write(recorder.folder)
-        except (OSError, ValueError) as exc:
-            self._alarm(f"session {facts.session}: final manifest not written: {exc}")
-            return None
-        self._manifest = manifest
-        return path
-
     def _session_report(self, message: SessionReportRequest, peer) -> SessionReport:
         with self._lock:
-            manifest = self._manifest
+            manifest = self._manifests.last
             if manifest is None or manifest.session != message.name:
                 path = self._folder(message.name) / MANIFEST_FILE if SESSION_NAME.match(message.name) else None
                 if path is None or not path.is_file():
@@ -459,72 +396,11 @@ class LocalServer:
         if recorder is not None and self.state == DaemonState.RECORDING:
             recorder.note_trigger_count(emitted, asked_ns, answered_ns)
 
-    # --- telemetry, registration ------------------------------------------------------
+    # --- alarms ------------------------------------------------------------------------
     def _alarm(self, text: str) -> None:
         log.warning("%s", text)
         self._alarms.append(text)
         del self._alarms[:-256]
-
-    def _flush_sync_records(self) -> None:
-        recorder = self.recorder
-        if recorder is None or self.session is None or not self.client.server_alive:
-            return
-        for message in sync_record_batches(self.host, self.session, recorder):
-            self.client.send(message)
-
-    def _link_loop(self) -> None:
-        """Every 0.1 s: the server's presence and connection are watched (an absence of
-        more than the heartbeat timeout, 1.5 s, is never missed, nor a global server that
-        restarted faster: a new connection means a new registration), and the sync records
-        filed since the last tick are sent. Nothing slow runs here (telemetry has its own loop)."""
-        while not self._done.wait(SYNC_RECORDS_INTERVAL_S):
-            try:
-                if not self._linked():
-                    continue  # nothing goes to a server that has not accepted this host
-                with self._lock:
-                    self._flush_sync_records()
-            except Exception:  # the sync records never stop the daemon
-                log.exception("sync records failed")
-
-    def _linked(self) -> bool:
-        """Registered with the server on the present connection (registering where not)."""
-        if not self.client.server_alive or self.client.connections != self._registered_on:
-            self._registered = False
-        if not self.client.server_alive:
-            return False
-        if not self._registered:
-            self._register()
-        return self._registered
-
-    def _telemetry_loop(self) -> None:
-        """Telemetry every interval to a server that registered this host. It is built
-        outside the command lock (as ``status`` is): the sync records flushed under that lock
-        must not wait for it."""
-        interval = self._telemetry_s
-        while not self._done.wait(interval):
-            try:
-                if not (self._registered and self.client.server_alive
-                        and self.client.connections == self._registered_on):
-                    continue  # the link loop registers; nothing goes to a server that has not accepted this host
-                with self._lock:
-                    recorder, session, state = self.recorder, self.session, self.state
-                self.client.send(self._telemetry_builder.telemetry(recorder, session, state, interval))
-            except Exception:  # telemetry never stops the daemon
-                log.exception("telemetry failed")
-
-    def _register(self) -> None:
-        cameras = [c.name for c in self.rig.cameras_on(self.host)]
-        connection = self.client.connections  # read first: a reconnect during the request registers again
-        try:
-            reply = self.client.request(Register(self.host, SOFTWARE_VERSION, cameras, os.getpid(), self.session), 2.0)
-        except RemoteError as exc:
-            self._alarm(f"the global server refused registration: {exc}")
-            return
-        except ControlTimeout:
-            return
-        if isinstance(reply, Registered):
-            self._registered, self._registered_on = True, connection
-            log.info("registered with the global server %s (protocol %s)", reply.server_version, PROTOCOL_VERSION)
 
     # --- running ------------------------------------------------------------------------
     def wait(self, timeout_s: float | None = None) -> bool:
@@ -537,23 +413,18 @@ class LocalServer:
     def close(self) -> None:
         """Stop recording cleanly (a signal or ``shutdown``): the session is stopped."""
         self._done.set()
-        self._link_thread.join()
-        self._telemetry_thread.join()
-        self._manifest_thread.join()
+        self._link.join()
+        self._manifests.join()
         self._count_thread.join()
         with self._lock:
             if self.recorder is not None:
                 pulses = self.recorder.timeline.pulses_emitted(time.monotonic_ns())
                 self.recorder.stop(pulses)
-                self._finish_manifest("aborted", pulses, False)  # stopped by a signal, not by the global server
+                self._manifests.finish("aborted", pulses, False)  # stopped by a signal, not by the global server
                 self.recorder.close()
                 self.recorder = None
                 self._marker.remove()
         self._close_parts()
-
-
-def _utc_now() -> str:
-    return datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 Factory = Callable[..., LocalServer]
