@@ -127,6 +127,10 @@ def main(argv: list[str] | None = None) -> int:
         choices=["annotated_only", "propagated", "propagated_truly_visible"],
         help="train figure: the training sets to train on (the oracle-visibility one is a diagnosis)",
     )
+    parser.add_argument(
+        "--train-dir", type=Path,
+        help="train figure: keep the training sets and models here (default: a temporary folder)",
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     results: dict = {"seed": SEED}
@@ -146,8 +150,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.figure in ("train", "all") and args.train_steps > 0:
         from benchmarks.dataset_train_bench import figure_train
 
-        with tempfile.TemporaryDirectory() as tmp:
-            results["train"] = figure_train(Path(tmp), args.train_steps, SEED, runs=tuple(args.train_runs))
+        runs = tuple(args.train_runs)
+        if args.train_dir is not None:
+            args.train_dir.mkdir(parents=True, exist_ok=True)
+            results["train"] = figure_train(args.train_dir, args.train_steps, SEED, runs=runs)
+        else:
+            with tempfile.TemporaryDirectory() as tmp:
+                results["train"] = figure_train(Path(tmp), args.train_steps, SEED, runs=runs)
     text = json.dumps(results, indent=2)
     print(text)
     if args.json:

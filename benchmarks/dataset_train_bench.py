@@ -4,7 +4,10 @@ Both sets come from the same simulated annotations (4 views per keyframe, sigma 
 full resolution); the propagated one adds every other view of a 62-camera studio where
 the verified 3D landmarks are in frame and not occluded. Each set (with the nine
 augmentations) trains the demo pose machine for the same number of steps; held-out PCK
-comes from ``inference.model.evaluate`` (other seeds, other animal sizes).
+comes from ``inference.model.evaluate`` (other seeds, other animal sizes), on two sets of
+cameras: the model issue's 8-camera studio, and every view of the 62-camera rig the
+annotations were made on (the cameras a lab's model then runs on, far and oblique ones
+included; a view counts where the animal is in it).
 
 Run through ``benchmarks/dataset_bench.py --figure train --train-steps N``. The paper's
 claim needs thousands of steps (hours on a few CPU cores); small N only exercises it.
@@ -78,7 +81,7 @@ def _truly_visible(labels: Labels, rig, visible: np.ndarray) -> Labels:
 
 def figure_train(
     directory: Path, steps: int, seed: int, n_frames: int = 300, every: int = 10,
-    runs: tuple[str, ...] = RUNS[:2],
+    runs: tuple[str, ...] = RUNS[:2], held_out_cameras: tuple[int, ...] = (8, 62),
 ) -> dict:
     from inference.model.evaluate import HeldOutSpec
     from inference.model.runtime import PoseModel
@@ -102,7 +105,8 @@ def figure_train(
     labels = propagate(kept, rig)
     reader = _Frames(scene, rig)
     out: dict = {"train_steps": steps, "annotated_images": len(frames), "runs": {}}
-    spec = HeldOutSpec(n_sequences=2, frames_per_sequence=6, downscale=DOWNSCALE)
+    specs = {n: HeldOutSpec(n_sequences=2, frames_per_sequence=6, downscale=DOWNSCALE, n_cameras=n)
+             for n in held_out_cameras}  # fmt: skip
     subsets = {"annotated_only": lambda: _annotated_only(labels), "propagated": lambda: labels,
                "propagated_truly_visible": lambda: _truly_visible(labels, rig, visible)}  # fmt: skip
     for name in runs:
@@ -114,11 +118,11 @@ def figure_train(
             steps=steps, seed=seed, checkpoint_every=max(steps, 1), warmup_steps=min(100, steps)
         )
         train(data, directory / f"{name}.onnx", recipe, progress=False)
-        strict, agnostic = _held_out_pck(PoseModel.load(directory / f"{name}.onnx"), spec)
-        out["runs"][name] = {
-            "crops": sum(s["count"] for s in manifest["shards"]),
-            "held_out_pck_strict": strict,
-            "held_out_pck_swap_agnostic": agnostic,
-            "seconds": round(time.perf_counter() - t0, 1),
-        }  # fmt: skip
+        trained = time.perf_counter() - t0
+        model = PoseModel.load(directory / f"{name}.onnx")
+        run: dict = {"crops": sum(s["count"] for s in manifest["shards"]), "train_seconds": round(trained, 1)}
+        for n, spec in specs.items():
+            strict, agnostic = _held_out_pck(model, spec)
+            run[f"held_out_{n}_cameras"] = {"pck_strict": strict, "pck_swap_agnostic": agnostic}
+        out["runs"][name] = run
     return out

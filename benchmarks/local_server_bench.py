@@ -30,6 +30,13 @@ Two daemon figures:
     tap, write pool, ring sync, and the benchmark's own tap reader) over the frames
     committed; ``daemon_threads`` counts the grab, write and sync threads only (the sim
     camera's fetch is still inside the grab thread: a lower bound either way).
+Three controls that say where the gap is:
+  - ``bare_all_threads``: the bare loop on as many threads as the pool (``POOL_THREADS``),
+    all at once: what sharing the cores and caches costs an encoder;
+  - ``plain_thread_pool``: a feeder, a ``SimpleQueue`` and that many threads that only
+    encode (no copy, no storage): what Python hand-offs and wake-ups cost;
+  - ``pool_without_copy``: the pool path fed the frames themselves instead of a copy:
+    the most that encoding straight from the driver's buffer could save.
 ``--before DIR`` (a checkout of the earlier code, e.g. ``git worktree add``) measures
 these figures for that code and this tree alternately, each run in a fresh process with
 this file as the harness, and prints both with their medians:
@@ -46,6 +53,7 @@ import contextlib
 import json
 import os
 import pathlib
+import queue
 import shutil
 import subprocess
 import sys
@@ -69,6 +77,7 @@ from trigger.sim_bus import SimulatedTriggerBus
 SEED = 0
 RATE_HZ = 30.0
 JPEG_FRAMES = 16  # distinct camera frames both sides of the JPEG ratio encode, in turn
+POOL_THREADS = 2  # the pool figure's encoders, and the all-threads bare loop's: this VM's cores
 
 
 def write_rig(folder: pathlib.Path, n: int, encoding: str) -> pathlib.Path:
@@ -208,6 +217,56 @@ def bare_jpeg_cpu_ms(frames: list[np.ndarray], count: int) -> float:
     return 1e3 * (cpu_s() - c0) / count
 
 
+def bare_jpeg_all_threads(frames: list[np.ndarray], count: int, threads: int) -> float:
+    """The bare loop on ``threads`` threads at once (as many as the write pool runs), each
+    over ``frames`` in turn from its own offset: CPU ms a frame. The pool's encoders share
+    the cores, caches and memory bus; this loop shows what that sharing alone costs."""
+    params = [cv2.IMWRITE_JPEG_QUALITY, 90]
+    per_thread = count // threads
+    start = threading.Barrier(threads + 1)
+
+    def loop(offset: int) -> None:
+        start.wait()
+        for i in range(per_thread):
+            cv2.imencode(".jpg", frames[(offset + i) % len(frames)], params)
+
+    workers = [threading.Thread(target=loop, args=(k * len(frames) // threads,)) for k in range(threads)]
+    for worker in workers:
+        worker.start()
+    c0 = cpu_s()
+    start.wait()
+    for worker in workers:
+        worker.join()
+    return 1e3 * (cpu_s() - c0) / (per_thread * threads)
+
+
+def plain_pool_jpeg_cpu_ms(frames: list[np.ndarray], count: int, threads: int, in_flight: int = 16) -> float:
+    """A control: a bare thread pool (a feeder, a ``SimpleQueue``, ``threads`` workers that
+    only encode, a semaphore of ``in_flight`` frames), with no copy and no storage: CPU ms a
+    frame. What hand-offs and wake-ups between Python threads cost on this machine."""
+    params = [cv2.IMWRITE_JPEG_QUALITY, 90]
+    jobs: queue.SimpleQueue[int | None] = queue.SimpleQueue()
+    free = threading.Semaphore(in_flight)
+
+    def work() -> None:
+        while (i := jobs.get()) is not None:
+            cv2.imencode(".jpg", frames[i % len(frames)], params)
+            free.release()
+
+    workers = [threading.Thread(target=work) for _ in range(threads)]
+    for worker in workers:
+        worker.start()
+    c0 = cpu_s()
+    for i in range(count):
+        free.acquire()
+        jobs.put(i)
+    for _ in workers:
+        jobs.put(None)
+    for worker in workers:
+        worker.join()
+    return 1e3 * (cpu_s() - c0) / count
+
+
 def thread_cpu_by_name() -> dict[tuple[str, int], float]:
     """CPU seconds so far of each live thread of this process, by (name, ident)."""
     out = {}
@@ -266,14 +325,16 @@ def pool_stages_ms(volume: pathlib.Path, frames: list[np.ndarray], count: int) -
     return {"process_ms": round(figures["process_ms"], 3), **stages}
 
 
-def pool_jpeg_cpu_ms(volume: pathlib.Path, frames: list[np.ndarray], count: int, threads: int = 2) -> dict:
+def pool_jpeg_cpu_ms(volume: pathlib.Path, frames: list[np.ndarray], count: int, threads: int = 2,
+                     *, copy: bool = True) -> dict:
     """The daemon's encode-and-write path alone: ``frames`` in turn, each copied into a
     page-aligned pool buffer (the grab thread's copy) and submitted to the ``WritePool``
     -> ``CameraWriter`` (JPEG q90, XXH3 checksum, O_DIRECT ring write, index entry), as fast
     as it takes them. CPU ms a frame: the whole process (feeder included), and the pool's
     threads alone. The feeder blocks on a semaphore for a free buffer (the daemon's grab
     thread never waits: it drops with a gap record; a polling feeder would add its own
-    wake-ups to the figure)."""
+    wake-ups to the figure). ``copy=False`` submits the frames themselves (no pool buffer is
+    written): what encoding straight from the driver's buffer could at most save."""
     from acquisition.local_server.write_pool import BufferPool, FrameJob, WritePool
     from acquisition.storage import CameraWriter, FrameMeta
 
@@ -298,7 +359,10 @@ def pool_jpeg_cpu_ms(volume: pathlib.Path, frames: list[np.ndarray], count: int,
         for i in range(count):
             buffers.free.acquire()
             buffer = buffers.take()
-            np.copyto(buffer, frames[i % len(frames)])
+            if copy:
+                np.copyto(buffer, frames[i % len(frames)])
+            else:  # the bound of encoding from the driver's buffer: the frame itself, no copy
+                buffer = frames[i % len(frames)]
             meta = FrameMeta("cam_1", i, i + 1, None, time.monotonic_ns(), 1280, 1024, "Mono8", 1280)
             pool.submit(FrameJob(meta, buffer, buffers))
         pool.drain(60)
@@ -322,8 +386,13 @@ def jpeg_ratios(volume: pathlib.Path, cameras: int, seconds: float, pool_frames:
     hot = [np.ascontiguousarray(frames[0])]
     bare_hot = bare_jpeg_cpu_ms(hot, pool_frames)
     bare_same = bare_jpeg_cpu_ms(frames, pool_frames)
-    pool = pool_jpeg_cpu_ms(volume, frames, pool_frames)
+    bare_all = [bare_jpeg_all_threads(frames, pool_frames, POOL_THREADS)]
+    pool = pool_jpeg_cpu_ms(volume, frames, pool_frames, threads=POOL_THREADS)
     bare_same = (bare_same + bare_jpeg_cpu_ms(frames, pool_frames)) / 2  # either side of the pool run
+    bare_all.append(bare_jpeg_all_threads(frames, pool_frames, POOL_THREADS))
+    no_copy = pool_jpeg_cpu_ms(volume, frames, pool_frames, threads=POOL_THREADS, copy=False)
+    plain = plain_pool_jpeg_cpu_ms(frames, pool_frames, POOL_THREADS)
+    bare_all_ms = float(np.mean(bare_all))
     stages = pool_stages_ms(volume, frames, pool_frames)
     whole = whole or run_once(volume, cameras, "jpeg", seconds)
     out = {
@@ -333,6 +402,12 @@ def jpeg_ratios(volume: pathlib.Path, cameras: int, seconds: float, pool_frames:
         "pool_feeder_ms": round(pool["feeder_ms"], 3), "pool_stages_ms": stages,
         "ratio_pool_vs_bare_same_frames": round(bare_same / pool["process_ms"], 3),
         "ratio_pool_vs_bare_hot": round(bare_hot / pool["process_ms"], 3),
+        "bare_all_threads_ms": round(bare_all_ms, 3), "pool_threads": POOL_THREADS,
+        "ratio_pool_vs_bare_all_threads": round(bare_all_ms / pool["process_ms"], 3),
+        "pool_without_copy_ms": round(no_copy["process_ms"], 3),
+        "plain_thread_pool_ms": round(plain, 3),
+        "ratio_plain_thread_pool_vs_bare_same_frames": round(bare_same / plain, 3),
+        "ratio_pool_without_copy_vs_bare_same_frames": round(bare_same / no_copy["process_ms"], 3),
         "whole_cameras": whole["cameras"], "whole_lost": whole["lost"],
         "whole_process_ms": whole["cpu_ms_per_frame"], "whole_daemon_threads_ms": whole["daemon_threads_ms_per_frame"],
         "whole_threads_ms": whole["threads_ms_per_frame"],
