@@ -87,7 +87,51 @@ def test_the_foreground_centroid_finds_the_rendered_animal():
             errors.append(
                 np.linalg.norm(estimate.centre - np.nanmean(SCENE.points3d[k, 0], axis=0))
             )
-    assert np.median(errors) < 0.3  # metres: the crop (~0.9 m) still holds the animal
+    assert np.median(errors) < 0.3  # metres: MASK_EXTENT_M's crop (1.56 m) still holds the animal
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_a_mask_estimate_crops_the_whole_animal_in_every_view(seed):
+    """Start-up acquisition as in the demo: each host's worker finds the animal from its
+    own views' running backgrounds, learned with the animal already in view, and its crops
+    must hold every landmark in the frame (a crop that cuts the hindquarters off gives a
+    first pose with them 0.4 m away, which the crops around that pose then lock in)."""
+    from acquisition.studio import scene_ground_truth
+    from acquisition.studio.sim_rig import camera_blocks
+    from inference.workers.crop_plan import DEFAULT_EXTENT_M, MASK_EXTENT_M
+
+    rig, n = small_rig(8), 12
+    frames = render_frames(rig, n, seed)
+    truth, _ = scene_ground_truth(simulate_scene(n, seed=seed), rig)
+    held = {MASK_EXTENT_M: 0, DEFAULT_EXTENT_M: 0}
+    views = 0
+    for block in camera_blocks(len(rig), 2):
+        locator = ForegroundLocator([rig[c] for c in block])
+        for k in range(n):
+            centroids = {}
+            for c in block:
+                centroid = locator.update(rig.names[c], frames[k, c])
+                if centroid is not None:
+                    centroids[rig.names[c]] = centroid
+            estimate = locator.locate(centroids, k)
+            if estimate is None:
+                continue
+            assert estimate.extent_m == MASK_EXTENT_M
+            for c in block:
+                points = truth[k, c, 0]
+                width, height = rig[c].size
+                points = points[np.all((points >= 0) & (points < [width, height]), axis=-1)]
+                if not len(points):
+                    continue
+                views += 1
+                for extent in held:
+                    box = crop_window(rig[c], AnimalEstimate(estimate.centre, extent, "masks", k), 1.3)
+                    if box is not None:
+                        corner = np.array([box.x0, box.y0])
+                        held[extent] += bool(np.all((points >= corner) & (points < corner + box.side)))
+    assert views >= 60
+    assert held[MASK_EXTENT_M] == views, (held, views)
+    assert held[DEFAULT_EXTENT_M] < 0.8 * views  # the animal's own extent would not do: the test bites
 
 
 def test_foreground_needs_two_views_and_rejects_bad_settings():

@@ -25,6 +25,13 @@ from inference.model.crops import CropBox
 MIN_DEPTH_M = 0.1  # nearer than this the animal would be touching the lens
 MIN_SIDE_PX = 16
 DEFAULT_EXTENT_M = 0.7  # a macaque's larger extent when only its centroid is known
+# The extent a live mask estimate is cropped with: the running background's centroid is
+# 0.1-0.4 m from the animal's centre at acquisition (the background has partly learned a
+# slow animal, and holds the ghost of where it was), and a 1.3 x 0.7 m crop about it held
+# the whole animal in 44-64 % of views; at 1.2 m (0.78 m each side of the centre: a 0.7 m
+# animal 0.43 m off) every view's crop held it. A crop that cuts the hindquarters off
+# gives a first pose with them 0.4 m away, and the crops around that pose lock it in.
+MASK_EXTENT_M = 1.2
 MIN_EXTENT_M, MAX_EXTENT_M = (
     0.25,
     1.5,

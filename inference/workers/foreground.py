@@ -4,7 +4,8 @@ Each camera keeps a running background at about 160 px wide (an exponential aver
 of its frames, so a scene that changes slowly is learned and a moving animal is not);
 a pixel is foreground where the frame differs from it by more than ``threshold``. The
 centroid of each view's largest foreground blob is one ray; the rays of the views with enough
-foreground are intersected in the least-squares sense (the point nearest all of them).
+foreground are intersected in the least-squares sense (the point nearest all of them). The
+estimate is cropped with ``MASK_EXTENT_M``, wide enough for that centroid's error.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import cv2
 import numpy as np
 
 from inference.geometry.camera import Camera
-from inference.workers.crop_plan import DEFAULT_EXTENT_M, AnimalEstimate
+from inference.workers.crop_plan import MASK_EXTENT_M, AnimalEstimate
 
 MASK_WIDTH_PX = 160  # masks are computed at about this width, whatever the camera's
 DEFAULT_THRESHOLD = 20.0  # grey levels out of 255
@@ -109,4 +110,4 @@ class ForegroundLocator:
         if np.linalg.cond(a) > 1e8:
             return None  # parallel rays: no intersection to speak of
         centre = np.linalg.solve(a, b)
-        return AnimalEstimate(centre, DEFAULT_EXTENT_M, "masks", trigger_index)
+        return AnimalEstimate(centre, MASK_EXTENT_M, "masks", trigger_index)
