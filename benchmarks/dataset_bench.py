@@ -128,6 +128,10 @@ def main(argv: list[str] | None = None) -> int:
         help="train figure: the training sets to train on (the oracle-visibility one is a diagnosis)",
     )
     parser.add_argument(
+        "--train-every", type=int, default=10,
+        help="train figure: a keyframe every N frames of the 300 (10: 30 keyframes, 120 annotated images)",
+    )
+    parser.add_argument(
         "--train-dir", type=Path,
         help="train figure: keep the training sets and models here (default: a temporary folder)",
     )
@@ -153,10 +157,10 @@ def main(argv: list[str] | None = None) -> int:
         runs = tuple(args.train_runs)
         if args.train_dir is not None:
             args.train_dir.mkdir(parents=True, exist_ok=True)
-            results["train"] = figure_train(args.train_dir, args.train_steps, SEED, runs=runs)
+            results["train"] = figure_train(args.train_dir, args.train_steps, SEED, runs=runs, every=args.train_every)
         else:
             with tempfile.TemporaryDirectory() as tmp:
-                results["train"] = figure_train(Path(tmp), args.train_steps, SEED, runs=runs)
+                results["train"] = figure_train(Path(tmp), args.train_steps, SEED, runs=runs, every=args.train_every)
     text = json.dumps(results, indent=2)
     print(text)
     if args.json:

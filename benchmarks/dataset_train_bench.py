@@ -104,7 +104,7 @@ def figure_train(
     kept = apply_corrections(annotations, flags, {"format": "oms-annotation-corrections"}, "none")
     labels = propagate(kept, rig)
     reader = _Frames(scene, rig)
-    out: dict = {"train_steps": steps, "annotated_images": len(frames), "runs": {}}
+    out: dict = {"train_steps": steps, "keyframe_every": every, "annotated_images": len(frames), "runs": {}}
     specs = {n: HeldOutSpec(n_sequences=2, frames_per_sequence=6, downscale=DOWNSCALE, n_cameras=n)
              for n in held_out_cameras}  # fmt: skip
     subsets = {"annotated_only": lambda: _annotated_only(labels), "propagated": lambda: labels,
