@@ -145,3 +145,23 @@ def test_cli_train_refuses_bad_arguments(tmp_path, capsys):
     assert (
         capsys.readouterr().err == f"oms model: error: --data {tmp_path / 'x'} is not a directory\n"
     )
+
+
+def test_a_resumed_run_may_change_how_often_it_saves_and_its_threads(tmp_path, tiny_set):
+    recipe = TrainingRecipe(steps=4, batch_size=4, checkpoint_every=4, warmup_steps=1)
+    whole = train(tiny_set, tmp_path / "a.onnx", recipe, config=TINY_NET, progress=False)
+    train(tiny_set, tmp_path / "b.onnx", recipe, config=TINY_NET, progress=False, stop_after=2)
+    # what the CLI passes on --resume: its own checkpoint interval and thread count
+    other = dataclasses.replace(recipe, checkpoint_every=1, threads=2)
+    rest = train(tiny_set, tmp_path / "b.onnx", other, config=TINY_NET, progress=False, resume=True)
+    assert rest.steps == 4 and whole.steps == 4
+    np.testing.assert_allclose(_outputs(tmp_path / "a.onnx"), _outputs(tmp_path / "b.onnx"), atol=1e-5)
+
+
+def test_the_cli_reports_training_input_problems_as_operator_errors(tmp_path, tiny_set, capsys):
+    out = tmp_path / "m.onnx"
+    argv = ["model", "train", "--data", str(tiny_set), "--out", str(out), "--quiet"]
+    assert main([*argv, "--resume"]) == 2  # the CLI's batch of 32 is more than the set holds
+    assert capsys.readouterr().err == f"oms model: error: {tiny_set}: 18 crops, fewer than one batch of 32\n"
+    assert main([*argv, "--export-checkpoint"]) == 2
+    assert capsys.readouterr().err == f"oms model: error: no checkpoint at {out}.ckpt\n"

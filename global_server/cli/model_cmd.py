@@ -133,7 +133,12 @@ def run_train(args: argparse.Namespace) -> int:
     groups = _integer(args.groups, "--groups", 1)
     threads = _integer(args.threads, "--threads", 1)
     try:
-        from inference.model.train import TrainingRecipe, export_checkpoint, train
+        from inference.model.train import (
+            TrainingInputError,
+            TrainingRecipe,
+            export_checkpoint,
+            train,
+        )
     except ImportError as exc:
         raise CommandError(
             f"oms model train needs the 'train' extra (pip install '.[train]'): {exc}"
@@ -148,18 +153,21 @@ def run_train(args: argparse.Namespace) -> int:
     elif not data.is_dir():
         raise CommandError(f"--data {data} is not a directory")
     recipe = TrainingRecipe(steps=steps, seed=seed, threads=threads)
-    if args.export_checkpoint:
-        report = export_checkpoint(data, args.out, args.checkpoint)
-        print(f"wrote {report.model_path} from the checkpoint at step {report.steps}")
-        return 0
-    report = train(
-        data,
-        args.out,
-        recipe,
-        checkpoint=args.checkpoint,
-        resume=args.resume,
-        progress=not args.quiet and sys.stderr.isatty(),
-    )
+    try:
+        if args.export_checkpoint:
+            report = export_checkpoint(data, args.out, args.checkpoint)
+            print(f"wrote {report.model_path} from the checkpoint at step {report.steps}")
+            return 0
+        report = train(
+            data,
+            args.out,
+            recipe,
+            checkpoint=args.checkpoint,
+            resume=args.resume,
+            progress=not args.quiet and sys.stderr.isatty(),
+        )
+    except TrainingInputError as exc:
+        raise CommandError(str(exc)) from None
     if report is None:  # pragma: no cover - the CLI never stops early
         raise CommandError("training stopped before its last step")
     print(

@@ -35,6 +35,14 @@ _SWAP = MACAQUE.swap_permutation
 _LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
 
+class TrainingInputError(ValueError):
+    """A training set, checkpoint or recipe that does not fit the run asked for (the
+    operator's to fix: the CLI prints it as such)."""
+
+
+RUN_ONLY_SETTINGS = ("checkpoint_every", "threads")  # settings a resumed run may change
+
+
 @dataclass(frozen=True)
 class TrainingRecipe:
     steps: int = 3000
@@ -170,7 +178,7 @@ def train(
     if config.input_size != size:
         config = dataclasses.replace(config, input_size=size)
     if len(data.images) < recipe.batch_size:
-        raise ValueError(
+        raise TrainingInputError(
             f"{data_dir}: {len(data.images)} crops, fewer than one batch of {recipe.batch_size}"
         )
     fingerprint = _data_fingerprint(manifest, data)
@@ -183,16 +191,23 @@ def train(
     extended: list[dict] = []  # earlier runs this one extends (from_steps, at_step, to_steps)
     if resume:
         if not checkpoint.is_file():
-            raise ValueError(f"--resume: no checkpoint at {checkpoint}")
+            raise TrainingInputError(f"--resume: no checkpoint at {checkpoint}")
         state = torch.load(checkpoint, weights_only=False)
         saved_recipe = dict(state.get("recipe") or {})
+        # How often a run saves and on how many threads it runs do not change what it
+        # trains: a resumed run may change them (a checkpoint saved every 1,500 steps
+        # extended with the CLI's every 100).
+        for key in RUN_ONLY_SETTINGS:
+            if key in saved_recipe:
+                saved_recipe[key] = getattr(recipe, key)
+        state["recipe"] = saved_recipe
         extended = list(state.get("extended", []))
         if saved_recipe.get("steps") != recipe.steps and "steps" in saved_recipe:
             # Extending a run: every other setting must match, and the new total must
             # lie past the checkpoint. The schedule becomes that of the new total, a warm
             # restart of the cosine (recorded in the training record).
             if recipe.steps <= state["step"]:
-                raise ValueError(
+                raise TrainingInputError(
                     f"--steps {recipe.steps}: the checkpoint {checkpoint} is already at step "
                     f"{state['step']}; to extend its run pass more steps than that"
                 )
@@ -207,7 +222,7 @@ def train(
             ("data", fingerprint),
         ):
             if _jsonable(state.get(key)) != _jsonable(now):
-                raise ValueError(
+                raise TrainingInputError(
                     f"{checkpoint}: its {key} is {state.get(key)!r}, this run's is {now!r}; "
                     "resume with the same settings or start afresh without --resume"
                 )
@@ -215,7 +230,7 @@ def train(
         optimiser.load_state_dict(state["optimizer"])
         start, elapsed_s, losses = state["step"], state["elapsed_s"], state["losses"]
     elif checkpoint.exists():
-        raise ValueError(
+        raise TrainingInputError(
             f"a checkpoint {checkpoint} exists: pass --resume to continue it, or delete it"
         )
 
@@ -295,10 +310,10 @@ def export_checkpoint(data_dir: Path, out: Path, checkpoint: Path | None = None)
     out = Path(out)
     checkpoint = Path(checkpoint) if checkpoint else out.with_name(out.name + ".ckpt")
     if not checkpoint.is_file():
-        raise ValueError(f"no checkpoint at {checkpoint}")
+        raise TrainingInputError(f"no checkpoint at {checkpoint}")
     state = torch.load(checkpoint, weights_only=False)
     if state.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(
+        raise TrainingInputError(
             f"{checkpoint}: format must be {CHECKPOINT_FORMAT!r}, got {state.get('format')!r}"
         )
     fields = dict(state["config"])
