@@ -31,8 +31,10 @@ KILLS = 200
 CONFIG = small_config(ring_bytes=256 * 3 * 400, index_entries=4096, sync_interval_s=0.005)
 
 
-def _child(session: pathlib.Path, write_fd: int, sync_after: int | None, config=CONFIG) -> None:
-    """Reopen the camera (recovery), then write frames until killed; never returns."""
+def _child(session: pathlib.Path, write_fd: int, sync_after: int | None, config=CONFIG,
+           limit: int | None = None) -> None:
+    """Reopen the camera (recovery), then write frames until killed (or, with ``limit``,
+    that many, then wait to be killed); never returns."""
     try:
         writer = CameraWriter.open(session, "cam", config)
         k = 0 if writer.recovery.newest_trigger is None else writer.recovery.newest_trigger + 1
@@ -46,17 +48,19 @@ def _child(session: pathlib.Path, write_fd: int, sync_after: int | None, config=
                 os.write(write_fd, struct.pack("<qq", -1, synced))
                 os.write(write_fd, struct.pack("<qq", -2, writer.files.physical(writer._head)))
             k += 1
+            while limit is not None and written >= limit:
+                time.sleep(1.0)
     except BaseException:
         os._exit(3)
 
 
 def _run_and_kill(session: pathlib.Path, delay_s: float, sync_after: int | None = None,
-                  config=CONFIG, after_records: int = 0) -> list[tuple[int, int]]:
+                  config=CONFIG, after_records: int = 0, limit: int | None = None) -> list[tuple[int, int]]:
     read_fd, write_fd = os.pipe()
     pid = os.fork()
     if pid == 0:
         os.close(read_fd)
-        _child(session, write_fd, sync_after, config)
+        _child(session, write_fd, sync_after, config, limit)
     os.close(write_fd)
     raw = b""
     if sync_after is not None:  # handshake: kill only after the child reported its sync point
@@ -161,7 +165,13 @@ def test_power_loss_loses_at_most_what_followed_the_last_sync(tmp_path, trial):
     config = small_config(ring_bytes=256 * 3 * 400, index_entries=4096, sync_interval_s=3600.0)
     SessionWriter.create(session, ["cam"], config).close()
     rng = random.Random(trial)
-    reports = _run_and_kill(session, 0.002 + 0.01 * rng.random(), sync_after=20 + trial, config=config)
+    # At most 2,000 records, fewer than the index's 4,096 entries: a parent held off the CPU
+    # for longer than its delay would otherwise let the child wrap the index, reuse the
+    # durable records' slots after the sync, and this test tear those unsynced slots: a
+    # durable index then reads as not written, though its frame was overwritten anyway
+    # (the frame ring holds ~400 records). A power loss that soon after the sync is the case.
+    reports = _run_and_kill(session, 0.002 + 0.01 * rng.random(), sync_after=20 + trial, config=config,
+                            limit=2000)
     marks = {k: v for k, v in reports if k < 0}
     assert -1 in marks, "the child was killed before its sync point"
     synced_seq, synced_end = marks[-1], marks[-2]
