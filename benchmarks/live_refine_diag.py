@@ -1,6 +1,7 @@
 """The live path's refiner on real CNN detections: refined vs unrefined error per landmark.
 
     PYTHONPATH=$PWD .venv/bin/python benchmarks/live_refine_diag.py [--frames 50] [--cameras 8] [--seed 0]
+        [--late-trials 8 [--late-share 0.3]]
 
 No processes: the demo's scene (``simulate_scene``, fixed seed) rendered through the demo's
 rig (``studio_rig(V)`` scaled to 640 x 512), each index through the pose worker's own path
@@ -58,11 +59,13 @@ def render(n_frames: int, n_cameras: int, seed: int):
     return rig, frames, scene.points3d[:, 0]
 
 
-def closed_loop(rig, frames, refine: bool):
+def closed_loop(rig, frames, refine: bool, late_share: float = 0.0, rng=None):
     """Per frame: (F, J, 3) published poses, (F, J, 3) triangulated, (F, J) no RANSAC consensus.
 
     As in the demo, the worker crops around the last published pose (tracking), so the
-    refiner's output feeds back into the next index's detections."""
+    refiner's output feeds back into the next index's detections. Each pose reaches each
+    worker before the next index, or, with probability ``late_share`` (drawn from ``rng``),
+    one index later: the processes' timing in the demo."""
     refiner = CausalRefiner(rig, lag_frames=0, window_frames=15, skeleton=MACAQUE) if refine else None
     published, raw, no_consensus = [], [], []
     height, width = frames.shape[2:]
@@ -75,21 +78,27 @@ def closed_loop(rig, frames, refine: bool):
         ]  # fmt: skip
         writers = [LiveTapWriter("diag", c.name, slot_bytes=width * height, directory=tmp) for c in rig]
         readers = [LiveTapReader("diag", [c.name for c in w.config.cameras], directory=tmp) for w in workers]
+        pending: list[list[tuple[int, object]]] = [[] for _ in workers]  # (due index, estimate)
         try:
             for k in range(frames.shape[0]):
                 for writer, image in zip(writers, frames[k], strict=True):
                     writer.publish(k, image, pixel_format="Mono8", width=width, height=height, stride=width,
                                    host_receive_ns=0)  # fmt: skip
                 views = []
-                for worker, reader in zip(workers, readers, strict=True):
+                for w, (worker, reader) in enumerate(zip(workers, readers, strict=True)):
+                    due = [e for t, e in pending[w] if t <= k]
+                    if due:  # the workers' pose subscription
+                        worker._estimate = due[-1]
+                    pending[w] = [(t, e) for t, e in pending[w] if t > k]
                     views += list(worker.process(k, reader.gather(k, timeout_s=1.0)).views)
                 points, confidence = views_to_arrays(views, rig.names)
                 result = triangulate(points, rig, confidence, skeleton=MACAQUE, mode="robust")
                 pose = result.points3d if refiner is None else refiner.push(points, result, confidence)
                 estimate = estimate_from_pose(pose, k)
-                if estimate is not None:  # the workers' pose subscription, one index late
-                    for worker in workers:
-                        worker._estimate = estimate
+                if estimate is not None:
+                    for queue in pending:
+                        late = late_share > 0 and rng.random() < late_share
+                        queue.append((k + 1 + int(late), estimate))
                 published.append(pose)
                 raw.append(result.points3d)
                 no_consensus.append(~result.inliers.any(axis=0))
@@ -104,7 +113,25 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=50)
     parser.add_argument("--cameras", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--late-trials", type=int, default=0,
+        help="instead: N refined closed loops, each pose reaching a worker one index late "
+             "with probability --late-share (the start-up acquisition check of docs/demo.md)",
+    )  # fmt: skip
+    parser.add_argument("--late-share", type=float, default=0.3)
     args = parser.parse_args()
+    if args.late_trials:
+        rig, frames, truth = render(args.frames, args.cameras, args.seed)
+        hip = MACAQUE.landmarks.index("hip")
+        print(f"scene seed {args.seed}, {args.cameras} cameras, late share {args.late_share}")
+        print(f"{'trial':>5s} {'median mm':>9s} {'hip mm':>7s}  first poses' hip, mm")
+        for trial in range(args.late_trials):
+            pose, _, _ = closed_loop(rig, frames, refine=True, late_share=args.late_share,
+                                     rng=np.random.default_rng(trial))  # fmt: skip
+            error = np.linalg.norm(pose - truth, axis=-1) * 1e3
+            first = " ".join("-" if not np.isfinite(e) else f"{e:.0f}" for e in error[:6, hip])
+            print(f"{trial:5d} {np.nanmedian(error):9.1f} {np.nanmedian(error[:, hip]):7.1f}  {first}")
+        return
     rig, frames, truth = render(args.frames, args.cameras, args.seed)
     unrefined, _, _ = closed_loop(rig, frames, refine=False)
     refined, _, no_consensus = closed_loop(rig, frames, refine=True)
