@@ -25,7 +25,7 @@ from acquisition.studio import StudioRenderer, scene_ground_truth, simulate_scen
 from acquisition.studio.render import scaled_rig
 from inference.dataset.annotations import Annotations
 from inference.dataset.propagation import Labels, propagate
-from inference.dataset.proposals import propose_views
+from inference.dataset.proposals import proposed_view_truth
 from inference.dataset.training_export import write_label_training_set
 from inference.dataset.verification import apply_corrections, verify_annotations
 from inference.geometry import studio_rig
@@ -91,15 +91,11 @@ def figure_train(
     rig = scaled_rig(studio_rig(62), DOWNSCALE)
     rng = np.random.default_rng(seed)
     gt2d, visible = scene_ground_truth(scene, rig)
-    frames, cams, points = [], [], []
-    for f in range(0, n_frames, every):
-        for name in propose_views(scene.points3d[f, 0].mean(axis=0), rig, n_views=4):
-            v = rig.index_of(name)
-            frames.append(f)
-            cams.append(name)
-            noisy = gt2d[f, v, 0] + rng.normal(0, 2.5 / DOWNSCALE, (13, 2))
-            points.append(np.where(visible[f, v, 0][:, None], noisy, np.nan))
-    annotations = Annotations(np.array(frames), tuple(cams), np.array(points))
+    frames, cams, clean = proposed_view_truth(
+        scene.points3d[:, 0], gt2d[:, :, 0], visible[:, :, 0], rig, range(0, n_frames, every)
+    )
+    points = clean + rng.normal(0, 2.5 / DOWNSCALE, clean.shape)  # NaN where hidden stays NaN
+    annotations = Annotations(np.array(frames), cams, points)
     flags = verify_annotations(annotations, rig).flagged
     kept = apply_corrections(annotations, flags, {"format": "oms-annotation-corrections"}, "none")
     labels = propagate(kept, rig)

@@ -15,7 +15,7 @@ import numpy as np
 from acquisition.studio import scene_ground_truth, simulate_scene
 from inference.dataset.annotations import Annotations, merge_annotations
 from inference.dataset.followup import DEFAULT_SPARE, propose_followup
-from inference.dataset.proposals import propose_views
+from inference.dataset.proposals import propose_views, proposed_view_truth
 from inference.dataset.verification import DEFAULT_THRESHOLD_MRAD, REASONS, verify_annotations
 from inference.geometry import studio_rig
 from inference.geometry.skeleton import MACAQUE
@@ -41,15 +41,11 @@ def _corrupt(clean, rng, *, sigma_px, error_share):
 def annotate(scene, rig, keys, rng, *, sigma_px, error_share, n_views=4):
     """Simulated annotators: the visible landmarks of 4 proposed views, with noise and errors."""
     gt2d, visible = scene_ground_truth(scene, rig)
-    frames, cams, clean = [], [], []
-    for f in keys:
-        for name in propose_views(scene.points3d[f, 0].mean(axis=0), rig, n_views=n_views):
-            v = rig.index_of(name)
-            frames.append(int(f))
-            cams.append(name)
-            clean.append(np.where(visible[f, v, 0][:, None], gt2d[f, v, 0], np.nan))
+    frames, cams, clean = proposed_view_truth(
+        scene.points3d[:, 0], gt2d[:, :, 0], visible[:, :, 0], rig, keys, n_views
+    )
     noisy, labelled, injected = _corrupt(
-        np.array(clean), rng, sigma_px=sigma_px, error_share=error_share
+        clean, rng, sigma_px=sigma_px, error_share=error_share
     )
     return Annotations(np.array(frames), tuple(cams), noisy), labelled, injected, gt2d, visible
 

@@ -9,7 +9,7 @@ import numpy as np
 from acquisition.studio import StudioRenderer, scene_ground_truth, simulate_scene
 from acquisition.studio.render import scaled_rig
 from inference.dataset.annotations import Annotations
-from inference.dataset.proposals import propose_views
+from inference.dataset.proposals import proposed_view_truth
 from inference.geometry import studio_rig
 
 
@@ -43,13 +43,8 @@ def simulated_annotations(scene, rig, keys, rng, *, sigma_px=2.5, n_views=4):
     """The visible ground-truth landmarks of the proposed views, with Gaussian noise;
     returns (annotations, clean points)."""
     gt2d, visible = scene_ground_truth(scene, rig)
-    frames, cams, clean = [], [], []
-    for f in keys:
-        for name in propose_views(scene.points3d[f, 0].mean(axis=0), rig, n_views=n_views):
-            v = rig.index_of(name)
-            frames.append(int(f))
-            cams.append(name)
-            clean.append(np.where(visible[f, v, 0][:, None], gt2d[f, v, 0], np.nan))
-    clean = np.array(clean)
+    frames, cams, clean = proposed_view_truth(
+        scene.points3d[:, 0], gt2d[:, :, 0], visible[:, :, 0], rig, keys, n_views
+    )
     noisy = clean + rng.normal(0.0, sigma_px, clean.shape)
     return Annotations(np.array(frames), tuple(cams), noisy), clean

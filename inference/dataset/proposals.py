@@ -81,6 +81,24 @@ def propose_views(
     return [rig.names[candidates[c]] for c in chosen]
 
 
+def proposed_view_truth(
+    points3d: np.ndarray, truth2d: np.ndarray, visible: np.ndarray, rig: Rig,
+    keyframes, n_views: int = 4,
+) -> tuple[list[int], tuple[str, ...], np.ndarray]:
+    """What perfect annotators would give for each keyframe's proposed views (simulations,
+    where ground truth exists): (frame per image, camera per image, (N, J, 2) pixels, NaN
+    where the landmark is hidden). ``points3d`` (F, J, 3) is the animal's landmarks,
+    ``truth2d`` (F, V, J, 2) and ``visible`` (F, V, J) its projections and visibility."""
+    frames, cameras, points = [], [], []
+    for f in keyframes:
+        for name in propose_views(points3d[f].mean(axis=0), rig, n_views=n_views):
+            v = rig.index_of(name)
+            frames.append(int(f))
+            cameras.append(name)
+            points.append(np.where(visible[f, v][:, None], truth2d[f, v], np.nan))
+    return frames, tuple(cameras), np.array(points)
+
+
 def crop_box_for(centre: np.ndarray, camera, extent_m: float = BODY_EXTENT_M) -> CropBox:
     """The square crop centred on the centre's projection, ``extent_m`` wide at its depth."""
     depth = float(camera.world_to_camera(np.asarray(centre, dtype=np.float64)[None])[0, 2])
